@@ -1,0 +1,50 @@
+"""Emergency collision avoidance, eqs 18-22.
+
+If the separation ||r12|| <= r_s (eq 18) both UAVs head straight away from
+each other (eqs 19-20) towards a target point r_a ahead (eqs 21-22). Each
+onboard process computes its own half from its peers' poses: no planner is
+needed.
+
+Departures from the printed equations:
+- eqs 19-20 are written with arctan of a ratio, which loses the quadrant (it
+  would send both UAVs the same way half the time); atan2 is meant and used.
+- With more than one peer inside the band, the escape direction is the sum of
+  the unit vectors pointing away from each such peer (for one peer this is
+  exactly eq 19).
+- If two positions coincide the direction is undefined; the tie is broken by
+  id: the UAV with the smaller id escapes east (+y), the other west, so the
+  two never pick the same direction.
+
+Positions [m] NED, headings [rad].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+_EPS = 1e-9  # [m] positions closer than this are treated as coincident
+
+
+def escape_heading(
+    own_id: str, own: tuple[float, float], peers: Iterable[tuple[str, float, float]]
+) -> float:
+    """Heading [rad] straight away from the peers (eqs 19-20 with atan2)."""
+    ax = ay = 0.0
+    for pid, px, py in peers:
+        dx, dy = own[0] - px, own[1] - py
+        d = math.hypot(dx, dy)
+        if d < _EPS:
+            # coincident: deterministic tie-break by id (module docstring)
+            dx, dy, d = (0.0, 1.0, 1.0) if own_id < pid else (0.0, -1.0, 1.0)
+        ax += dx / d
+        ay += dy / d
+    if math.hypot(ax, ay) < _EPS:
+        # Symmetric surround (peers cancel out): escape east; rare and deterministic.
+        return math.pi / 2.0
+    return math.atan2(ay, ax)
+
+
+def escape_target(own: tuple[float, float], heading: float, r_a: float) -> tuple[float, float]:
+    """Eqs 21-22: the point r_a ahead along the escape heading."""
+    return (own[0] + r_a * math.cos(heading), own[1] + r_a * math.sin(heading))

@@ -1,0 +1,197 @@
+"""The onboard core: one UAV's flight modes and guidance, as a pure step function.
+
+Theory of operation
+-------------------
+Each control period the onboard process gives the core its own pose (from the
+vehicle link) and the latest peer poses and planner target it has received.
+The core picks a mode from the table below and returns the heading/speed
+command for the vehicle and, when something changed (or once a second), a
+status message.
+
+    mode       entered when                                 flies
+    ---------  -------------------------------------------  ---------------------------
+    emergency  a known peer is within r_s (eq 18)            straight away (eqs 19-22)
+    hold       no planner target for target_timeout, the     hovers in place (speed 0)
+               planner says hold, or a peer pose is stale
+    yield      the planner's target is a follower point      the planner's target point
+    transit    otherwise                                     the planner's target (waypoint)
+
+Priority is top to bottom. Emergency has hysteresis (Fig 5b): it starts at
+separation <= r_s and holds until every known peer is back at >= r_a, and for
+at least ``emergency_dwell`` seconds (0 in ``paper`` mode, the paper's plain
+band), so the mode cannot chatter at the r_s boundary.
+
+Staleness bounds (documented in the README):
+- a peer pose older than ``peer_timeout`` is *unknown*: the UAV cannot know
+  where that peer is, so it is conservative and hovers (hold) until the peer
+  is heard again or its liveliness token goes away (``peer_left``).
+  In emergency it keeps escaping from the last known position.
+- no planner target for ``target_timeout`` means hold (hover in place): a
+  miniature helicopter can hover, so hold is a zero-speed loiter.
+
+Pure: time comes in as ``now`` [s]; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from onboard.avoidance import escape_heading, escape_target
+from patrol.scenario import Scenario
+from patrol.wire import Command, Pose, Status, Target
+
+STATUS_PERIOD = 1.0  # [s] a status is re-sent at least this often
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardParams:
+    r_a: float  # [m]
+    r_s: float  # [m]
+    speed: float  # V [m/s]
+    peer_timeout: float = 0.5  # [s]
+    target_timeout: float = 1.5  # [s]
+    emergency_dwell: float = 0.5  # [s]
+    emergency_enabled: bool = True  # False for the `none` configuration
+    arrive_tolerance: float = 0.05  # [m] closer than this to the target: keep heading
+
+
+class OnboardCore:
+    """State of one UAV's onboard logic; ``step`` is a deterministic function of the inputs."""
+
+    def __init__(self, uav: str, params: OnboardParams) -> None:
+        self.uav = uav
+        self.p = params
+        self.peers: dict[str, Pose] = {}
+        self.target: Target | None = None
+        self.target_received = -math.inf  # [s] sim time the target arrived
+        self.mode = "hold"
+        self.reason = "no target yet"
+        self.emergency_since = -math.inf
+        self.last_status: Status | None = None
+        self.last_status_time = -math.inf
+        self.heading = 0.0
+        self.emergencies = 0  # number of emergency activations
+
+    # --- inputs -------------------------------------------------------------
+    def on_peer(self, pose: Pose) -> None:
+        if pose.uav != self.uav:
+            self.peers[pose.uav] = pose
+
+    def on_peer_left(self, uav: str) -> None:
+        self.peers.pop(uav, None)
+
+    def on_target(self, target: Target, now: float) -> None:
+        if target.uav == self.uav:
+            self.target = target
+            self.target_received = now
+
+    # --- step ---------------------------------------------------------------
+    def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
+        p = self.p
+        pos = (own.x, own.y)
+        known: list[tuple[str, float, float, float]] = []  # (id, x, y, separation)
+        stale = []
+        for pid in sorted(self.peers):
+            peer = self.peers[pid]
+            sep = math.hypot(peer.x - own.x, peer.y - own.y)
+            known.append((pid, peer.x, peer.y, sep))
+            if now - peer.stamp > p.peer_timeout:
+                stale.append(pid)
+        min_sep = min((k[3] for k in known), default=math.inf)
+
+        # --- emergency, eq 18 with the r_s / r_a hysteresis band (Fig 5b) ----
+        if p.emergency_enabled:
+            if self.mode != "emergency" and min_sep <= p.r_s:
+                self.mode, self.reason = "emergency", f"separation {min_sep:.3f} m <= r_s"
+                self.emergency_since = now
+                self.emergencies += 1
+            elif self.mode == "emergency":
+                if min_sep >= p.r_a and now - self.emergency_since >= p.emergency_dwell:
+                    self.mode = ""  # fall through to the table below
+        elif self.mode == "emergency":
+            self.mode = ""
+
+        target_pt: tuple[float, float] | None = None
+        speed = p.speed
+        sector = self.target.sector if self.target is not None else None
+        if self.mode == "emergency":
+            # Escape from every peer inside the avoidance band (eqs 19-20).
+            close = [(k[0], k[1], k[2]) for k in known if k[3] < p.r_a] or [
+                (k[0], k[1], k[2]) for k in known if k[3] == min_sep
+            ]
+            self.heading = escape_heading(self.uav, pos, close)
+            target_pt = escape_target(pos, self.heading, p.r_a)  # eqs 21-22
+        else:
+            mode, reason = self._nominal_mode(now, stale)
+            self.mode, self.reason = mode, reason
+            if mode == "hold":
+                speed = 0.0
+                target_pt = pos if self.target is None else None
+            else:
+                assert self.target is not None
+                target_pt = (float(self.target.target[0]), float(self.target.target[1]))
+                dx, dy = target_pt[0] - own.x, target_pt[1] - own.y
+                if math.hypot(dx, dy) > p.arrive_tolerance:
+                    self.heading = math.atan2(dy, dx)
+                else:
+                    self.heading = own.heading  # at the point: keep going, planner reassigns
+        if self.mode == "hold":
+            self.heading = own.heading
+            target_pt = None
+
+        cmd = Command(stamp=now, uav=self.uav, heading=self.heading, speed=speed)
+        status = Status(
+            stamp=now,
+            uav=self.uav,
+            mode=self.mode,  # type: ignore[arg-type]
+            target=target_pt,
+            sector=sector,
+            reason=self.reason,
+        )
+        return cmd, self._maybe_status(now, status)
+
+    def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:
+        t = self.target
+        if t is None:
+            return "hold", "no target yet"
+        if now - self.target_received > self.p.target_timeout:
+            return "hold", "planner silent"
+        if stale:
+            return "hold", f"peer pose stale: {','.join(stale)}"
+        if t.mode == "hold":
+            return "hold", "planner hold"
+        if t.mode == "yield":
+            return "yield", f"yielding to {t.leader}"
+        return "transit", ""
+
+    def _maybe_status(self, now: float, status: Status) -> Status | None:
+        last = self.last_status
+        changed = (
+            last is None
+            or last.mode != status.mode
+            or last.sector != status.sector
+            or (status.mode == "transit" and last.target != status.target)
+        )
+        if changed or now - self.last_status_time >= STATUS_PERIOD:
+            self.last_status, self.last_status_time = status, now
+            return status
+        return None
+
+
+def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
+    """Onboard parameters of vehicle `uav` under one avoidance configuration.
+
+    ``none`` disables the emergency layer; ``paper`` uses the paper's plain
+    r_s / r_a band with no minimum dwell.
+    """
+    veh = next(v for v in sc.vehicles if v.id == uav)
+    return OnboardParams(
+        r_a=sc.r_a,
+        r_s=sc.r_s,
+        speed=veh.speed,
+        peer_timeout=sc.peer_timeout,
+        target_timeout=sc.target_timeout,
+        emergency_dwell=0.0 if mode == "paper" else sc.emergency_dwell,
+        emergency_enabled=mode != "none",
+    )

@@ -1,0 +1,229 @@
+"""Scenarios: the region, the vehicles and the avoidance parameters of a run.
+
+A scenario is a TOML (or JSON) file decoded straight into msgspec Structs with
+``forbid_unknown_fields``, so a typo is an error naming the field. It is loaded
+once in ``main()`` and passed down. ``paper`` is built in.
+
+Units: lengths [m], speeds [m/s], angles [rad], rates [rad/s], times [s],
+control rate [Hz]. Frame: local NED, x north, y east.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+
+Length = Annotated[float, msgspec.Meta(gt=0.0, le=1.0e4)]
+Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
+Point = tuple[Coord, Coord]
+AvoidMode = Literal["default", "paper", "emergency", "none"]
+AVOID_MODES: tuple[str, ...] = ("default", "paper", "emergency", "none")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; str() is one line naming the problem."""
+
+
+class Grid(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """A rows x cols grid of square cells; sector waypoints are the cell centres.
+
+    Row r, column c has its centre at origin + ((r + 0.5) cell, (c + 0.5) cell):
+    rows run north, columns east. Sectors are numbered row-major, skipping the
+    excluded cells (the base).
+    """
+
+    rows: Annotated[int, msgspec.Meta(ge=1, le=100)]
+    cols: Annotated[int, msgspec.Meta(ge=1, le=100)]
+    cell: Length
+    origin: Point = (0.0, 0.0)
+    exclude: list[tuple[int, int]] = []
+
+
+class Region(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Either a grid or an explicit waypoint list (the paper needs only the list)."""
+
+    grid: Grid | None = None
+    waypoints: list[Point] | None = None
+
+
+class Vehicle(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    id: Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+    start: Point
+    heading: Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)] = 0.0  # [rad]
+    speed: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 0.5  # V [m/s], eqs 1-2
+    # Turn-rate limit |u| [rad/s] of eq 3; None = the paper's instantaneous heading change.
+    turn_rate: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] | None = None
+
+
+class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    name: str = "custom"
+    region: Region
+    # Initial sector weights (eq 4 default 1/N); each >= 0, summing to 1 (eq 8).
+    weights: list[float] | None = None
+    vehicles: list[Vehicle]
+    r_a: Length = 1.0  # avoidance radius [m]
+    r_s: Length = 0.5  # safe radius [m], eq 18
+    d_collision: Length = 0.3  # separation below which two airframes touch [m]
+    control_rate: Annotated[float, msgspec.Meta(gt=0.0, le=1000.0)] = 10.0  # [Hz]
+    waypoint_tolerance: Length = 0.1  # a waypoint is reached within this [m]
+    seed: Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)] = 0
+    duration: Annotated[float, msgspec.Meta(gt=0.0, le=1.0e7)] = 120.0  # [s]
+    mode: AvoidMode = "default"
+    # Per-UAV scripted waypoint lists; a scripted UAV flies its list, then patrols.
+    scripted: dict[str, list[Point]] = {}
+    peer_timeout: Length = 0.5  # [s] a peer pose older than this is "unknown"
+    target_timeout: Length = 1.5  # [s] no planner target for this long means hold
+    emergency_dwell: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.5  # [s] min emergency time
+    conflict_timeout: Length = 60.0  # [s] a conflict older than this is released (default mode)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_rate
+
+    def sectors(self) -> list[tuple[float, float]]:
+        """The visitable sector waypoints, in weight order."""
+        return sectors_of(self.region)
+
+    def initial_weights(self) -> list[float]:
+        n = len(self.sectors())
+        return list(self.weights) if self.weights is not None else [1.0 / n] * n  # eq 4
+
+    def vehicle_ids(self) -> list[str]:
+        return [v.id for v in self.vehicles]
+
+
+def sectors_of(region: Region) -> list[tuple[float, float]]:
+    if region.waypoints is not None:
+        return [(float(x), float(y)) for x, y in region.waypoints]
+    grid = region.grid
+    assert grid is not None  # checked by validate()
+    excluded = {tuple(cell) for cell in grid.exclude}
+    return [
+        (grid.origin[0] + (r + 0.5) * grid.cell, grid.origin[1] + (c + 0.5) * grid.cell)
+        for r in range(grid.rows)
+        for c in range(grid.cols)
+        if (r, c) not in excluded
+    ]
+
+
+def validate(sc: Scenario) -> Scenario:
+    """Cross-field checks msgspec cannot express; raises ScenarioError naming the field."""
+    reg = sc.region
+    if (reg.grid is None) == (reg.waypoints is None):
+        raise ScenarioError("region: give exactly one of region.grid or region.waypoints")
+    if reg.grid is not None:
+        for cell in reg.grid.exclude:
+            if not (0 <= cell[0] < reg.grid.rows and 0 <= cell[1] < reg.grid.cols):
+                raise ScenarioError(f"region.grid.exclude: cell {list(cell)} is outside the grid")
+    sectors = sectors_of(reg)
+    if not sectors:
+        raise ScenarioError("region: no visitable sectors")
+    if len(sectors) < len(sc.vehicles):
+        raise ScenarioError(
+            f"region: {len(sectors)} visitable sectors for {len(sc.vehicles)} vehicles; "
+            "need at least one each"
+        )
+    if sc.weights is not None:
+        check_weights(sc.weights, len(sectors), "weights")
+    if not sc.vehicles:
+        raise ScenarioError("vehicles: at least one vehicle is needed")
+    ids = [v.id for v in sc.vehicles]
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(f"vehicles: duplicate id in {ids}")
+    if not sc.d_collision < sc.r_s < sc.r_a:
+        raise ScenarioError(
+            f"r_s: need d_collision < r_s < r_a, got {sc.d_collision} < {sc.r_s} < {sc.r_a}"
+        )
+    for uav, points in sc.scripted.items():
+        if uav not in ids:
+            raise ScenarioError(f"scripted: {uav!r} is not a vehicle id")
+        if not points:
+            raise ScenarioError(f"scripted.{uav}: empty waypoint list")
+    return sc
+
+
+def check_weights(weights: list[float], n: int, field: str) -> None:
+    """Operator weights: one per sector, each finite and >= 0, summing to 1 within 1e-9 (eq 8)."""
+    if len(weights) != n:
+        raise ScenarioError(f"{field}: {len(weights)} weights for {n} sectors")
+    for i, w in enumerate(weights):
+        if not math.isfinite(w) or w < 0.0:
+            raise ScenarioError(f"{field}[{i}]: weight {w} is not a finite number >= 0")
+    total = math.fsum(weights)
+    if abs(total - 1.0) > 1e-9:
+        raise ScenarioError(f"{field}: weights sum to {total!r}, not 1 (eq 8)")
+
+
+def paper() -> Scenario:
+    """The paper's setting, sized for an indoor testbed of miniature helicopters.
+
+    A 3x3 grid of 2 m cells (a 6 m x 6 m room) with the base in the centre cell
+    (Tables 2-3): 8 sectors, 1/8 each. Two helicopters at 0.5 m/s with the
+    paper's instantaneous heading change; r_a = 1 m, r_s = 0.5 m, airframes
+    touch at 0.3 m (rotor disc). 10 Hz control.
+    """
+    return Scenario(
+        name="paper",
+        region=Region(grid=Grid(rows=3, cols=3, cell=2.0, exclude=[(1, 1)])),
+        vehicles=[
+            Vehicle(id="uav1", start=(0.2, 0.2), heading=0.0, speed=0.5),
+            Vehicle(id="uav2", start=(5.8, 5.8), heading=math.pi, speed=0.5),
+        ],
+        r_a=1.0,
+        r_s=0.5,
+        d_collision=0.3,
+        control_rate=10.0,
+        waypoint_tolerance=0.1,
+        seed=1,
+        duration=120.0,
+    )
+
+
+BUILTIN = {"paper": paper}
+
+
+def load(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a .toml / .json file. Raises ScenarioError."""
+    if name_or_path in BUILTIN:
+        return validate(BUILTIN[name_or_path]())
+    path = Path(name_or_path)
+    if not path.exists():
+        known = ", ".join(sorted(BUILTIN))
+        raise ScenarioError(f"scenario {name_or_path!r}: no such file or built-in ({known})")
+    try:
+        data = path.read_bytes()
+        if path.suffix == ".json":
+            sc = msgspec.json.decode(data, type=Scenario)
+        else:
+            sc = msgspec.convert(tomllib.loads(data.decode()), type=Scenario)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    try:
+        return validate(sc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+
+def to_json(sc: Scenario) -> bytes:
+    """The resolved scenario for the log's ``patrol.scenario`` metadata."""
+    doc = msgspec.to_builtins(sc)
+    doc["sectors"] = [list(p) for p in sc.sectors()]
+    doc["weights"] = sc.initial_weights()
+    return msgspec.json.encode(doc)
+
+
+def from_json(data: bytes | str) -> Scenario:
+    """Inverse of to_json (the derived ``sectors`` become an explicit waypoint list)."""
+    doc = msgspec.json.decode(data)
+    sectors = doc.pop("sectors", None)
+    if sectors is not None:
+        doc["region"] = {"waypoints": sectors}
+    return validate(msgspec.convert(doc, type=Scenario))

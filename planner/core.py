@@ -1,0 +1,403 @@
+"""The planner core: team patrol (eqs 4-8) plus deconfliction (eqs 23-31) as a step function.
+
+Theory of operation
+-------------------
+``step(now, poses)`` is called with the latest pose of every live UAV. In id
+order, a UAV with no waypoint, or one that has reached its waypoint (within
+the tolerance), gets the next one: its scripted list first, then a roulette
+draw over the shared weights (planner.patrol). Every new waypoint is checked
+against every other UAV's path (planner.deconfliction) and, if the paths
+conflict, the UAV nearer the intersection leads and the other follows.
+Active conflicts are then checked for release. In ``default`` mode the planner
+also re-checks conflict-free pairs every step (the paper checks only at new
+waypoints), with a cool-down after a release so roles cannot flap.
+
+Outputs are wire messages: a ``Target`` per UAV (sent when it changes and at
+least every ``target_period``), ``Assignment`` on every draw, ``Conflict`` on
+start and release.
+
+Modes (``mode``): ``default`` and ``paper`` (see planner.deconfliction), or
+``none`` (no deconfliction: the `none` and `emergency` batch configurations).
+
+Deterministic: the only randomness is the seeded numpy Generator, drawn in
+UAV id order; time comes in as ``now`` [s].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+
+from patrol.scenario import Scenario
+from patrol.wire import Assignment, Conflict, Pose, Target
+from planner import deconfliction as dc
+from planner import patrol
+
+Vec = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerParams:
+    r_a: float  # [m]
+    r_s: float  # [m]
+    sectors: tuple[Vec, ...]  # visitable waypoints [m], in weight order
+    weights: tuple[float, ...]  # initial weights (eq 4 or the operator's)
+    mode: str = "default"  # default | paper | none
+    waypoint_tolerance: float = 0.1  # [m]
+    conflict_timeout: float = 60.0  # [s] default mode only
+    target_period: float = 0.5  # [s] heartbeat of unchanged targets
+    release_cooldown: float = 1.0  # [s] default mode: no re-detection of a pair right after release
+    scripted: Mapping[str, Sequence[Vec]] = field(default_factory=dict)
+    after_script: str = "patrol"  # patrol | hold (batch encounters hover at the goal)
+    speeds: Mapping[str, float] = field(default_factory=dict)  # nominal V per UAV [m/s]
+
+
+@dataclass(slots=True)
+class _Plan:
+    sector: int | None = None
+    waypoint: Vec | None = None
+    script: list[Vec] = field(default_factory=list)
+    holding: bool = False  # finished script with after_script == "hold", or operator pause
+    last_sent: Target | None = None
+    last_sent_time: float = -math.inf
+    visits: int = 0
+
+
+@dataclass(slots=True)
+class _Conflict:
+    leader: str
+    follower: str
+    r_int: Vec
+    kind: str
+    started: float
+    r_l0: Vec  # leader position at the start [m]
+    r_f0: Vec  # follower position at the start [m]
+    wp_l: Vec  # leader waypoint at the start [m]
+    undefined: bool = False  # eq 31 had no value at some step (paper mode)
+
+
+class PlannerCore:
+    def __init__(self, uavs: Sequence[str], params: PlannerParams, seed: int) -> None:
+        self.p = params
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.weights: list[float] = list(params.weights)
+        self.plans: dict[str, _Plan] = {}
+        for uav in uavs:
+            self.add_uav(uav)
+        self.conflicts: list[_Conflict] = []
+        self.released_at: dict[tuple[str, str], float] = {}
+        self.undefined_geometry = 0  # steps at which a paper formula had no value
+        self.conflicts_started = 0
+        # nominal speed V [m/s] per UAV: from the scenario, then from poses in flight
+        self.speeds: dict[str, float] = dict(params.speeds)
+
+    # --- membership (liveliness) ------------------------------------------
+    def add_uav(self, uav: str) -> None:
+        if uav not in self.plans:
+            self.plans[uav] = _Plan(script=list(self.p.scripted.get(uav, ())))
+
+    def remove_uav(self, uav: str) -> list[msgspec.Struct]:
+        """A UAV left: free its sector and release its conflicts."""
+        out: list[msgspec.Struct] = []
+        if self.plans.pop(uav, None) is None:
+            return out
+        for c in [c for c in self.conflicts if uav in (c.leader, c.follower)]:
+            out.append(self._release(c, math.nan, "uav left"))
+        return out
+
+    # --- step ---------------------------------------------------------------
+    def step(self, now: float, poses: Mapping[str, Pose]) -> list[msgspec.Struct]:
+        out: list[msgspec.Struct] = []
+        live = sorted(u for u in self.plans if u in poses)
+        pos = {u: (poses[u].x, poses[u].y) for u in live}
+        for u in live:
+            if poses[u].speed > 0.0:
+                self.speeds[u] = poses[u].speed
+        fresh: list[str] = []
+        for u in live:
+            plan = self.plans[u]
+            if plan.waypoint is None or (not plan.holding and self._arrived(u, pos, poses)):
+                if plan.waypoint is not None:
+                    plan.visits += 1
+                msg = self._next_waypoint(u, now)
+                if msg is not None:
+                    out.append(msg)
+                fresh.append(u)
+        for u in fresh:
+            for c in [c for c in self.conflicts if u in (c.leader, c.follower)]:
+                out.append(self._release(c, now, "new waypoint"))
+            if self.p.mode != "none":
+                out.extend(self._deconflict(u, live, pos, now))
+        if self.p.mode != "none":
+            out.extend(self._check_releases(now, live, pos, poses))
+            if self.p.mode == "default":
+                out.extend(self._monitor(now, live, pos))
+        out.extend(self._targets(now, live, pos, poses))
+        return out
+
+    # --- patrol -------------------------------------------------------------
+    def _next_waypoint(self, u: str, now: float) -> Assignment | None:
+        plan = self.plans[u]
+        if plan.script:
+            plan.waypoint, plan.sector = plan.script.pop(0), None
+            return None
+        if u in self.p.scripted and self.p.after_script == "hold":
+            plan.holding = True
+            return None
+        others = [p.sector for v, p in self.plans.items() if v != u]
+        w = float(self.rng.random())
+        before = list(self.weights)
+        sel, after = patrol.draw(self.weights, w, plan.sector, others)
+        self.weights = after
+        plan.sector, plan.waypoint = sel, self.p.sectors[sel]
+        return Assignment(
+            stamp=now,
+            uav=u,
+            sector=sel,
+            waypoint=plan.waypoint,
+            draw=w,
+            weights_before=before,
+            weights_after=after,
+        )
+
+    def _arrived(self, u: str, pos: Mapping[str, Vec], poses: Mapping[str, Pose]) -> bool:
+        wp = self.plans[u].waypoint
+        assert wp is not None
+        r = pos[u]
+        if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= self.p.waypoint_tolerance:
+            return True
+        if self.p.mode != "default":
+            return False
+        # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
+        # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
+        for v, rv in pos.items():
+            if v == u or poses[v].speed > 0.0:
+                continue
+            if math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a and math.hypot(
+                rv[0] - r[0], rv[1] - r[1]
+            ) <= self.p.r_a + self.p.waypoint_tolerance:
+                return True
+        return False
+
+    # --- deconfliction ------------------------------------------------------
+    def _speed(self, u: str) -> float:
+        if self.plans[u].holding:
+            return 0.0
+        return self.speeds.get(u, 0.0)
+
+    def _deconflict(
+        self, u: str, live: Sequence[str], pos: Mapping[str, Vec], now: float
+    ) -> list[msgspec.Struct]:
+        """Eqs 23-29 at a new waypoint of u, against every other UAV."""
+        out: list[msgspec.Struct] = []
+        for v in live:
+            if v == u or self._in_conflict(u, v):
+                continue
+            c = self._detect(u, v, pos, now)
+            if c is not None:
+                out.append(self._start(c, now))
+        return out
+
+    def _detect(self, u: str, v: str, pos: Mapping[str, Vec], now: float) -> _Conflict | None:
+        a, b = sorted((u, v))
+        wa, wb = self.plans[a].waypoint, self.plans[b].waypoint
+        if wa is None or wb is None:
+            return None
+        ra, rb = pos[a], pos[b]
+        r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)
+        if self.p.mode == "paper":
+            if dc.phantom(ra, wa, self.p.r_a) is None or dc.phantom(rb, wb, self.p.r_a) is None:
+                self.undefined_geometry += 1  # eqs 23-26 divide by ||r_wp - r|| = 0
+            if r_int is None:
+                return None
+            kind = "intersection"
+            leader, follower = dc.choose_leader((a, b), (ra, rb), r_int, tie_tol=0.0)
+        else:
+            sa, sb = self._speed(a), self._speed(b)
+            apr = dc.straight_cpa(ra, wa, sa, rb, wb, sb, self.p.r_a)
+            if apr.sep >= self.p.r_a:
+                return None
+            if r_int is None:
+                r_int = ((apr.p1[0] + apr.p2[0]) / 2.0, (apr.p1[1] + apr.p2[1]) / 2.0)
+                kind = "cpa"
+            else:
+                kind = "intersection"
+            if sa == 0.0 or sb == 0.0:
+                # a hovering UAV cannot be asked to pass behind anything: it leads
+                leader, follower = (a, b) if sa == 0.0 else (b, a)
+            else:
+                leader, follower = dc.choose_leader((a, b), (ra, rb), r_int, tie_tol=1e-6)
+        wl = self.plans[leader].waypoint
+        assert wl is not None
+        return _Conflict(leader, follower, r_int, kind, now, pos[leader], pos[follower], wl)
+
+    def _in_conflict(self, u: str, v: str) -> bool:
+        return any({c.leader, c.follower} == {u, v} for c in self.conflicts)
+
+    def _start(self, c: _Conflict, now: float) -> Conflict:
+        self.conflicts.append(c)
+        self.conflicts_started += 1
+        return Conflict(
+            stamp=now,
+            leader=c.leader,
+            follower=c.follower,
+            intersection=c.r_int,
+            event="start",
+            kind=c.kind,
+        )
+
+    def _release(self, c: _Conflict, now: float, reason: str) -> Conflict:
+        self.conflicts.remove(c)
+        if not math.isnan(now):
+            self.released_at[tuple(sorted((c.leader, c.follower)))] = now  # type: ignore[index]
+        return Conflict(
+            stamp=now if not math.isnan(now) else c.started,
+            leader=c.leader,
+            follower=c.follower,
+            intersection=c.r_int,
+            event="release",
+            kind=c.kind,
+            reason=reason,
+        )
+
+    def _check_releases(
+        self, now: float, live: Sequence[str], pos: Mapping[str, Vec], poses: Mapping[str, Pose]
+    ) -> list[msgspec.Struct]:
+        out: list[msgspec.Struct] = []
+        for c in list(self.conflicts):
+            if c.leader not in pos or c.follower not in pos:
+                continue
+            r_l, r_f = pos[c.leader], pos[c.follower]
+            d = (c.wp_l[0] - c.r_l0[0], c.wp_l[1] - c.r_l0[1])
+            crossed = dc.crossed_path(c.r_l0, c.wp_l, c.r_f0, r_f)
+            passed = dc.passed_point(r_l, d, c.r_int)
+            if self.p.mode == "paper":
+                if crossed or passed:
+                    out.append(self._release(c, now, "crossed path" if crossed else "leader passed"))
+                continue
+            if now - c.started > self.p.conflict_timeout:
+                out.append(self._release(c, now, "timeout"))
+                continue
+            if not (crossed or passed):
+                continue
+            wf = self.plans[c.follower].waypoint
+            wl = self.plans[c.leader].waypoint
+            assert wf is not None and wl is not None
+            apr = dc.straight_cpa(
+                r_f, wf, self._speed(c.follower), r_l, wl, self._speed(c.leader), self.p.r_a
+            )
+            if apr.sep >= self.p.r_a:
+                out.append(self._release(c, now, "crossed path" if crossed else "leader passed"))
+        return out
+
+    def _monitor(self, now: float, live: Sequence[str], pos: Mapping[str, Vec]) -> list[msgspec.Struct]:
+        """Default mode: re-check conflict-free pairs every step."""
+        out: list[msgspec.Struct] = []
+        following = {c.follower for c in self.conflicts}
+        for i, a in enumerate(live):
+            for b in live[i + 1 :]:
+                if self._in_conflict(a, b) or a in following or b in following:
+                    continue
+                if now - self.released_at.get((a, b), -math.inf) < self.p.release_cooldown:
+                    continue
+                c = self._detect(a, b, pos, now)
+                if c is not None:
+                    out.append(self._start(c, now))
+                    following.add(c.follower)
+        return out
+
+    # --- targets ------------------------------------------------------------
+    def _follower_target(self, c: _Conflict, pos: Mapping[str, Vec], poses: Mapping[str, Pose]) -> Vec:
+        r_l, r_f = pos[c.leader], pos[c.follower]
+        wl = self.plans[c.leader].waypoint
+        assert wl is not None
+        if self.p.mode == "paper":
+            tp = dc.tangent_point(r_l, wl, r_f, self.p.r_a, clamp=False, keep_right=False)
+            if tp is None:  # eq 31 undefined inside r_a: fly on to the waypoint
+                self.undefined_geometry += 1
+                c.undefined = True
+                wf = self.plans[c.follower].waypoint
+                assert wf is not None
+                return wf
+            return tp
+        tp = dc.tangent_point(r_l, wl, r_f, self.p.r_a, clamp=True, keep_right=True)
+        assert tp is not None
+        lp = poses[c.leader]
+        v_l = (lp.speed * math.cos(lp.heading), lp.speed * math.sin(lp.heading))
+        s_f = self.speeds.get(c.follower, 0.0)
+        if s_f <= 0.0:
+            return tp
+        desired = math.atan2(tp[1] - r_f[1], tp[0] - r_f[0])
+        horizon = 3.0 * self.p.r_a / s_f
+        psi = dc.safe_heading(r_f, s_f, desired, r_l, v_l, self.p.r_a, horizon)
+        if psi == desired:
+            return tp
+        return (r_f[0] + self.p.r_a * math.cos(psi), r_f[1] + self.p.r_a * math.sin(psi))
+
+    def _targets(
+        self, now: float, live: Sequence[str], pos: Mapping[str, Vec], poses: Mapping[str, Pose]
+    ) -> list[msgspec.Struct]:
+        out: list[msgspec.Struct] = []
+        follow = {c.follower: c for c in self.conflicts}
+        for u in live:
+            plan = self.plans[u]
+            if plan.waypoint is None:
+                continue
+            if plan.holding:
+                tgt = Target(stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="hold")
+            elif u in follow:
+                c = follow[u]
+                tgt = Target(
+                    stamp=now,
+                    uav=u,
+                    target=self._follower_target(c, pos, poses),
+                    sector=plan.sector,
+                    mode="yield",
+                    leader=c.leader,
+                )
+            else:
+                tgt = Target(stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="transit")
+            last = plan.last_sent
+            same = (
+                last is not None
+                and last.target == tgt.target
+                and last.mode == tgt.mode
+                and last.sector == tgt.sector
+                and last.leader == tgt.leader
+            )
+            if not same or now - plan.last_sent_time >= self.p.target_period:
+                plan.last_sent, plan.last_sent_time = tgt, now
+                out.append(tgt)
+        return out
+
+    # --- queries ------------------------------------------------------------
+    def roles(self) -> dict[str, str]:
+        r: dict[str, str] = {}
+        for c in self.conflicts:
+            r[c.leader] = "leader"
+            r[c.follower] = "follower"
+        return r
+
+
+def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> PlannerParams:
+    """Planner parameters for a scenario under one avoidance configuration.
+
+    ``mode`` is the configuration: default | paper | emergency | none; the last two
+    run no deconfliction.
+    """
+    return PlannerParams(
+        r_a=sc.r_a,
+        r_s=sc.r_s,
+        sectors=tuple(sc.sectors()),
+        weights=tuple(sc.initial_weights()),
+        mode=mode if mode in ("default", "paper") else "none",
+        waypoint_tolerance=sc.waypoint_tolerance,
+        conflict_timeout=sc.conflict_timeout,
+        scripted={k: [tuple(p) for p in v] for k, v in sc.scripted.items()},  # type: ignore[misc]
+        after_script=after_script,
+        speeds={v.id: v.speed for v in sc.vehicles},
+    )

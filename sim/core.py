@@ -1,0 +1,35 @@
+"""The sim core: every vehicle's unicycle state, advanced by its latest command.
+
+A vehicle with no command yet hovers at its start pose. Pure: dt comes in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from patrol.scenario import Scenario
+from patrol.wire import Command, Pose
+from sim.unicycle import State, step, wrap
+
+
+class SimCore:
+    def __init__(self, sc: Scenario) -> None:
+        self.turn_rate = {v.id: v.turn_rate for v in sc.vehicles}
+        self.states: dict[str, State] = {
+            v.id: State(float(v.start[0]), float(v.start[1]), wrap(v.heading), 0.0)
+            for v in sc.vehicles
+        }
+
+    def poses(self, now: float) -> dict[str, Pose]:
+        return {
+            u: Pose(stamp=now, uav=u, x=s.x, y=s.y, heading=s.psi, speed=s.v)
+            for u, s in self.states.items()
+        }
+
+    def step(self, dt: float, commands: Mapping[str, Command]) -> None:
+        """Advance every vehicle by dt [s] under its latest command (eqs 1-3)."""
+        for u, s in self.states.items():
+            cmd = commands.get(u)
+            if cmd is None:
+                continue
+            self.states[u] = step(s, cmd.heading, cmd.speed, dt, self.turn_rate[u])
