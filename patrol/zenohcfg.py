@@ -1,0 +1,87 @@
+"""Zenoh session configuration shared by every process (one helper, as zenoh-python's examples).
+
+The embedded default needs no router: peer mode on loopback, multicast
+scouting off, explicit endpoints. Every process listens on an ephemeral
+loopback port and connects to the hub endpoint ``tcp/127.0.0.1:7447`` (the
+sim listens there by default); gossip then links the peers directly, so the
+loss of any one process (the sim included) does not cut the others apart.
+A process that starts before its hub retries for ever (``connect/timeout_ms:
+-1``).
+
+To join a router on another machine: ``--mode client --connect tcp/HOST:7447``,
+or a Zenoh config file with ``--zenoh-config``; the environment variables
+PATROL_ZENOH_MODE, PATROL_ZENOH_CONNECT, PATROL_ZENOH_LISTEN (comma separated)
+and PATROL_ZENOH_CONFIG give the same defaults (for a companion computer).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Any
+
+HUB = "tcp/127.0.0.1:7447"
+
+
+def _env_list(name: str) -> list[str]:
+    raw = os.environ.get(name, "")
+    return [e.strip() for e in raw.split(",") if e.strip()]
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """The shared flags: --zenoh-config, --mode, --connect, --listen."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(
+        "--zenoh-config",
+        default=os.environ.get("PATROL_ZENOH_CONFIG"),
+        help="Zenoh JSON5 config file (flags below override it)",
+    )
+    g.add_argument(
+        "--mode",
+        dest="zenoh_mode",
+        choices=("peer", "client"),
+        default=os.environ.get("PATROL_ZENOH_MODE"),
+        help="zenoh mode (default peer)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, repeatable (default {HUB})",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable (default an ephemeral loopback port)",
+    )
+
+
+def settings(args: argparse.Namespace, listen_default: list[str] | None = None) -> dict[str, Any]:
+    """The resolved settings (mode, connect, listen, file) as plain data, for logs and tests."""
+    connect = args.connect or _env_list("PATROL_ZENOH_CONNECT") or [HUB]
+    listen = args.listen or _env_list("PATROL_ZENOH_LISTEN") or listen_default or []
+    mode = args.zenoh_mode or "peer"
+    if not listen and mode == "peer":
+        listen = ["tcp/127.0.0.1:0"]
+    # do not connect to ourselves
+    connect = [c for c in connect if c not in listen]
+    return {"mode": mode, "connect": connect, "listen": listen, "file": args.zenoh_config}
+
+
+def config(args: argparse.Namespace, listen_default: list[str] | None = None) -> Any:
+    """A zenoh.Config from the shared flags (zenoh is imported here, not at module import)."""
+    import zenoh
+
+    s = settings(args, listen_default)
+    cfg = zenoh.Config.from_file(s["file"]) if s["file"] else zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(s["mode"]))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps(s["connect"]))
+    cfg.insert_json5("connect/timeout_ms", "-1")  # retry until the hub or router is up
+    if s["mode"] == "peer" or s["listen"]:
+        cfg.insert_json5("listen/endpoints", json.dumps(s["listen"]))
+    return cfg
