@@ -1,0 +1,82 @@
+"""The in-process simulator: determinism, the log contract, and the paper's Fig 5 encounter."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import msgspec
+
+from patrol import contract, mcaplog, scenario
+from patrol.mcaplog import LogWriter
+from patrol.simulate import simulate
+from patrol.wire import Assignment, Conflict, Status
+
+
+def run_to_log(tmp_path: Path, sc: scenario.Scenario, name: str = "run.mcap") -> mcaplog.Log:
+    path = tmp_path / name
+    with LogWriter(path, scenario.to_json(sc)) as log:
+        simulate(sc, log=log)
+    assert contract.check(path) == []
+    return mcaplog.read(path)
+
+
+def test_log_contract_and_patrol_coverage(tmp_path: Path) -> None:
+    sc = msgspec.structs.replace(scenario.load("paper"), duration=120.0)
+    log = run_to_log(tmp_path, sc)
+    assigns = [r.msg for r in log.records if isinstance(r.msg, Assignment)]
+    assert len(assigns) > 10
+    visited = {a.sector for a in assigns}
+    assert visited == set(range(len(sc.sectors())))  # every sector visited in 2 minutes
+    for a, b in zip(assigns, assigns[1:], strict=False):
+        assert b.weights_before == a.weights_after  # one shared weight vector
+
+
+def test_same_seed_same_decisions_other_seed_other_decisions(tmp_path: Path) -> None:
+    sc = msgspec.structs.replace(scenario.load("paper"), duration=60.0)
+
+    def decisions(s: scenario.Scenario, name: str) -> list[tuple[float, str, int, float]]:
+        log = run_to_log(tmp_path, s, name)
+        return [
+            (r.log_time, r.msg.uav, r.msg.sector, r.msg.draw)
+            for r in log.records
+            if isinstance(r.msg, Assignment)
+        ]
+
+    a = decisions(sc, "a.mcap")
+    assert a == decisions(sc, "b.mcap")
+    assert a != decisions(msgspec.structs.replace(sc, seed=sc.seed + 1), "c.mcap")
+
+
+def test_fig5_scripted_conflict_follower_yields_without_emergency(tmp_path: Path) -> None:
+    # Fig 5: the follower has a conflict after its first waypoint and yields to the leader.
+    base = scenario.load("paper")
+    sc = msgspec.structs.replace(
+        base,
+        scripted={"uav1": [(1.0, 1.0), (5.0, 5.0)], "uav2": [(5.0, 1.0), (1.0, 5.0)]},
+        vehicles=[
+            msgspec.structs.replace(base.vehicles[0], start=(0.2, 0.2)),
+            msgspec.structs.replace(base.vehicles[1], start=(5.8, 0.2)),
+        ],
+        duration=40.0,
+    )
+    log = run_to_log(tmp_path, sc)
+    conflicts = [r.msg for r in log.records if isinstance(r.msg, Conflict)]
+    assert any(c.event == "start" for c in conflicts)
+    assert any(c.event == "release" for c in conflicts)
+    modes = {(r.msg.uav, r.msg.mode) for r in log.records if isinstance(r.msg, Status)}
+    assert any(m == "yield" for _, m in modes)
+    assert all(m != "emergency" for _, m in modes)
+    poses: dict[str, list[tuple[float, float]]] = {"uav1": [], "uav2": []}
+    for r in log.records:
+        if r.topic.endswith("/pose"):
+            poses[r.msg.uav].append((r.msg.x, r.msg.y))  # type: ignore[attr-defined]
+    sep = min(math.dist(a, b) for a, b in zip(poses["uav1"], poses["uav2"], strict=True))
+    assert sep > sc.r_s  # Fig 5b: the separation stays above the safe radius
+
+
+def test_default_patrol_keeps_separation_over_several_seeds() -> None:
+    for seed in range(5):
+        sc = msgspec.structs.replace(scenario.load("paper"), seed=seed, duration=300.0)
+        st = simulate(sc)
+        assert st.min_sep > sc.r_s, (seed, st.min_sep)
