@@ -1,0 +1,125 @@
+# patrol on Docker: one Zenoh router, and every Python process as a client of it.
+#
+#   docker compose up --build        (or Debian's docker-compose 1.29: `docker-compose up --build`)
+#   docker compose stop              SIGTERM to each service; the recorder closes logs/compose.mcap
+#
+# - Explicit endpoints, no multicast: the router listens on tcp/0.0.0.0:7447 with
+#   multicast scouting off; every service is `--mode client --connect tcp/router:7447`.
+# - Clients wait for the router: patrol.zenohcfg sets connect/timeout_ms = -1 (retry for
+#   ever), so the start order does not matter; depends_on only orders the first start.
+# - SIGTERM: commands are in exec form and `init: true` puts tini in front as PID 1, which
+#   forwards the signal to the Python process; stop_grace_period bounds the clean shutdown.
+# - The router's port 7447 is published so a companion computer can join (docs/deploy.md).
+#
+# tests/test_compose.py runs each Python service's command below as a local process
+# (the router replaced by a loopback listener), so this file is the one source of truth
+# for those commands. CI checks it with `docker-compose -f compose.yaml config -q`.
+
+x-patrol: &patrol
+  build: .
+  image: patrol:0.1.0
+  init: true
+  stop_signal: SIGTERM
+  stop_grace_period: 10s
+  depends_on:
+    - router
+  restart: "no"
+
+services:
+  router:
+    # The Zenoh router, at the version of the Python package (eclipse-zenoh 1.10.2).
+    image: eclipse/zenoh:1.10.2
+    init: true
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    ports:
+      - "7447:7447/tcp"
+    environment:
+      RUST_LOG: info
+    stop_grace_period: 5s
+
+  sim:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - sim
+      - --scenario
+      - paper
+      - --speedup
+      - "1"
+      - --duration
+      - "600"
+      - --seed
+      - "1"
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+
+  planner:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - planner
+      - --scenario
+      - paper
+      - --seed
+      - "1"
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+
+  uav1:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - onboard
+      - --uav
+      - uav1
+      - --scenario
+      - paper
+      - --link
+      - sim
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+
+  uav2:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - onboard
+      - --uav
+      - uav2
+      - --scenario
+      - paper
+      - --link
+      - sim
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+
+  recorder:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - patrol.recorder
+      - --scenario
+      - paper
+      - --log
+      - /data/logs/compose.mcap
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    volumes:
+      - ./logs:/data/logs
+    # Closing the MCAP file (summary, index) takes longer than the others' shutdown.
+    stop_grace_period: 30s
