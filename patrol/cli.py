@@ -33,7 +33,7 @@ def _scenario(args: argparse.Namespace) -> scen.Scenario:
     if changes:
         import msgspec
 
-        sc = msgspec.structs.replace(sc, **changes)  # type: ignore[arg-type]
+        sc = msgspec.structs.replace(sc, **changes)
     return sc
 
 
@@ -100,4 +100,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -232,7 +232,7 @@ def decode(key: str, payload: bytes) -> msgspec.Struct:
 
 def json_schema(kind: type[msgspec.Struct]) -> dict[str, Any]:
     """A self-contained JSON schema with an object root (what Foxglove needs)."""
-    schema, components = msgspec.json.schema_components([kind], ref_template="#/$defs/{name}")
+    _, components = msgspec.json.schema_components([kind], ref_template="#/$defs/{name}")
     root = dict(components[kind.__name__])
     others = {k: v for k, v in components.items() if k != kind.__name__}
     if others:

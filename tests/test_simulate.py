@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -28,7 +29,7 @@ def test_log_contract_and_patrol_coverage(tmp_path: Path) -> None:
     assert len(assigns) > 10
     visited = {a.sector for a in assigns}
     assert visited == set(range(len(sc.sectors())))  # every sector visited in 2 minutes
-    for a, b in zip(assigns, assigns[1:], strict=False):
+    for a, b in itertools.pairwise(assigns):
         assert b.weights_before == a.weights_after  # one shared weight vector
 
 
