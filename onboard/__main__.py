@@ -1,0 +1,5 @@
+import sys
+
+from onboard.node import main
+
+sys.exit(main())

@@ -1,0 +1,151 @@
+"""What every distributed process shares: stopping on signals, decoding at the edge, draining.
+
+The processes (``python -m sim``, ``-m onboard``, ``-m planner``,
+``-m patrol.recorder``) are thin shells over the pure cores. Each one:
+
+- turns SIGTERM and SIGINT into a ``Stopped`` exception (``install_stop``),
+  which also interrupts a blocking ``recv()`` on a Zenoh channel, so the
+  ``finally:`` around the session always runs and closes it;
+- hands every sample to a Zenoh channel (``RingChannel`` for latest-value
+  topics, ``FifoChannel`` where nothing may be lost) and pulls from it in its
+  main loop: no logic and no Zenoh calls in callbacks;
+- decodes every payload through ``patrol.wire.decode`` (``Inbox.decode``): a
+  message that fails (malformed JSON, a missing field, NaN or infinite or
+  out-of-range numbers, a uav field that does not match the key, a UAV that is
+  not in the scenario) is dropped, counted and reported on stderr as one line
+  naming the key and the reason. Nothing acts on it.
+
+Zenoh is imported inside functions only.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+import msgspec
+
+from patrol import wire
+
+# A process prints the first MAX_REPORTS rejections one per line, then every EVERY-th.
+MAX_REPORTS = 100
+EVERY = 1000
+
+
+class Stopped(Exception):
+    """Raised in the main thread by SIGTERM / SIGINT (see install_stop)."""
+
+
+def install_stop() -> None:
+    """SIGTERM and SIGINT raise Stopped in the main thread (interrupting a blocking recv)."""
+
+    def _handler(signum: int, _frame: object) -> None:
+        raise Stopped(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+
+
+def quiet_stop() -> None:
+    """After a stop: ignore further signals while the process finishes its log and session."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def say(name: str, text: str) -> None:
+    print(f"{name}: {text}", file=sys.stderr, flush=True)
+
+
+class Inbox:
+    """Decodes samples at the edge and counts what it drops.
+
+    ``known`` is the set of UAV ids of the scenario; a message naming any
+    other UAV (``uav``, ``leader`` or ``follower``) is rejected as unknown.
+    """
+
+    def __init__(self, name: str, known: Iterable[str]) -> None:
+        self.name = name
+        self.known = frozenset(known)
+        self.dropped = 0
+        self.received = 0
+
+    def reject(self, key: str, reason: str) -> None:
+        self.dropped += 1
+        if self.dropped <= MAX_REPORTS or self.dropped % EVERY == 0:
+            tail = "" if self.dropped <= MAX_REPORTS else f" ({self.dropped} dropped so far)"
+            say(self.name, f"dropped {key}: {reason}{tail}")
+
+    def decode(self, sample: Any) -> msgspec.Struct | None:
+        """The message carried by a Zenoh sample, or None (rejected and counted)."""
+        key = str(sample.key_expr)
+        self.received += 1
+        try:
+            msg = wire.decode(key, sample.payload.to_bytes())
+        except wire.DecodeError as exc:
+            # wire.decode's message already starts with the key
+            self.reject(key, str(exc).removeprefix(f"{key}: "))
+            return None
+        for field in ("uav", "leader", "follower"):
+            uav = getattr(msg, field, None)
+            if uav is not None and uav not in self.known:
+                self.reject(key, f"unknown UAV {uav!r} in field {field!r} (not in the scenario)")
+                return None
+        return msg
+
+
+def drain(handler: Any) -> Iterator[Any]:
+    """Every sample waiting in a Zenoh channel, without blocking."""
+    while True:
+        s = handler.try_recv()
+        if s is None:
+            return
+        yield s
+
+
+def liveliness_events(handler: Any) -> Iterator[tuple[str, str, bool]]:
+    """(role, name, alive) for every waiting liveliness sample on ``patrol/alive/{role}/{name}``."""
+    import zenoh
+
+    for s in drain(handler):
+        parts = str(s.key_expr).split("/")
+        if len(parts) != 4 or parts[0] != wire.PREFIX or parts[1] != "alive":
+            continue
+        yield parts[2], parts[3], s.kind == zenoh.SampleKind.PUT
+
+
+def wait_until(pred: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
+    """Poll `pred` until it holds or `timeout` [s] of wall time passed (timeout <= 0: for ever)."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if timeout > 0 and time.monotonic() > deadline:
+            return False
+        time.sleep(poll)
+    return True
+
+
+def open_session(cfg: Any) -> Any:
+    import zenoh
+
+    return zenoh.open(cfg)
+
+
+def scenario_args(parser: Any, env: bool = True) -> None:
+    """--scenario (default $PATROL_SCENARIO or paper) and --seed, shared by every process."""
+    import os
+
+    parser.add_argument(
+        "--scenario",
+        default=os.environ.get("PATROL_SCENARIO", "paper") if env else "paper",
+        help="built-in name or TOML/JSON file (default $PATROL_SCENARIO or paper)",
+    )
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+
+
+def load_scenario(args: Any) -> Any:
+    """The scenario with the command-line overrides (seed, duration) applied."""
+    from patrol.cli import _scenario
+
+    return _scenario(args)

@@ -1,0 +1,156 @@
+"""The recorder process: everything on ``patrol/**`` and every liveliness change, into MCAP.
+
+``python -m patrol.recorder --scenario S --log PATH`` writes the log contract
+of patrol.mcaplog (channel = key, JSON messages, jsonschema schemas, the
+resolved scenario as metadata); log_time is the message's sim-time stamp.
+Liveliness changes go on their own key (``patrol/alive/{role}/{name}``) as
+``Liveliness`` messages stamped with the latest sim time heard on the clock.
+
+Durability: the writer's chunk is flushed to the file at least once per
+second of wall time, so SIGKILL loses at most about the last second; SIGTERM
+or SIGINT drains what is queued and finalises the file (summary, index).
+Payloads that fail to decode are dropped and counted, not recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from patrol import node, wire, zenohcfg
+from patrol import scenario as scen
+from patrol.mcaplog import NS, LogWriter
+
+NAME = "recorder"
+FLUSH_PERIOD = 1.0  # [s] wall
+POLL = 0.01  # [s] wall sleep when both channels are empty
+
+
+class Liveliness(msgspec.Struct, frozen=True, kw_only=True):
+    """A process token appearing (alive) or disappearing; stamp = last sim time heard [s]."""
+
+    stamp: float
+    key: str
+    role: str
+    name: str
+    alive: bool
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m patrol.recorder", description=__doc__.splitlines()[0]
+    )
+    node.scenario_args(p)
+    p.add_argument("--duration", type=float, help="as given to the sim (kept in the metadata)")
+    p.add_argument("--log", required=True, help="MCAP file to write")
+    zenohcfg.add_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        sc = node.load_scenario(args)
+    except ValueError as exc:
+        node.say(NAME, f"error: {exc}")
+        return 2
+    node.install_stop()
+    import zenoh
+
+    inbox = node.Inbox(NAME, sc.vehicle_ids())
+    log = LogWriter(args.log, scen.to_json(sc))
+    last_stamp = 0.0
+    session = zenoh.open(zenohcfg.config(args))
+    try:
+        data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
+        alive = session.liveliness().declare_subscriber(
+            wire.ALL_ALIVE, zenoh.handlers.FifoChannel(1024), history=True
+        )
+        token = session.liveliness().declare_token(wire.alive_key("recorder", "recorder"))
+
+        def record() -> int:
+            nonlocal last_stamp
+            n = 0
+            for s in node.drain(data):
+                n += 1
+                if s.kind != zenoh.SampleKind.PUT:
+                    continue
+                msg = inbox.decode(s)
+                if msg is None:
+                    continue
+                if isinstance(msg, wire.Clock):
+                    last_stamp = msg.stamp
+                log.write(str(s.key_expr), msg)
+            for role, name, is_alive in node.liveliness_events(alive):
+                n += 1
+                key = wire.alive_key(role, name)
+                ev = Liveliness(stamp=last_stamp, key=key, role=role, name=name, alive=is_alive)
+                log.write(key, ev)
+            return n
+
+        try:
+            flushed = time.monotonic()
+            while True:
+                if record() == 0:
+                    time.sleep(POLL)
+                if time.monotonic() - flushed >= FLUSH_PERIOD:
+                    log.flush()
+                    flushed = time.monotonic()
+        except node.Stopped:
+            node.quiet_stop()
+            record()
+        finally:
+            token.undeclare()
+    except node.Stopped:
+        pass
+    finally:
+        node.quiet_stop()
+        session.close()
+        log.close()
+        node.say(
+            NAME,
+            f"wrote {log.count} messages to {args.log} (last t={last_stamp:.2f} s); "
+            f"dropped {inbox.dropped} bad messages",
+        )
+    return 0
+
+
+def read_complete(path: str | Path) -> Iterator[tuple[str, float, bytes]]:
+    """(topic, log_time [s], payload) of every complete message in a log, even a truncated one.
+
+    For a log whose writer was killed: reads records in file order and stops
+    at the first incomplete one.
+    """
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    channels: dict[int, str] = {}
+
+    def emit(rec: Any) -> Iterator[tuple[str, float, bytes]]:
+        if isinstance(rec, Channel):
+            channels[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            yield channels.get(rec.channel_id, ""), rec.log_time / NS, rec.data
+
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    for inner in breakup_chunk(rec):
+                        yield from emit(inner)
+                else:
+                    yield from emit(rec)
+        except Exception:  # a truncated tail ends the complete part
+            return
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from planner.node import main
+
+sys.exit(main())

@@ -1,0 +1,114 @@
+"""The planner process: PlannerCore on the bus, stepped by the sim clock.
+
+On every clock tick (``patrol/sim/clock``, the control rate of sim time) the
+planner applies liveliness changes (an onboard token appearing ->
+``add_uav``, disappearing -> ``remove_uav``, whose conflict releases are
+published), takes the latest pose of every live UAV, steps the core at the
+clock's stamp and publishes what it returns: ``Target`` on
+``patrol/uav/{id}/target``, ``Assignment`` on ``patrol/planner/assignment``,
+``Conflict`` on ``patrol/planner/conflict``.
+
+A planner that falls behind sees only the newest clock tick (a ring of one)
+and steps once for it: it never replays missed ticks. Restarted, it begins
+afresh from the scenario (weights of eq 4, seed, scripted waypoints).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from patrol import node, wire, zenohcfg
+from patrol.wire import Pose
+from planner.core import PlannerCore, params_from
+
+NAME = "planner"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m planner", description=__doc__.splitlines()[0])
+    node.scenario_args(p)
+    zenohcfg.add_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        sc = node.load_scenario(args)
+    except ValueError as exc:
+        node.say(NAME, f"error: {exc}")
+        return 2
+    node.install_stop()
+    import zenoh
+
+    ids = sc.vehicle_ids()
+    inbox = node.Inbox(NAME, ids)
+    core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
+    live: set[str] = set()
+    poses: dict[str, Pose] = {}
+    now = 0.0
+    steps = 0
+    session = zenoh.open(zenohcfg.config(args))
+    try:
+        clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
+        pose_sub = session.declare_subscriber(
+            wire.ALL_POSES, zenoh.handlers.RingChannel(8 * len(ids))
+        )
+        alive = session.liveliness().declare_subscriber(
+            wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
+        )
+        pubs: dict[str, Any] = {
+            wire.ASSIGNMENT_KEY: session.declare_publisher(wire.ASSIGNMENT_KEY),
+            wire.CONFLICT_KEY: session.declare_publisher(wire.CONFLICT_KEY),
+        }
+        for u in ids:
+            pubs[wire.target_key(u)] = session.declare_publisher(wire.target_key(u), express=True)
+
+        def publish(msgs: list[Any]) -> None:
+            for m in msgs:
+                if isinstance(m, wire.Target):
+                    key = wire.target_key(m.uav)
+                elif isinstance(m, wire.Assignment):
+                    key = wire.ASSIGNMENT_KEY
+                else:
+                    key = wire.CONFLICT_KEY
+                pubs[key].put(wire.encode(m))
+
+        token = session.liveliness().declare_token(wire.alive_key("planner", "planner"))
+        try:
+            while True:
+                tick = inbox.decode(clock.recv())
+                if not isinstance(tick, wire.Clock):
+                    continue
+                now = tick.stamp
+                for _role, uav, is_alive in node.liveliness_events(alive):
+                    if uav not in inbox.known:
+                        inbox.reject(wire.alive_key("onboard", uav), "unknown UAV token")
+                    elif is_alive and uav not in live:
+                        live.add(uav)
+                        core.add_uav(uav)
+                        node.say(NAME, f"{uav} joined at t={now:.2f} s")
+                    elif not is_alive and uav in live:
+                        live.discard(uav)
+                        poses.pop(uav, None)
+                        publish(core.remove_uav(uav))
+                        node.say(NAME, f"{uav} left at t={now:.2f} s")
+                for s in node.drain(pose_sub):
+                    msg = inbox.decode(s)
+                    if isinstance(msg, Pose) and msg.uav in live:
+                        poses[msg.uav] = msg
+                publish(core.step(now, poses))
+                steps += 1
+        finally:
+            token.undeclare()
+    except node.Stopped:
+        return 0
+    finally:
+        node.quiet_stop()
+        session.close()
+        node.say(
+            NAME,
+            f"stopped at t={now:.2f} s after {steps} steps; {core.conflicts_started} conflicts; "
+            f"dropped {inbox.dropped} bad messages",
+        )

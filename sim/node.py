@@ -1,0 +1,153 @@
+"""The sim process: every vehicle's unicycle (SimCore) and the clock, over Zenoh.
+
+Each control period k the sim publishes the clock (``patrol/sim/clock``,
+stamp t_k = k dt) and every vehicle's state on ``patrol/sim/{uav}/state``,
+then waits until the wall-clock deadline of period k+1, takes the latest
+command received from each onboard process on ``patrol/sim/{uav}/cmd`` and
+integrates eqs 1-3 over dt. Sim time runs at ``--speedup`` x wall time.
+
+Falling behind
+--------------
+- The sim never waits for anyone once the clock runs. A command that arrives
+  after the deadline of the period it answers is applied from the next
+  step; until then the previous command stays in force (a vehicle with no
+  command yet hovers at its start). Onboard and planner follow sim time from
+  the stamps, so a late process sees older stamps, never a skipped one.
+- If the sim itself is more than one period late (an overloaded machine),
+  it does not run steps back to back to catch up: it re-bases its schedule, so
+  sim time slows down instead of jumping. Each such slip is counted and
+  reported at exit.
+
+Before the clock starts the sim waits (``--wait ROLE/NAME``, repeatable) for
+the liveliness tokens of the processes it needs, and for a subscriber on
+every vehicle's state key when an onboard is waited for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from patrol import node, wire, zenohcfg
+from sim.core import SimCore
+
+NAME = "sim"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__.splitlines()[0])
+    node.scenario_args(p)
+    p.add_argument(
+        "--speedup", type=float, default=1.0, help="sim time per wall time (1 = real time)"
+    )
+    p.add_argument("--duration", type=float, help="sim time to run [s] (default: the scenario's)")
+    p.add_argument(
+        "--wait",
+        action="append",
+        default=[],
+        metavar="ROLE/NAME",
+        help="liveliness token patrol/alive/ROLE/NAME to wait for before starting the clock",
+    )
+    p.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=60.0,
+        help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
+    )
+    zenohcfg.add_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
+        node.say(NAME, f"error: --speedup {args.speedup} is not in (0, 1e6]")
+        return 2
+    try:
+        sc = node.load_scenario(args)
+    except ValueError as exc:
+        node.say(NAME, f"error: {exc}")
+        return 2
+    node.install_stop()
+    import zenoh
+
+    ids = sc.vehicle_ids()
+    inbox = node.Inbox(NAME, ids)
+    core = SimCore(sc)
+    dt = sc.dt
+    n_steps = round(sc.duration / dt)
+    period = dt / args.speedup
+    k = 0
+    slips = 0
+    session = zenoh.open(zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
+    try:
+        token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
+        cmd_sub = session.declare_subscriber(
+            wire.command_key("*"), zenoh.handlers.RingChannel(16 * len(ids))
+        )
+        state_pub = {u: session.declare_publisher(wire.state_key(u), express=True) for u in ids}
+        clock_pub = session.declare_publisher(wire.CLOCK_KEY, express=True)
+        if not _wait_for(session, args.wait, args.wait_timeout, state_pub):
+            return 1
+        node.say(NAME, f"clock started: {len(ids)} vehicles, dt {dt} s, speedup {args.speedup}")
+        commands: dict[str, wire.Command] = {}
+        t0 = time.perf_counter()
+        while k < n_steps:
+            now = k * dt
+            clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup)))
+            for u, pose in core.poses(now).items():
+                state_pub[u].put(wire.encode(pose))
+            deadline = t0 + (k + 1) * period
+            delay = deadline - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif -delay > period:
+                t0 += -delay  # re-base: sim time slows down, it never jumps
+                slips += 1
+            for s in node.drain(cmd_sub):
+                msg = inbox.decode(s)
+                if isinstance(msg, wire.Command):
+                    commands[msg.uav] = msg
+            core.step(dt, commands)
+            k += 1
+        token.undeclare()
+        return 0
+    except node.Stopped:
+        return 0
+    finally:
+        node.quiet_stop()
+        session.close()
+        node.say(
+            NAME,
+            f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips; "
+            f"dropped {inbox.dropped} bad messages",
+        )
+
+
+def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict) -> bool:
+    """Wait for the --wait liveliness tokens and, if onboards are awaited, state subscribers."""
+    import zenoh
+
+    if not names:
+        return True
+    want = set(names)
+    seen: set[str] = set()
+    sub = session.liveliness().declare_subscriber(  # type: ignore[attr-defined]
+        f"{wire.PREFIX}/alive/**", zenoh.handlers.FifoChannel(1024), history=True
+    )
+
+    def ready() -> bool:
+        for role, name, alive in node.liveliness_events(sub):
+            (seen.add if alive else seen.discard)(f"{role}/{name}")
+        if not want <= seen:
+            return False
+        if any(w.startswith("onboard/") for w in want):
+            return all(p.matching_status for p in state_pub.values())
+        return True
+
+    ok = node.wait_until(ready, timeout)
+    sub.undeclare()
+    if not ok:
+        node.say(NAME, f"error: gave up after {timeout} s waiting for {sorted(want - seen)}")
+    return ok
