@@ -1,0 +1,512 @@
+"""``patrol report LOG``: what happened in a run, computed from its MCAP log alone.
+
+Pure analysis of a :class:`patrol.mcaplog.Log` (no clock, no I/O) into a
+msgspec :class:`Report`; the CLI handler and :func:`print_report` are the
+shell. Works on logs of ``patrol simulate`` and of the distributed system.
+
+Definitions (times are sim time [s], distances [m]):
+
+- *separation*: the distance between two UAVs at one sample time. Positions
+  come from the sim's vehicle states (``patrol/sim/{uav}/state``) when the log
+  has them, otherwise from the pose broadcasts (``patrol/uav/{uav}/pose``).
+  At every distinct stamp the latest position of each UAV is used, so a log
+  whose UAVs publish at the same stamps (``patrol simulate``, the sim) gives
+  the exact separation; others are off by at most one publishing period.
+- *time below r*: sum of the sample intervals that start with the minimum
+  pair separation < r (left Riemann sum; the last sample adds nothing).
+- *emergency activation*: a status that enters mode ``emergency`` (the first
+  status of a UAV counts if it is already an emergency).
+- *conflict*: a planner ``Conflict`` start, paired with the next release of
+  the same leader/follower pair; one still open at the end has no release.
+- *visit*: a UAV's waypoint is its latest non-yield planner ``Target`` point.
+  A waypoint counts as visited when the planner replaces it (it does so only
+  on arrival) or, for the last one, when the UAV comes within the scenario's
+  waypoint tolerance of it. Sector visits are the visits of sector waypoints.
+- *revisit gap*: the time between successive visits of one sector (by any
+  UAV), pooled over sectors; p99 uses linear interpolation.
+- *idle time*: time spent in mode ``hold`` per UAV, from the statuses (a mode
+  lasts until the UAV's next status, the last one until the end of the log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from patrol import mcaplog, wire
+from patrol.mcaplog import Log, LogError
+
+# --- the report ---------------------------------------------------------------
+
+
+class ConflictEpisode(msgspec.Struct, kw_only=True):
+    leader: str
+    follower: str
+    kind: str
+    start: float  # [s]
+    release: float | None  # [s]; None: still open at the end of the log
+    reason: str  # why it was released ("crossed path", "leader passed", "timeout", ...)
+    duration: float  # [s] (to the end of the log if still open)
+    intersection: tuple[float, float]  # [m]
+
+
+class EmergencyEpisode(msgspec.Struct, kw_only=True):
+    uav: str
+    start: float  # [s]
+    end: float | None  # [s] the next non-emergency status; None: still in emergency
+    reason: str
+
+
+class UavSummary(msgspec.Struct, kw_only=True):
+    waypoints_visited: int
+    sector_visits: int
+    emergency_activations: int
+    idle_time: float  # [s] in mode hold
+    time_in_mode: dict[str, float]  # [s] per mode
+    path_length: float  # [m] along the logged positions
+
+
+class Report(msgspec.Struct, kw_only=True):
+    log: str
+    scenario: str
+    mode: str
+    seed: int
+    uavs: list[str]
+    start: float  # [s] first message
+    end: float  # [s] last message
+    duration: float  # [s]
+    r_s: float
+    r_a: float
+    d_collision: float
+    position_source: str  # topic pattern the separation comes from
+    min_separation: float | None  # [m]; None with fewer than two UAVs
+    min_separation_time: float | None  # [s]
+    min_separation_pair: list[str] | None
+    time_below_r_s: float  # [s]
+    time_below_r_a: float  # [s]
+    time_below_d_collision: float  # [s]
+    emergency_activations: int  # summed over UAVs
+    emergencies: list[EmergencyEpisode]
+    conflicts_started: int
+    conflicts: list[ConflictEpisode]
+    conflict_releases: dict[str, int]  # reason -> count ("open" for unreleased)
+    assignments: int
+    waypoints_visited: dict[str, int]
+    visits_per_sector: list[int]
+    revisit_gaps: int  # number of gaps measured
+    revisit_gap_mean: float | None  # [s]
+    revisit_gap_p99: float | None  # [s]
+    revisit_gap_max: float | None  # [s]
+    idle_time: dict[str, float]  # [s] per UAV
+    per_uav: dict[str, UavSummary]
+    bad_records: int  # records that failed to decode
+
+
+# --- series shared with the plots --------------------------------------------
+
+Vec = tuple[float, float]
+
+
+class Series(msgspec.Struct, kw_only=True):
+    """Time series extracted once from a log (what the report and the plots need)."""
+
+    uavs: list[str]
+    source: str
+    times: list[float]  # sample times [s]
+    positions: dict[str, list[Vec | None]]  # per UAV, at each sample (None before first seen)
+    separation: list[float]  # min pair separation at each sample [m] (inf: < 2 UAVs known)
+    min_pair: list[tuple[str, str] | None]
+    waypoint_changes: dict[str, list[tuple[float, Vec, int | None]]]  # (t, waypoint, sector)
+
+
+def scenario_doc(log: Log) -> dict[str, Any]:
+    """The resolved scenario of the log's metadata, as plain JSON data."""
+    try:
+        doc = json.loads(log.scenario_json)
+    except ValueError as exc:
+        raise LogError(f"patrol.scenario metadata is not JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise LogError("patrol.scenario metadata is not a JSON object")
+    return doc
+
+
+def _pose_topics(log: Log) -> tuple[str, str]:
+    """(topic kind, pattern) of the positions used for separation."""
+    if any(
+        r.topic.startswith(f"{wire.PREFIX}/sim/") and r.topic.endswith("/state")
+        for r in log.records
+    ):
+        return "state", f"{wire.PREFIX}/sim/*/state"
+    return "pose", f"{wire.PREFIX}/uav/*/pose"
+
+
+def require_contract(log: Log, path: str | Path = "log") -> None:
+    """Raise LogError unless the log has pose records of the contract."""
+    if not any(isinstance(r.msg, wire.Pose) for r in log.records):
+        raise LogError(
+            f"{path}: no channels of the log contract (no {wire.PREFIX}/uav/*/pose or "
+            f"{wire.PREFIX}/sim/*/state messages); not a patrol run log"
+        )
+
+
+def series(log: Log) -> Series:
+    doc = scenario_doc(log)
+    declared = [str(v["id"]) for v in doc.get("vehicles", []) if isinstance(v, dict) and "id" in v]
+    kind, pattern = _pose_topics(log)
+    suffix = "/" + kind
+    seen: list[str] = []
+    latest: dict[str, Vec] = {}
+    times: list[float] = []
+    snaps: list[dict[str, Vec]] = []
+    pending: float | None = None
+    for r in log.records:
+        msg = r.msg
+        if not isinstance(msg, wire.Pose) or not r.topic.endswith(suffix):
+            continue
+        t = float(msg.stamp)
+        if pending is not None and t != pending:
+            times.append(pending)
+            snaps.append(dict(latest))
+        pending = t
+        latest[msg.uav] = (msg.x, msg.y)
+        if msg.uav not in seen:
+            seen.append(msg.uav)
+    if pending is not None:
+        times.append(pending)
+        snaps.append(dict(latest))
+    uavs = [u for u in declared if u in seen] + sorted(u for u in seen if u not in declared)
+    positions: dict[str, list[Vec | None]] = {u: [s.get(u) for s in snaps] for u in uavs}
+    separation: list[float] = []
+    min_pair: list[tuple[str, str] | None] = []
+    for s in snaps:
+        best, pair = math.inf, None
+        ids = [u for u in uavs if u in s]
+        for i, a in enumerate(ids):
+            pa = s[a]
+            for b in ids[i + 1 :]:
+                pb = s[b]
+                d = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+                if d < best:
+                    best, pair = d, (a, b)
+        separation.append(best)
+        min_pair.append(pair)
+    waypoint_changes: dict[str, list[tuple[float, Vec, int | None]]] = {u: [] for u in uavs}
+    for r in log.records:
+        m = r.msg
+        if not isinstance(m, wire.Target) or m.mode == "yield":
+            continue
+        wp = (float(m.target[0]), float(m.target[1]))
+        ch = waypoint_changes.setdefault(m.uav, [])
+        if not ch or ch[-1][1] != wp or ch[-1][2] != m.sector:
+            ch.append((float(m.stamp), wp, m.sector))
+    return Series(
+        uavs=uavs,
+        source=pattern,
+        times=times,
+        positions=positions,
+        separation=separation,
+        min_pair=min_pair,
+        waypoint_changes=waypoint_changes,
+    )
+
+
+def _time_below(times: Sequence[float], values: Sequence[float], limit: float) -> float:
+    total = 0.0
+    for i in range(len(times) - 1):
+        if values[i] < limit:
+            total += times[i + 1] - times[i]
+    return total
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The q-th percentile (0-100) with linear interpolation between order statistics."""
+    xs = sorted(values)
+    if not xs:
+        raise ValueError("percentile of no values")
+    pos = (len(xs) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+def _visits(s: Series, tolerance: float) -> tuple[dict[str, int], list[tuple[float, int, str]]]:
+    """Waypoints visited per UAV and the sector visits (t, sector, uav), in time order."""
+    visited: dict[str, int] = {}
+    sector_visits: list[tuple[float, int, str]] = []
+    for u in s.uavs:
+        changes = s.waypoint_changes.get(u, [])
+        n = 0
+        for i, (_t, _wp, sector) in enumerate(changes):
+            if i + 1 < len(changes):
+                t_visit: float | None = changes[i + 1][0]
+            else:
+                t_visit = _arrival(s, u, changes[i], tolerance)
+            if t_visit is None:
+                continue
+            n += 1
+            if sector is not None:
+                sector_visits.append((t_visit, sector, u))
+        visited[u] = n
+    sector_visits.sort()
+    return visited, sector_visits
+
+
+def _arrival(
+    s: Series, u: str, change: tuple[float, Vec, int | None], tolerance: float
+) -> float | None:
+    t0, wp, _sector = change
+    for t, p in zip(s.times, s.positions[u], strict=True):
+        if t >= t0 and p is not None and math.hypot(p[0] - wp[0], p[1] - wp[1]) <= tolerance:
+            return t
+    return None
+
+
+def analyse(log: Log, path: str | Path = "log") -> Report:
+    """The report of one log (pure: the log in, the report out)."""
+    require_contract(log, path)
+    doc = scenario_doc(log)
+    s = series(log)
+    r_s = float(doc.get("r_s", 0.5))
+    r_a = float(doc.get("r_a", 1.0))
+    d_col = float(doc.get("d_collision", 0.3))
+    tolerance = float(doc.get("waypoint_tolerance", 0.1))
+    sectors = doc.get("sectors") or []
+    t_start = min((r.log_time for r in log.records), default=0.0)
+    t_end = max((r.log_time for r in log.records), default=0.0)
+
+    # separation
+    finite = [(d, i) for i, d in enumerate(s.separation) if math.isfinite(d)]
+    if finite:
+        d_min, i_min = min(finite)
+        min_sep: float | None = d_min
+        min_time: float | None = s.times[i_min]
+        pair = s.min_pair[i_min]
+        min_pair: list[str] | None = list(pair) if pair is not None else None
+    else:
+        min_sep = min_time = None
+        min_pair = None
+
+    # statuses: modes, emergencies, idle time
+    statuses: dict[str, list[wire.Status]] = {u: [] for u in s.uavs}
+    for r in log.records:
+        if isinstance(r.msg, wire.Status):
+            statuses.setdefault(r.msg.uav, []).append(r.msg)
+    uavs = s.uavs + sorted(u for u in statuses if u not in s.uavs)
+    emergencies: list[EmergencyEpisode] = []
+    time_in_mode: dict[str, dict[str, float]] = {}
+    for u in uavs:
+        modes = dict.fromkeys(wire.MODES, 0.0)
+        seq = statuses.get(u, [])
+        open_ep: EmergencyEpisode | None = None
+        for i, st in enumerate(seq):
+            t_next = float(seq[i + 1].stamp) if i + 1 < len(seq) else t_end
+            modes[st.mode] = modes.get(st.mode, 0.0) + max(0.0, t_next - float(st.stamp))
+            if st.mode == "emergency" and open_ep is None:
+                open_ep = EmergencyEpisode(uav=u, start=float(st.stamp), end=None, reason=st.reason)
+                emergencies.append(open_ep)
+            elif st.mode != "emergency" and open_ep is not None:
+                open_ep.end = float(st.stamp)
+                open_ep = None
+        time_in_mode[u] = modes
+    emergencies.sort(key=lambda e: (e.start, e.uav))
+
+    # conflicts
+    conflicts: list[ConflictEpisode] = []
+    open_c: dict[tuple[str, str], ConflictEpisode] = {}
+    for r in log.records:
+        c = r.msg
+        if not isinstance(c, wire.Conflict):
+            continue
+        key = (c.leader, c.follower)
+        if c.event == "start":
+            ep = ConflictEpisode(
+                leader=c.leader,
+                follower=c.follower,
+                kind=c.kind,
+                start=float(c.stamp),
+                release=None,
+                reason="open",
+                duration=0.0,
+                intersection=(float(c.intersection[0]), float(c.intersection[1])),
+            )
+            conflicts.append(ep)
+            open_c[key] = ep
+        else:
+            ep_or_none = open_c.pop(key, None)
+            if ep_or_none is not None:
+                ep_or_none.release = float(c.stamp)
+                ep_or_none.reason = c.reason or "released"
+    for ep in conflicts:
+        ep.duration = (ep.release if ep.release is not None else t_end) - ep.start
+    releases: dict[str, int] = {}
+    for ep in conflicts:
+        releases[ep.reason] = releases.get(ep.reason, 0) + 1
+
+    # visits and revisit gaps
+    visited, sector_visits = _visits(s, tolerance)
+    n_sectors = len(sectors)
+    for _t, k, _u in sector_visits:
+        n_sectors = max(n_sectors, k + 1)
+    per_sector = [0] * n_sectors
+    last_visit: dict[int, float] = {}
+    gaps: list[float] = []
+    for t, k, _u in sector_visits:
+        per_sector[k] += 1
+        if k in last_visit:
+            gaps.append(t - last_visit[k])
+        last_visit[k] = t
+
+    per_uav: dict[str, UavSummary] = {}
+    for u in uavs:
+        path_len = 0.0
+        prev: Vec | None = None
+        for p in s.positions.get(u, []):
+            if p is not None and prev is not None:
+                path_len += math.hypot(p[0] - prev[0], p[1] - prev[1])
+            if p is not None:
+                prev = p
+        per_uav[u] = UavSummary(
+            waypoints_visited=visited.get(u, 0),
+            sector_visits=sum(1 for _t, _k, v in sector_visits if v == u),
+            emergency_activations=sum(1 for e in emergencies if e.uav == u),
+            idle_time=time_in_mode[u]["hold"],
+            time_in_mode=time_in_mode[u],
+            path_length=path_len,
+        )
+    return Report(
+        log=str(path),
+        scenario=str(doc.get("name", "")),
+        mode=str(doc.get("mode", "")),
+        seed=int(doc.get("seed", 0)),
+        uavs=uavs,
+        start=t_start,
+        end=t_end,
+        duration=t_end - t_start,
+        r_s=r_s,
+        r_a=r_a,
+        d_collision=d_col,
+        position_source=s.source,
+        min_separation=min_sep,
+        min_separation_time=min_time,
+        min_separation_pair=min_pair,
+        time_below_r_s=_time_below(s.times, s.separation, r_s),
+        time_below_r_a=_time_below(s.times, s.separation, r_a),
+        time_below_d_collision=_time_below(s.times, s.separation, d_col),
+        emergency_activations=len(emergencies),
+        emergencies=emergencies,
+        conflicts_started=len(conflicts),
+        conflicts=conflicts,
+        conflict_releases=releases,
+        assignments=sum(1 for r in log.records if isinstance(r.msg, wire.Assignment)),
+        waypoints_visited={u: visited.get(u, 0) for u in uavs},
+        visits_per_sector=per_sector,
+        revisit_gaps=len(gaps),
+        revisit_gap_mean=math.fsum(gaps) / len(gaps) if gaps else None,
+        revisit_gap_p99=percentile(gaps, 99.0) if gaps else None,
+        revisit_gap_max=max(gaps) if gaps else None,
+        idle_time={u: time_in_mode[u]["hold"] for u in uavs},
+        per_uav=per_uav,
+        bad_records=log.bad,
+    )
+
+
+def load(path: str | Path) -> Log:
+    """Read a run log, raising LogError (one line) unless it has the contract's channels."""
+    log = mcaplog.read(path)
+    require_contract(log, path)
+    scenario_doc(log)
+    return log
+
+
+# --- text output ----------------------------------------------------------------
+
+
+def _f(x: float | None, unit: str = "", digits: int = 3) -> str:
+    return "n/a" if x is None else f"{x:.{digits}f}{unit}"
+
+
+def format_report(rep: Report) -> str:
+    lines = [
+        f"log {rep.log}: scenario {rep.scenario!r}, mode {rep.mode}, seed {rep.seed}, "
+        f"{len(rep.uavs)} UAVs, t = {rep.start:.1f} .. {rep.end:.1f} s",
+        f"min separation     {_f(rep.min_separation, ' m')} "
+        f"at t={_f(rep.min_separation_time, ' s', 1)}"
+        + (f" ({' / '.join(rep.min_separation_pair)})" if rep.min_separation_pair else ""),
+        f"time below r_s     {rep.time_below_r_s:.2f} s (r_s = {rep.r_s} m); below r_a "
+        f"{rep.time_below_r_a:.2f} s (r_a = {rep.r_a} m); below d_collision "
+        f"{rep.time_below_d_collision:.2f} s",
+        f"emergencies        {rep.emergency_activations}"
+        + "".join(f"\n  {e.uav} at t={e.start:.1f} s ({e.reason})" for e in rep.emergencies[:10]),
+        f"conflicts          {rep.conflicts_started}"
+        + (
+            " (" + ", ".join(f"{k}: {v}" for k, v in sorted(rep.conflict_releases.items())) + ")"
+            if rep.conflicts
+            else ""
+        )
+        + "".join(
+            f"\n  t={c.start:.1f} s leader {c.leader}, follower {c.follower} ({c.kind}): "
+            + (f"released at t={c.release:.1f} s, {c.reason}" if c.release is not None else "open")
+            for c in rep.conflicts[:10]
+        ),
+        "waypoints visited  "
+        + ", ".join(f"{u}: {n}" for u, n in rep.waypoints_visited.items())
+        + f"; assignments {rep.assignments}",
+        f"visits per sector  {rep.visits_per_sector}",
+        f"revisit gap        mean {_f(rep.revisit_gap_mean, ' s', 1)}, "
+        f"p99 {_f(rep.revisit_gap_p99, ' s', 1)}, max {_f(rep.revisit_gap_max, ' s', 1)} "
+        f"({rep.revisit_gaps} gaps)",
+        "idle (hold)        " + ", ".join(f"{u}: {t:.1f} s" for u, t in rep.idle_time.items()),
+    ]
+    if rep.bad_records:
+        lines.append(f"bad records        {rep.bad_records} failed to decode and were skipped")
+    return "\n".join(lines)
+
+
+def print_report(path: str | Path, plots: str | Path | None = None) -> None:
+    """Read the log at `path` and print its report (what ``patrol up`` calls at the end).
+
+    Raises LogError (one line) for a missing, non-MCAP or non-patrol file.
+    """
+    log = load(path)
+    rep = analyse(log, path)
+    print(format_report(rep))
+    if plots is not None:
+        from patrol import plots as plotmod
+
+        for p in plotmod.write_all(log, plots):
+            print(f"plot: {p}")
+
+
+# --- CLI --------------------------------------------------------------------------
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    log = load(args.log)
+    rep = analyse(log, args.log)
+    if args.json:
+        sys.stdout.write(msgspec.json.encode(rep).decode() + "\n")
+    else:
+        print(format_report(rep))
+    if args.plots:
+        from patrol import plots as plotmod
+
+        written = plotmod.write_all(log, args.plots)
+        if not args.json:
+            for p in written:
+                print(f"plot: {p}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("report", help="summarise a run log (separation, conflicts, coverage)")
+    p.add_argument("log", help="MCAP log of patrol simulate or patrol up")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures (Figs 5-6, weights) to DIR")
+    p.set_defaults(func=cmd_report)
