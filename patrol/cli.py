@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Modules that add subcommands: each has ``register(subparsers)`` and imports its
 # heavy dependencies (zenoh, matplotlib) inside its handlers, not at import time.
-COMMAND_MODULES: tuple[str, ...] = ("patrol.report", "patrol.replay", "patrol.recover")
+COMMAND_MODULES: tuple[str, ...] = ("patrol.report", "patrol.replay", "patrol.recover", "patrol.up")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,268 @@
+"""``patrol up``: recorder, sim, planner and one onboard per UAV as separate OS processes.
+
+Each process is ``sys.executable -m MODULE ...`` (a fresh interpreter, never a
+fork: Zenoh sessions are not fork-safe). The sim listens on the hub endpoint
+(``--hub``, default tcp/127.0.0.1:7447) and every other process connects to
+it; the sim starts its clock only when it sees every other process's
+liveliness token (and a subscriber on every vehicle state key). While the
+run goes, ``patrol up`` watches the bus from its own session and shows one
+status line: sim time, each UAV's mode, the minimum separation so far.
+
+At the end of the sim's duration (or on Ctrl-C / SIGTERM) it stops the
+onboard and planner processes, then the recorder (so the log holds
+everything), each with SIGTERM, then waits, then kills what is left. Exit
+status: 0 after a complete run, 1 if any process died or had to be killed
+(or the run could not start), 130 after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from patrol import zenohcfg
+
+STOP_WAIT = 10.0  # [s] wall, per process, after SIGTERM before SIGKILL
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("up", help="run recorder, sim, planner and onboards as processes over Zenoh")
+    p.add_argument("--scenario", default="paper", help="built-in name or TOML/JSON file")
+    p.add_argument("--duration", type=float, help="sim time [s] (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (1 = real)")
+    p.add_argument("--log", default="logs/up.mcap", help="MCAP log path (default logs/up.mcap)")
+    p.add_argument(
+        "--hub",
+        default=zenohcfg.HUB,
+        help=f"endpoint the sim listens on and the others connect to (default {zenohcfg.HUB})",
+    )
+    p.add_argument(
+        "--start-timeout",
+        type=float,
+        default=60.0,
+        help="wall seconds to wait for every process before giving up (default 60)",
+    )
+    p.add_argument("--no-status", action="store_true", help="no live status line")
+    p.set_defaults(func=cmd_up)
+
+
+@dataclass
+class Watch:
+    """What the status line and the summary show, from the bus."""
+
+    ids: list[str]
+    t: float = 0.0
+    modes: dict[str, str] = field(default_factory=dict)
+    states: dict[str, Any] = field(default_factory=dict)
+    min_sep: float = math.inf
+    min_sep_t: float = 0.0
+    emergencies: int = 0
+    assignments: int = 0
+    conflicts: int = 0
+
+    def on_state(self, pose: Any) -> None:
+        self.states[pose.uav] = pose
+        self.t = max(self.t, pose.stamp)
+        for v, other in self.states.items():
+            if v != pose.uav and other.stamp == pose.stamp:
+                d = math.hypot(other.x - pose.x, other.y - pose.y)
+                if d < self.min_sep:
+                    self.min_sep, self.min_sep_t = d, pose.stamp
+
+    def on_status(self, st: Any) -> None:
+        if st.mode == "emergency" and self.modes.get(st.uav) != "emergency":
+            self.emergencies += 1
+        self.modes[st.uav] = st.mode
+
+    def line(self) -> str:
+        modes = " ".join(f"{u} {self.modes.get(u, '-')}" for u in self.ids)
+        sep = "-" if math.isinf(self.min_sep) else f"{self.min_sep:.2f} m"
+        return f"t={self.t:7.1f} s  {modes}  min sep {sep}"
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from patrol.cli import UserError, _scenario
+
+    sc = _scenario(args)
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
+        raise UserError(f"--speedup: {args.speedup} is not in (0, 1e6]")
+    if not args.hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
+        raise UserError(f"--hub: {args.hub!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
+    ids = sc.vehicle_ids()
+    common = ["--scenario", args.scenario]
+    if args.seed is not None:
+        common += ["--seed", str(args.seed)]
+    duration = sc.duration
+    waits = [f"onboard/{u}" for u in ids] + ["planner/planner", "recorder/recorder"]
+    specs: list[tuple[str, list[str]]] = [
+        (
+            "sim",
+            [
+                "sim",
+                *common,
+                "--duration",
+                repr(duration),
+                "--speedup",
+                repr(args.speedup),
+                "--listen",
+                args.hub,
+                "--wait-timeout",
+                repr(args.start_timeout),
+                *[a for w in waits for a in ("--wait", w)],
+            ],
+        ),
+        (
+            "recorder",
+            ["patrol.recorder", *common, "--duration", repr(duration), "--log", args.log],
+        ),
+        ("planner", ["planner", *common]),
+        *[(f"onboard {u}", ["onboard", "--uav", u, *common]) for u in ids],
+    ]
+    watch = Watch(ids)
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    interrupted = False
+    failed: list[str] = []
+    tty = sys.stdout.isatty() and not args.no_status
+
+    def on_term(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    import zenoh
+
+    obs_args = argparse.Namespace(
+        zenoh_config=None, zenoh_mode="peer", connect=[args.hub], listen=None
+    )
+    session = zenoh.open(zenohcfg.config(obs_args))
+    try:
+        for name, argv in specs:
+            cmd = [sys.executable, "-m", argv[0], *argv[1:]]
+            if name != "sim":
+                cmd += ["--connect", args.hub]
+            procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+        failed = _watch(session, procs, watch, sc, tty, args.no_status)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        failed += _stop(procs)
+        session.close()
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if tty:
+        print()
+    _summary(args.log, watch, sc, failed, interrupted)
+    if failed:
+        return 1
+    return 130 if interrupted else 0
+
+
+def _watch(
+    session: Any,
+    procs: dict[str, subprocess.Popen[bytes]],
+    watch: Watch,
+    sc: Any,
+    tty: bool,
+    quiet: bool,
+) -> list[str]:
+    """Follow the run until the sim exits; the names of processes that died."""
+    import zenoh
+
+    from patrol import node, wire
+
+    inbox = node.Inbox("patrol up", sc.vehicle_ids())
+    n = len(watch.ids)
+    states = session.declare_subscriber(wire.state_key("*"), zenoh.handlers.RingChannel(64 * n))
+    status = session.declare_subscriber(wire.ALL_STATUS, zenoh.handlers.FifoChannel(1 << 12))
+    events = [
+        session.declare_subscriber(k, zenoh.handlers.FifoChannel(1 << 12))
+        for k in (wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY)
+    ]
+    last_print = time.monotonic()
+    while True:
+        for s in node.drain(states):
+            msg = inbox.decode(s)
+            if isinstance(msg, wire.Pose):
+                watch.on_state(msg)
+        for s in node.drain(status):
+            msg = inbox.decode(s)
+            if isinstance(msg, wire.Status):
+                watch.on_status(msg)
+        for _s in node.drain(events[0]):
+            watch.assignments += 1
+        for s in node.drain(events[1]):
+            msg = inbox.decode(s)
+            if isinstance(msg, wire.Conflict) and msg.event == "start":
+                watch.conflicts += 1
+        if tty:
+            print("\r" + watch.line() + "\x1b[K", end="", flush=True)
+        elif not quiet and time.monotonic() - last_print >= 5.0:
+            print(watch.line(), flush=True)
+            last_print = time.monotonic()
+        dead = [name for name, p in procs.items() if p.poll() is not None]
+        if "sim" in dead:
+            others = [d for d in dead if d != "sim"]
+            return others + (["sim"] if procs["sim"].returncode != 0 else [])
+        if dead:
+            return dead
+        time.sleep(0.05)
+
+
+def _stop(procs: dict[str, subprocess.Popen[bytes]]) -> list[str]:
+    """SIGTERM, wait, SIGKILL: onboards and planner first, then the sim, the recorder last."""
+    failed: list[str] = []
+    order = [n for n in procs if n not in ("recorder", "sim")] + ["sim", "recorder"]
+    for group in (order[:-2], order[-2:-1], order[-1:]):
+        live = [n for n in group if n in procs]
+        for n in live:
+            if procs[n].poll() is None:
+                procs[n].send_signal(signal.SIGTERM)
+        for n in live:
+            try:
+                rc = procs[n].wait(STOP_WAIT)
+            except subprocess.TimeoutExpired:
+                procs[n].kill()
+                procs[n].wait()
+                failed.append(f"{n} (killed after {STOP_WAIT:.0f} s)")
+                continue
+            if rc != 0:
+                failed.append(f"{n} (exit status {rc})")
+    return failed
+
+
+def _summary(path: str, watch: Watch, sc: Any, failed: list[str], interrupted: bool) -> None:
+    print(
+        f"patrol up: scenario {sc.name!r} seed {sc.seed}: reached t={watch.t:.1f} s "
+        f"of {sc.duration:.1f} s{' (interrupted)' if interrupted else ''}"
+    )
+    sep = (
+        "n/a"
+        if math.isinf(watch.min_sep)
+        else f"{watch.min_sep:.3f} m at t={watch.min_sep_t:.1f} s"
+    )
+    print(
+        f"min separation {sep} (r_s {sc.r_s} m, d_collision {sc.d_collision} m); "
+        f"emergencies {watch.emergencies}; assignments {watch.assignments}; "
+        f"conflicts {watch.conflicts}"
+    )
+    for name in dict.fromkeys(failed):
+        print(f"patrol up: process died: {name}", file=sys.stderr)
+    print(f"log: {path}")
+    try:
+        from patrol import report
+    except ImportError:
+        return
+    fn = getattr(report, "print_report", None)
+    if callable(fn):
+        try:
+            fn(path)
+        except Exception as exc:  # the report is a bonus; the run's result stands
+            print(f"patrol up: report failed: {type(exc).__name__}: {exc}", file=sys.stderr)
