@@ -51,6 +51,17 @@ services:
       - "600"
       - --seed
       - "1"
+      # the clock starts once every other process is up (0 = wait for ever)
+      - --wait
+      - onboard/uav1
+      - --wait
+      - onboard/uav2
+      - --wait
+      - planner/planner
+      - --wait
+      - recorder/recorder
+      - --wait-timeout
+      - "0"
       - --mode
       - client
       - --connect
@@ -113,6 +124,8 @@ services:
       - patrol.recorder
       - --scenario
       - paper
+      - --duration
+      - "600"
       - --log
       - /data/logs/compose.mcap
       - --mode

@@ -7,13 +7,21 @@ Debian's ``docker-compose config -q`` (.ci/run).
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import subprocess
+import sys
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import yaml
+import zenoh
+
+from tests import localrouter
+from tests.localrouter import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 PY_SERVICES = ("sim", "planner", "uav1", "uav2", "recorder")
@@ -103,3 +111,122 @@ def test_dockerfile_installs_every_package() -> None:
     ignored = [ln.strip() for ln in lines if ln.strip() and not ln.startswith("#")]
     for needed in [*packages, "pyproject.toml", "README.md"]:
         assert needed not in ignored, f".dockerignore drops {needed}"
+
+
+# --- each Python service's command, run as a local process ----------------------
+
+
+def local_command(
+    name: str, svc: dict[str, Any], endpoint: str, root: Path
+) -> tuple[list[str], dict[str, str]]:
+    """The service's command as a local process: the router endpoint replaced by `endpoint`,
+    volume paths by folders under `root`, ``python`` by this interpreter; its environment."""
+    mounts = [v.split(":")[:2] for v in svc.get("volumes", [])]
+    argv = []
+    for arg in svc["command"]:
+        arg = arg.replace(ROUTER_EP, endpoint)
+        for host, ctr in mounts:
+            if arg == ctr or arg.startswith(ctr + "/"):
+                arg = str(root / host) + arg[len(ctr) :]
+        argv.append(arg)
+    assert argv[0] == "python"
+    argv[0] = sys.executable
+    env = {**os.environ, **{k: str(v) for k, v in (svc.get("environment") or {}).items()}}
+    if name == "sim":
+        # The sim listens on its hub default tcp/127.0.0.1:7447 even in client mode
+        # (zenohcfg applies listen_default whatever the mode): harmless inside its
+        # container, but here it must not take a fixed host port.
+        env["PATROL_ZENOH_LISTEN"] = f"tcp/127.0.0.1:{free_port()}"
+    return argv, env
+
+
+def expected_tokens(services: dict[str, Any]) -> set[str]:
+    """The liveliness token (role/name) each Python service declares."""
+    tokens = set()
+    for name in PY_SERVICES:
+        cmd = services[name]["command"]
+        module = cmd[2]
+        if module == "onboard":
+            tokens.add(f"onboard/{flag(cmd, '--uav')}")
+        else:
+            role = module.rsplit(".", 1)[-1]
+            tokens.add(f"{role}/{role}")
+    return tokens
+
+
+def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
+    from patrol import contract, mcaplog, wire
+    from patrol.recorder import read_complete
+
+    services = compose()["services"]
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    outs: dict[str, Path] = {}
+
+    def logs() -> str:
+        return "\n".join(f"--- {n}\n{p.read_text()[-3000:]}" for n, p in outs.items())
+
+    (tmp_path / "logs").mkdir()
+    with localrouter.router(port) as hub:
+        watch = localrouter.Watch(hub)
+        poses = hub.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(256))
+        assignments = hub.declare_subscriber(wire.ASSIGNMENT_KEY, zenoh.handlers.RingChannel(64))
+        stamps: dict[str, float] = {}
+        assigned: set[str] = set()
+
+        def flowing() -> bool:
+            while (s := poses.try_recv()) is not None:
+                msg = wire.decode(str(s.key_expr), s.payload.to_bytes())
+                assert isinstance(msg, wire.Pose)
+                stamps[msg.uav] = max(msg.stamp, stamps.get(msg.uav, 0.0))
+            while (s := assignments.try_recv()) is not None:
+                msg = wire.decode(str(s.key_expr), s.payload.to_bytes())
+                assert isinstance(msg, wire.Assignment)
+                assigned.add(msg.uav)
+            return assigned >= set(uavs) and all(stamps.get(u, 0.0) >= 1.0 for u in uavs)
+
+        uavs = [str(flag(services[n]["command"], "--uav")) for n in ("uav1", "uav2")]
+        want = expected_tokens(services)
+        try:
+            for name in PY_SERVICES:
+                argv, env = local_command(name, services[name], endpoint, tmp_path)
+                outs[name] = tmp_path / f"{name}.out"
+                with open(outs[name], "wb") as out:
+                    procs[name] = subprocess.Popen(
+                        argv, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT
+                    )
+            localrouter.until(
+                lambda: watch.poll() >= want, 60, f"liveliness {sorted(want)}", procs, logs
+            )
+            # the sim's clock runs (it waited for every token), onboards fly, planner assigns
+            localrouter.until(flowing, 60, "poses for 1 s of sim time and assignments", procs, logs)
+        finally:
+            # `docker compose stop`: SIGTERM to every service; the recorder last here
+            order = [n for n in PY_SERVICES if n != "recorder"] + ["recorder"]
+            codes = {}
+            for name in order:
+                if name not in procs:
+                    continue
+                procs[name].send_signal(signal.SIGTERM)
+                try:
+                    codes[name] = procs[name].wait(30)
+                except subprocess.TimeoutExpired:
+                    procs[name].kill()
+                    codes[name] = procs[name].wait()
+        assert codes == dict.fromkeys(PY_SERVICES, 0), f"exit codes {codes}\n{logs()}"
+        localrouter.until(lambda: not watch.poll(), 10, "every token gone after SIGTERM")
+
+    rec = services["recorder"]["command"]
+    log_path = Path(
+        local_command("recorder", services["recorder"], endpoint, tmp_path)[0][
+            rec.index("--log") + 1
+        ]
+    )
+    assert log_path.parent == tmp_path / "logs"
+    assert contract.check(log_path) == [], logs()
+    log = mcaplog.read(log_path)
+    for u in uavs:
+        assert any(r.topic == wire.pose_key(u) for r in log.records), f"no {u} pose in the log"
+    topics = {t for t, _, _ in read_complete(log_path)}
+    assert {wire.alive_key(*t.split("/")) for t in want} <= topics, "liveliness not recorded"
