@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
         node.say(
             NAME,
-            f"wrote {log.count} messages to {args.log} (last t={last_stamp:.2f} s); "
+            f"stopped at t={last_stamp:.2f} s; wrote {log.count} messages to {args.log}; "
             f"dropped {inbox.dropped} bad messages",
         )
     return 0
