@@ -82,7 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Modules that add subcommands: each has ``register(subparsers)`` and imports its
 # heavy dependencies (zenoh, matplotlib) inside its handlers, not at import time.
-COMMAND_MODULES: tuple[str, ...] = ("patrol.report", "patrol.replay", "patrol.recover", "patrol.up")
+COMMAND_MODULES: tuple[str, ...] = (
+    "patrol.report",
+    "patrol.replay",
+    "patrol.recover",
+    "patrol.up",
+    "patrol.op",
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -6,6 +6,10 @@ Foxglove opens the log). Metadata record ``patrol.scenario`` holds the
 resolved scenario as JSON under the key ``json``.
 
 log_time and publish_time are the message's sim-time stamp [ns].
+
+By default the writer also emits a Foxglove 3D scene (``foxglove.SceneUpdate``,
+JSON, on ``foxglove/scene``, 2 Hz of sim time) built from the pose, target and
+status messages it writes (patrol.scene); ``read`` skips that channel.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from patrol import wire
+from patrol.scene import SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
+from patrol.scene import schema_bytes as scene_schema_bytes
 
 SCENARIO_METADATA = "patrol.scenario"
 PROFILE = ""
@@ -37,7 +43,14 @@ class LogWriter:
     chunk is written out as soon as it exceeds this many bytes.
     """
 
-    def __init__(self, path: str | Path, scenario_json: bytes, chunk_size: int = 64 * 1024) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        scenario_json: bytes,
+        chunk_size: int = 64 * 1024,
+        scene: bool = True,
+    ) -> None:
+        """``scene``: also write a Foxglove 3D scene (patrol.scene, 2 Hz of sim time)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -48,6 +61,16 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self.count = 0
         self._closed = False
+        self._scene: SceneBuilder | None = None
+        self._scene_ch = 0
+        if scene:
+            self._scene = SceneBuilder(scenario_json)
+            sid = self._w.register_schema(
+                name=SCENE_SCHEMA, encoding="jsonschema", data=scene_schema_bytes()
+            )
+            self._scene_ch = self._w.register_channel(
+                topic=SCENE_TOPIC, message_encoding="json", schema_id=sid
+            )
 
     def _channel(self, key: str, kind: type[msgspec.Struct] | None) -> int:
         ch = self._channels.get(key)
@@ -77,6 +100,14 @@ class LogWriter:
         if kind is None:
             kind = wire.type_of_key(key)
         ch = self._channel(key, kind)
+        # Foxglove scene hook (keep when optimising): cheap unless an update is due (2 Hz).
+        sc = self._scene
+        if sc is not None:
+            due = sc.see(key, payload, log_time_ns)
+            if due is not None:
+                self._w.add_message(
+                    self._scene_ch, log_time=due[0], data=due[1], publish_time=due[0]
+                )
         self._w.add_message(ch, log_time=log_time_ns, data=payload, publish_time=log_time_ns)
         self.count += 1
 

@@ -143,6 +143,11 @@ ALL_TARGETS = f"{PREFIX}/uav/*/target"
 ALL_STATUS = f"{PREFIX}/uav/*/status"
 ALL_KEYS = f"{PREFIX}/**"
 ALL_ALIVE = f"{PREFIX}/alive/**"
+# Operator in the loop (issue 6; types in patrol.operator_wire): the planner's queryable
+# answers requests on OPERATOR_REQUEST_KEY and publishes every request + reply on OPERATOR_LOG_KEY.
+OPERATOR_KEYS = f"{PREFIX}/operator/**"
+OPERATOR_REQUEST_KEY = f"{PREFIX}/operator/request"
+OPERATOR_LOG_KEY = f"{PREFIX}/operator/log"
 
 
 def uav_of_key(key: str) -> str | None:
@@ -177,6 +182,10 @@ def type_of_key(key: str) -> type[msgspec.Struct] | None:
         return Conflict
     if key == CLOCK_KEY:
         return Clock
+    if key == OPERATOR_LOG_KEY:  # operator in the loop (issue 6); lazy: it builds on this module
+        from patrol.operator_wire import OperatorEvent
+
+        return OperatorEvent
     if len(parts) == 4 and parts[0] == PREFIX:
         table: dict[tuple[str, str], type[msgspec.Struct]] = {
             ("uav", "pose"): Pose,

@@ -33,7 +33,7 @@ import msgspec
 import numpy as np
 
 from patrol.scenario import Scenario
-from patrol.wire import Assignment, Conflict, Pose, Target
+from patrol.wire import Assignment, Conflict, Mode, Pose, Target
 from planner import deconfliction as dc
 from planner import patrol
 
@@ -54,6 +54,7 @@ class PlannerParams:
     scripted: Mapping[str, Sequence[Vec]] = field(default_factory=dict)
     after_script: str = "patrol"  # patrol | hold (batch encounters hover at the goal)
     speeds: Mapping[str, float] = field(default_factory=dict)  # nominal V per UAV [m/s]
+    starts: Mapping[str, Vec] = field(default_factory=dict)  # start positions [m] (operator home)
 
 
 @dataclass(slots=True)
@@ -65,6 +66,7 @@ class _Plan:
     last_sent: Target | None = None
     last_sent_time: float = -math.inf
     visits: int = 0
+    operator: str = ""  # operator request in force: "" | "pause" | "home" (planner.operator)
 
 
 @dataclass(slots=True)
@@ -94,6 +96,9 @@ class PlannerCore:
         self.conflicts_started = 0
         # nominal speed V [m/s] per UAV: from the scenario, then from poses in flight
         self.speeds: dict[str, float] = dict(params.speeds)
+        # operator in the loop (planner.operator): sectors never drawn, last known positions [m]
+        self.excluded: set[int] = set()
+        self.positions: dict[str, Vec] = {}
 
     # --- membership (liveliness) ------------------------------------------
     def add_uav(self, uav: str) -> None:
@@ -114,6 +119,7 @@ class PlannerCore:
         out: list[msgspec.Struct] = []
         live = sorted(u for u in self.plans if u in poses)
         pos = {u: (poses[u].x, poses[u].y) for u in live}
+        self.positions = pos
         for u in live:
             if poses[u].speed > 0.0:
                 self.speeds[u] = poses[u].speed
@@ -142,6 +148,9 @@ class PlannerCore:
     # --- patrol -------------------------------------------------------------
     def _next_waypoint(self, u: str, now: float) -> Assignment | None:
         plan = self.plans[u]
+        if plan.operator == "home":  # arrived at its start: hold there (planner.operator)
+            plan.holding = True
+            return None
         if plan.script:
             plan.waypoint, plan.sector = plan.script.pop(0), None
             return None
@@ -151,7 +160,7 @@ class PlannerCore:
         others = [p.sector for v, p in self.plans.items() if v != u]
         w = float(self.rng.random())
         before = list(self.weights)
-        sel, after = patrol.draw(self.weights, w, plan.sector, others)
+        sel, after = patrol.draw(self.weights, w, plan.sector, others, self.excluded)
         self.weights = after
         plan.sector, plan.waypoint = sel, self.p.sectors[sel]
         return Assignment(
@@ -374,6 +383,35 @@ class PlannerCore:
                 out.append(tgt)
         return out
 
+    # --- operator hook (planner.operator) -------------------------------------
+    def redirect(self, u: str, now: float, draw: bool = True) -> list[msgspec.Struct]:
+        """u's plan was changed out of turn: treat it as step() treats a new waypoint, now.
+
+        With ``draw`` the next waypoint is drawn first (script, home hold or roulette).
+        Then u's conflicts are released, u is deconflicted against the others at their
+        last known positions (eqs 23-29) and, unless it must yield, its Target is sent.
+        """
+        out: list[msgspec.Struct] = []
+        plan = self.plans[u]
+        if draw:
+            msg = self._next_waypoint(u, now)
+            if msg is not None:
+                out.append(msg)
+        for c in [c for c in self.conflicts if u in (c.leader, c.follower)]:
+            out.append(self._release(c, now, "operator"))
+        plan.last_sent = None  # the next step sends u's target whatever it is
+        if plan.waypoint is None:
+            return out
+        live = sorted(v for v in self.plans if v in self.positions)
+        if self.p.mode != "none" and u in self.positions:
+            out.extend(self._deconflict(u, live, self.positions, now))
+        if all(c.follower != u for c in self.conflicts):
+            mode: Mode = "hold" if plan.holding else "transit"
+            tgt = Target(stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode=mode)
+            plan.last_sent, plan.last_sent_time = tgt, now
+            out.append(tgt)
+        return out
+
     # --- queries ------------------------------------------------------------
     def roles(self) -> dict[str, str]:
         r: dict[str, str] = {}
@@ -400,4 +438,5 @@ def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> Planne
         scripted={k: [tuple(p) for p in v] for k, v in sc.scripted.items()},  # type: ignore[misc]
         after_script=after_script,
         speeds={v.id: v.speed for v in sc.vehicles},
+        starts={v.id: (float(v.start[0]), float(v.start[1])) for v in sc.vehicles},
     )

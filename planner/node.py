@@ -20,6 +20,7 @@ from typing import Any
 
 from patrol import node, wire, zenohcfg
 from patrol.wire import Pose
+from planner import operator_node
 from planner.core import PlannerCore, params_from
 
 NAME = "planner"
@@ -75,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
                     key = wire.CONFLICT_KEY
                 pubs[key].put(wire.encode(m))
 
+        port = operator_node.declare(session)  # operator requests (patrol op), docs/operator.md
         token = session.liveliness().declare_token(wire.alive_key("planner", "planner"))
         try:
             while True:
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                     msg = inbox.decode(s)
                     if isinstance(msg, Pose) and msg.uav in live:
                         poses[msg.uav] = msg
+                publish(port.drain(core, now))
                 publish(core.step(now, poses))
                 steps += 1
         finally:

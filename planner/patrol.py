@@ -19,13 +19,19 @@ sectors. If every eligible weight is 0 (possible only with operator weights
 that put everything on ineligible sectors), the draw is uniform over the
 eligible sectors: w picks index floor(w * n_eligible).
 
+Operator exclusion (planner.operator): an ``excluded`` set of sectors is never
+eligible, whatever else the team rule says, and eq 5 spreads the selected
+weight over the other *visitable* sectors only (N_v - 1 of them, N_v = N minus
+the excluded), so the excluded weights stay 0 and the visitable ones sum to 1.
+With no exclusion (the default) every function is exactly as above.
+
 Pure: no I/O, no clock, no global RNG. The caller passes the draw w.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Sequence, Set
 
 
 def roulette(weights: Sequence[float], w: float, eligible: Sequence[bool] | None = None) -> int:
@@ -57,9 +63,24 @@ def roulette(weights: Sequence[float], w: float, eligible: Sequence[bool] | None
     return last_positive
 
 
-def update(weights: Sequence[float], selected: int) -> list[float]:
-    """Eqs 5-6: the selected weight goes to 0 and is spread equally over the N-1 others."""
+def update(
+    weights: Sequence[float], selected: int, excluded: Set[int] = frozenset()
+) -> list[float]:
+    """Eqs 5-6: the selected weight goes to 0 and is spread equally over the N-1 others.
+
+    With ``excluded`` (operator), over the N_v - 1 other visitable sectors only.
+    """
     n = len(weights)
+    if excluded:
+        others = [i for i in range(n) if i != selected and i not in excluded]
+        if not others:
+            return list(weights)  # the only visitable sector keeps the whole weight
+        share = weights[selected] / len(others)  # eq 5 over the visitable sectors
+        out = list(weights)
+        for i in others:
+            out[i] += share
+        out[selected] = 0.0  # eq 6
+        return out
     if n == 1:
         return [1.0]  # nothing to spread to; the single sector keeps the whole weight
     w_s = weights[selected]
@@ -69,23 +90,36 @@ def update(weights: Sequence[float], selected: int) -> list[float]:
     return out
 
 
-def eligible_for(n: int, own: int | None, others: Sequence[int | None]) -> list[bool]:
+def eligible_for(
+    n: int, own: int | None, others: Sequence[int | None], excluded: Set[int] = frozenset()
+) -> list[bool]:
     """Team rule: neither the UAV's own current sector nor another UAV's assigned one.
 
     If that leaves nothing (more UAVs than sectors allow), only ``own`` is excluded.
+    Operator-``excluded`` sectors are never eligible; if ``own`` is the only visitable
+    sector, it is the choice.
     """
-    blocked = {s for s in others if s is not None}
+    blocked = {s for s in others if s is not None} | set(excluded)
     if own is not None:
         blocked.add(own)
     mask = [i not in blocked for i in range(n)]
     if not any(mask):
-        mask = [i != own for i in range(n)] if n > 1 else [True]
+        if not excluded:
+            return [i != own for i in range(n)] if n > 1 else [True]
+        visitable = [i not in excluded for i in range(n)]
+        mask = [v and i != own for i, v in enumerate(visitable)]
+        if not any(mask):
+            mask = visitable
     return mask
 
 
 def draw(
-    weights: Sequence[float], w: float, own: int | None, others: Sequence[int | None]
+    weights: Sequence[float],
+    w: float,
+    own: int | None,
+    others: Sequence[int | None],
+    excluded: Set[int] = frozenset(),
 ) -> tuple[int, list[float]]:
     """One team draw: the selected sector and the weights after eqs 5-6."""
-    sel = roulette(weights, w, eligible_for(len(weights), own, others))
-    return sel, update(weights, sel)
+    sel = roulette(weights, w, eligible_for(len(weights), own, others, excluded))
+    return sel, update(weights, sel, excluded)

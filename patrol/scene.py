@@ -1,0 +1,403 @@
+"""A Foxglove 3D scene of a run: ``foxglove.SceneUpdate`` messages (JSON) on ``SCENE_TOPIC``.
+
+The LogWriter feeds every message it writes to a :class:`SceneBuilder`, which
+keeps the latest pose, target and status of each UAV and, every ``period`` of
+sim time (2 Hz), returns one SceneUpdate: the grid, the base (excluded cells),
+the sector waypoints with their indices, and per UAV its airframe (colour =
+mode), heading arrow, the r_s and r_a zones as flat translucent discs, a label, its current waypoint
+and a line to the point it tracks. Every update carries the whole scene (same
+entity ids, lifetime 0), so seeking in Foxglove shows the complete picture.
+
+Display frame ``SCENE_FRAME``: the wire data are NED (x north, y east), which
+drawn as-is in Foxglove's right-handed z-up view would be mirrored; the scene
+is drawn with X = east, Y = north, Z = up (ENU), so the 3D panel's top-down
+view shows north up and east right, like the report's Fig 5a.
+
+The JSON schema registered for the channel is a subset of Foxglove's
+``foxglove.SceneUpdate`` schema (the fields used here; every entity still
+carries all primitive arrays, empty where unused), written from the Foxglove
+schema documentation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import msgspec
+
+from patrol import wire
+
+SCENE_TOPIC = "foxglove/scene"  # outside patrol/**: never replayed onto the bus
+SCENE_SCHEMA = "foxglove.SceneUpdate"
+SCENE_FRAME = "patrol_enu"
+PERIOD = 0.5  # [s] of sim time between scene updates (2 Hz)
+NS = 1_000_000_000
+_UAV_PREFIX = f"{wire.PREFIX}/uav/"
+_ZERO_TS = '"timestamp":{"sec":0,"nsec":0}'
+
+MODE_COLOURS: dict[str, tuple[float, float, float, float]] = {
+    "transit": (0.20, 0.55, 0.95, 1.0),
+    "yield": (1.00, 0.65, 0.10, 1.0),
+    "emergency": (0.90, 0.10, 0.10, 1.0),
+    "hold": (0.55, 0.55, 0.55, 1.0),
+}
+
+
+# --- the schema (subset of foxglove.SceneUpdate) --------------------------------
+
+
+def _obj(title: str, props: dict[str, Any], required: list[str] | None = None) -> dict[str, Any]:
+    return {
+        "title": title,
+        "type": "object",
+        "properties": props,
+        "required": list(props) if required is None else required,
+    }
+
+
+def _num() -> dict[str, str]:
+    return {"type": "number"}
+
+
+def _arr(items: dict[str, Any]) -> dict[str, Any]:
+    return {"type": "array", "items": items}
+
+
+def scene_schema() -> dict[str, Any]:
+    """The JSON schema of the scene channel (object root, named foxglove.SceneUpdate)."""
+    time = _obj(
+        "time",
+        {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+    )
+    duration = _obj("duration", {"sec": {"type": "integer"}, "nsec": {"type": "integer"}})
+    vec3 = _obj("foxglove.Vector3", {"x": _num(), "y": _num(), "z": _num()})
+    point3 = _obj("foxglove.Point3", {"x": _num(), "y": _num(), "z": _num()})
+    quat = _obj("foxglove.Quaternion", {"x": _num(), "y": _num(), "z": _num(), "w": _num()})
+    pose = _obj("foxglove.Pose", {"position": vec3, "orientation": quat})
+    color = _obj("foxglove.Color", {"r": _num(), "g": _num(), "b": _num(), "a": _num()})
+    sized = {"pose": pose, "size": vec3, "color": color}
+    entity = _obj(
+        "foxglove.SceneEntity",
+        {
+            "timestamp": time,
+            "frame_id": {"type": "string"},
+            "id": {"type": "string"},
+            "lifetime": duration,
+            "frame_locked": {"type": "boolean"},
+            "metadata": _arr(
+                _obj(
+                    "foxglove.KeyValuePair",
+                    {"key": {"type": "string"}, "value": {"type": "string"}},
+                )
+            ),
+            "arrows": _arr(
+                _obj(
+                    "foxglove.ArrowPrimitive",
+                    {
+                        "pose": pose,
+                        "shaft_length": _num(),
+                        "shaft_diameter": _num(),
+                        "head_length": _num(),
+                        "head_diameter": _num(),
+                        "color": color,
+                    },
+                )
+            ),
+            "cubes": _arr(_obj("foxglove.CubePrimitive", sized)),
+            "spheres": _arr(_obj("foxglove.SpherePrimitive", sized)),
+            "cylinders": _arr(
+                _obj(
+                    "foxglove.CylinderPrimitive",
+                    {**sized, "bottom_scale": _num(), "top_scale": _num()},
+                )
+            ),
+            "lines": _arr(
+                _obj(
+                    "foxglove.LinePrimitive",
+                    {
+                        "type": {"type": "integer", "enum": [0, 1, 2]},  # strip, loop, list
+                        "pose": pose,
+                        "thickness": _num(),
+                        "scale_invariant": {"type": "boolean"},
+                        "points": _arr(point3),
+                        "color": color,
+                        "colors": _arr(color),
+                        "indices": _arr({"type": "integer", "minimum": 0}),
+                    },
+                )
+            ),
+            "triangles": _arr({"title": "foxglove.TriangleListPrimitive", "type": "object"}),
+            "texts": _arr(
+                _obj(
+                    "foxglove.TextPrimitive",
+                    {
+                        "pose": pose,
+                        "billboard": {"type": "boolean"},
+                        "font_size": _num(),
+                        "scale_invariant": {"type": "boolean"},
+                        "color": color,
+                        "text": {"type": "string"},
+                    },
+                )
+            ),
+            "models": _arr({"title": "foxglove.ModelPrimitive", "type": "object"}),
+        },
+    )
+    deletion = _obj(
+        "foxglove.SceneEntityDeletion",
+        {"timestamp": time, "type": {"type": "integer", "enum": [0, 1]}, "id": {"type": "string"}},
+    )
+    root = _obj(SCENE_SCHEMA, {"deletions": _arr(deletion), "entities": _arr(entity)})
+    root["description"] = "An update to the entities displayed in a 3D scene (patrol subset)"
+    return root
+
+
+def schema_bytes() -> bytes:
+    return json.dumps(scene_schema()).encode()
+
+
+# --- building blocks ----------------------------------------------------------------
+
+
+def _r(v: float) -> float:
+    return round(v, 4)
+
+
+def _enu(x_north: float, y_east: float, z_up: float = 0.0) -> dict[str, float]:
+    return {"x": _r(y_east), "y": _r(x_north), "z": z_up}
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
+def _pose(x: float, y: float, z: float = 0.0, yaw: float | None = None) -> dict[str, Any]:
+    """A pose at NED (x, y) [m], height z [m] up; yaw [rad] in the display (ENU) frame."""
+    q = _IDENTITY
+    if yaw is not None:
+        q = {"x": 0.0, "y": 0.0, "z": _r(math.sin(yaw / 2.0)), "w": _r(math.cos(yaw / 2.0))}
+    return {"position": _enu(x, y, z), "orientation": q}
+
+
+def _stamp(t_ns: int) -> dict[str, int]:
+    return {"sec": t_ns // NS, "nsec": t_ns % NS}
+
+
+def _entity(eid: str, t_ns: int, **prims: list[dict[str, Any]]) -> dict[str, Any]:
+    e: dict[str, Any] = {
+        "timestamp": _stamp(t_ns),
+        "frame_id": SCENE_FRAME,
+        "id": eid,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+    }
+    for name in (
+        "arrows",
+        "cubes",
+        "spheres",
+        "cylinders",
+        "lines",
+        "triangles",
+        "texts",
+        "models",
+    ):
+        e[name] = prims.get(name, [])
+    return e
+
+
+def _text(x: float, y: float, z: float, text: str) -> dict[str, Any]:
+    return {
+        "pose": _pose(x, y, z),
+        "billboard": True,
+        "font_size": 14.0,
+        "scale_invariant": True,
+        "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
+        "text": text,
+    }
+
+
+class SceneBuilder:
+    """Turns the stream of logged messages into SceneUpdate payloads at 2 Hz of sim time.
+
+    ``see`` is on the LogWriter's hot path: it only compares times and keeps
+    the latest raw payload of each ``patrol/uav/...`` key; decoding and
+    building happen once per scene update.
+    """
+
+    def __init__(self, scenario_json: bytes, period: float = PERIOD) -> None:
+        try:
+            doc = json.loads(scenario_json)
+        except ValueError:
+            doc = {}
+        if not isinstance(doc, dict):
+            doc = {}
+        self.period_ns = int(period * NS)
+        self.r_a = float(doc.get("r_a", 1.0))
+        self.r_s = float(doc.get("r_s", 0.5))
+        self.d_collision = float(doc.get("d_collision", 0.3))
+        self.sectors = [(float(p[0]), float(p[1])) for p in doc.get("sectors") or []]
+        self.grid = (doc.get("region") or {}).get("grid")
+        self._latest: dict[str, bytes] = {}
+        self._last_ns = -1
+        self._due_ns = 0
+        self.updates = 0
+        self._static_json: str | None = None
+
+    def see(self, key: str, payload: bytes, t_ns: int) -> tuple[int, bytes] | None:
+        """Note one logged message; returns (log_time_ns, SceneUpdate payload) when one is due.
+
+        The update describes the state after every message stamped at the
+        previous time, and is stamped with that time.
+        """
+        out = None
+        last = self._last_ns
+        if t_ns > last:
+            if last >= self._due_ns and self._latest:
+                out = (last, self.build(last))
+                self._due_ns = last + self.period_ns
+            self._last_ns = t_ns
+        if key.startswith(_UAV_PREFIX):
+            self._latest[key] = payload
+        return out
+
+    # --- building -------------------------------------------------------------
+    def _static(self, t_ns: int) -> dict[str, Any]:
+        lines: list[dict[str, Any]] = []
+        cubes: list[dict[str, Any]] = []
+        g = self.grid
+        if g:
+            rows, cols, cell = int(g["rows"]), int(g["cols"]), float(g["cell"])
+            ox, oy = (float(v) for v in g.get("origin", (0.0, 0.0)))
+            pts: list[dict[str, float]] = []
+            for r in range(rows + 1):
+                pts += [_enu(ox + r * cell, oy), _enu(ox + r * cell, oy + cols * cell)]
+            for c in range(cols + 1):
+                pts += [_enu(ox, oy + c * cell), _enu(ox + rows * cell, oy + c * cell)]
+            lines.append(
+                {
+                    "type": 2,  # LINE_LIST
+                    "pose": _pose(0.0, 0.0),
+                    "thickness": 0.02,
+                    "scale_invariant": False,
+                    "points": pts,
+                    "color": {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0},
+                    "colors": [],
+                    "indices": [],
+                }
+            )
+            for r, c in g.get("exclude", []):
+                cubes.append(
+                    {
+                        "pose": _pose(ox + (r + 0.5) * cell, oy + (c + 0.5) * cell, 0.05),
+                        "size": {"x": cell, "y": cell, "z": 0.1},
+                        "color": {"r": 0.35, "g": 0.35, "b": 0.35, "a": 0.6},
+                    }
+                )
+        cylinders = [
+            {
+                "pose": _pose(x, y, 0.01),
+                "size": {"x": 0.15, "y": 0.15, "z": 0.02},
+                "bottom_scale": 1.0,
+                "top_scale": 1.0,
+                "color": {"r": 0.1, "g": 0.8, "b": 0.3, "a": 0.9},
+            }
+            for x, y in self.sectors
+        ]
+        texts = [_text(x, y, 0.15, f"sector {k}") for k, (x, y) in enumerate(self.sectors)]
+        return _entity("region", t_ns, lines=lines, cubes=cubes, cylinders=cylinders, texts=texts)
+
+    def build(self, t_ns: int) -> bytes:
+        """The SceneUpdate payload for the current state, stamped t_ns.
+
+        The region entity is encoded once and spliced in; the UAV entities are
+        formatted from a fixed template (several times cheaper than building
+        and encoding dicts, which matters on the simulator's hot path).
+        """
+        poses: dict[str, wire.Pose] = {}
+        targets: dict[str, wire.Target] = {}
+        statuses: dict[str, wire.Status] = {}
+        for key, payload in self._latest.items():
+            kind = wire.type_of_key(key)
+            if kind is None:
+                continue
+            try:
+                msg = wire.decoder(kind).decode(payload)
+            except (msgspec.ValidationError, msgspec.DecodeError):
+                continue
+            if isinstance(msg, wire.Pose):
+                poses[msg.uav] = msg
+            elif isinstance(msg, wire.Target):
+                targets[msg.uav] = msg
+            elif isinstance(msg, wire.Status):
+                statuses[msg.uav] = msg
+        if self._static_json is None:
+            self._static_json = msgspec.json.encode(self._static(0)).decode()
+        ts = f'"timestamp":{{"sec":{t_ns // NS},"nsec":{t_ns % NS}}}'
+        parts = [self._static_json.replace(_ZERO_TS, ts, 1)]
+        for uav in sorted(poses):
+            parts.append(self._uav_entity(ts, poses[uav], statuses.get(uav), targets.get(uav)))
+        self.updates += 1
+        return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
+
+    def _uav_entity(
+        self, ts: str, p: wire.Pose, st: wire.Status | None, tg: wire.Target | None
+    ) -> str:
+        mode = st.mode if st is not None else (tg.mode if tg is not None else "hold")
+        r, g, b, _a = MODE_COLOURS.get(mode, MODE_COLOURS["hold"])
+        col = f'{{"r":{r},"g":{g},"b":{b},"a":1.0}}'
+        col_half = f'{{"r":{r},"g":{g},"b":{b},"a":0.5}}'
+        e, n = p.y, p.x  # ENU display: X east, Y north
+        yaw = math.pi / 2.0 - p.heading  # NED heading -> ENU yaw
+        qz, qw = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+        ident = '{"x":0.0,"y":0.0,"z":0.0,"w":1.0}'
+
+        def pos(x: float, y: float, z: float) -> str:
+            return f'{{"position":{{"x":{x:.4f},"y":{y:.4f},"z":{z}}},"orientation":{ident}}}'
+
+        def disc(radius: float, rgba: str) -> str:
+            d = 2.0 * radius
+            return (
+                f'{{"pose":{pos(e, n, 0.005)},"size":{{"x":{d},"y":{d},"z":0.01}},'
+                f'"bottom_scale":1.0,"top_scale":1.0,"color":{rgba}}}'
+            )
+
+        cylinders = [
+            disc(self.r_a, '{"r":1.0,"g":0.65,"b":0.1,"a":0.15}'),  # avoidance zone r_a
+            disc(self.r_s, '{"r":0.9,"g":0.1,"b":0.1,"a":0.35}'),  # safe zone r_s, eq 18
+        ]
+        if tg is not None and tg.mode != "yield":  # the UAV's current waypoint
+            cylinders.append(
+                f'{{"pose":{pos(tg.target[1], tg.target[0], 0.03)},'
+                f'"size":{{"x":0.3,"y":0.3,"z":0.04}},"bottom_scale":1.0,"top_scale":1.0,'
+                f'"color":{col_half}}}'
+            )
+        track = st.target if st is not None and st.target is not None else None
+        if track is None and tg is not None:
+            track = tg.target
+        lines = ""
+        if track is not None:  # a line to the point the UAV tracks
+            lines = (
+                f'{{"type":0,"pose":{pos(0.0, 0.0, 0.0)},"thickness":0.02,'
+                f'"scale_invariant":false,"points":[{{"x":{e:.4f},"y":{n:.4f},"z":0.1}},'
+                f'{{"x":{track[1]:.4f},"y":{track[0]:.4f},"z":0.1}}],"color":{col_half},'
+                f'"colors":[],"indices":[]}}'
+            )
+        label = f"{p.uav} {mode}"
+        if tg is not None and tg.sector is not None:
+            label += f" -> sector {tg.sector}"
+        d = self.d_collision
+        return (
+            f'{{{ts},"frame_id":"{SCENE_FRAME}","id":"uav/{p.uav}",'
+            f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
+            f'"arrows":[{{"pose":{{"position":{{"x":{e:.4f},"y":{n:.4f},"z":0.1}},'
+            f'"orientation":{{"x":0.0,"y":0.0,"z":{qz:.6f},"w":{qw:.6f}}}}},'
+            f'"shaft_length":0.25,"shaft_diameter":0.04,"head_length":0.1,'
+            f'"head_diameter":0.1,"color":{col}}}],"cubes":[],'
+            f'"spheres":[{{"pose":{pos(e, n, 0.1)},"size":{{"x":{d},"y":{d},"z":0.1}},'
+            f'"color":{col}}}],"cylinders":[{",".join(cylinders)}],"lines":[{lines}],'
+            f'"triangles":[],"texts":[{{"pose":{pos(e, n, 0.4)},"billboard":true,'
+            f'"font_size":14.0,"scale_invariant":true,"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},'
+            f'"text":{json.dumps(label)}}}],"models":[]}}'
+        )

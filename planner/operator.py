@@ -1,0 +1,306 @@
+"""Operator in the loop: validate one operator request and apply it to the planner core.
+
+Theory of operation
+-------------------
+``apply(core, request, now)`` is pure: it checks the request against the
+core's current state and either changes nothing and returns a rejected reply
+with a one-line reason, or changes the core and returns an accepted reply plus
+the wire messages the change causes (``Assignment`` for a new draw,
+``Conflict`` releases and starts, ``Target``), for the planner process to
+publish like the output of ``PlannerCore.step``. Every reply carries the
+resulting ``PlannerState``.
+
+Invariants kept by every accepted request (checked in tests/test_operator.py):
+
+* the weights of the visitable (not excluded) sectors sum to 1 (eq 8, within
+  1e-9) and are >= 0; nothing is silently renormalised: weights that do not
+  sum to 1 are rejected, never scaled;
+* an excluded sector has weight 0 and is never drawn (planner.patrol honours
+  ``core.excluded`` in eligibility and in eq 5) until it is included again;
+* there are always at least as many visitable sectors as UAVs (the known UAVs
+  and the scenario's vehicles).
+
+Requests (sector numbers index the current sector list):
+
+``set_weights``  one weight per sector, finite, >= 0, summing to 1 within 1e-9,
+                 0 on excluded sectors. Assignments in flight are kept.
+``exclude s``    W_s is spread equally over the other visitable sectors, as eq 5
+                 spreads a selected sector's weight (W_i += W_s / (N_v - 1)), and
+                 W_s = 0 (eq 6). A UAV assigned s gets a new draw at once; a
+                 paused one forgets s.
+``include s``    s is visitable again with weight 0, as if just visited (eq 6); it
+                 gains weight as the others are drawn (eq 5). No renormalisation
+                 is needed: the others still sum to 1.
+``set_region``   a new sector list; weights 1/N (eq 4) unless given (then checked
+                 as set_weights); exclusions cleared; every UAV that was assigned
+                 a sector of the old list gets a new draw at once, in id order.
+``pause u``      u holds at its last known position (Target mode hold) and gives
+                 up its sector (so the others may draw it).
+``resume u``     a paused or homed u patrols again: a new draw at once.
+``home u``       u flies to its scenario start (deconflicted like any waypoint),
+                 then holds there (Target mode hold) until resumed.
+``status``       changes nothing.
+
+A request that changes a UAV's waypoint treats it as step() treats a new
+waypoint (PlannerCore.redirect): conflicts released, deconfliction re-run,
+Target sent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import msgspec
+
+from patrol import scenario as scen
+from patrol.operator_wire import (
+    Exclude,
+    GetStatus,
+    Home,
+    Include,
+    OperatorReply,
+    Pause,
+    PlannerState,
+    Request,
+    Resume,
+    SetRegion,
+    SetWeights,
+    UavMode,
+    UavState,
+    op_of,
+)
+from planner.core import PlannerCore
+
+Out = list[msgspec.Struct]
+
+
+class Rejected(Exception):
+    """A request that cannot be applied; str() is the one-line reason."""
+
+
+def apply(core: PlannerCore, request: Request, now: float) -> tuple[OperatorReply, Out]:
+    """Validate `request` and apply it to `core` at sim time `now` [s]."""
+    try:
+        reason, out = _apply(core, request, now)
+    except Rejected as exc:
+        return reply(core, op_of(request), False, str(exc), now), []
+    return reply(core, op_of(request), True, reason, now), out
+
+
+def reply(core: PlannerCore, op: str, accepted: bool, reason: str, now: float) -> OperatorReply:
+    return OperatorReply(stamp=now, op=op, accepted=accepted, reason=reason, state=state(core, now))
+
+
+def state(core: PlannerCore, now: float) -> PlannerState:
+    roles = core.roles()
+    uavs = []
+    for u in sorted(core.plans):
+        plan = core.plans[u]
+        pos = core.positions.get(u)
+        uavs.append(
+            UavState(
+                uav=u,
+                mode=uav_mode(core, u),
+                sector=plan.sector,
+                waypoint=plan.waypoint,
+                target_mode=plan.last_sent.mode if plan.last_sent is not None else None,
+                role=roles.get(u),  # type: ignore[arg-type]
+                position=pos,
+                visits=plan.visits,
+            )
+        )
+    return PlannerState(
+        stamp=now,
+        sectors=[tuple(p) for p in core.p.sectors],  # type: ignore[misc]
+        weights=list(core.weights),
+        excluded=sorted(core.excluded),
+        uavs=uavs,
+    )
+
+
+def uav_mode(core: PlannerCore, u: str) -> UavMode:
+    plan = core.plans[u]
+    if plan.operator == "pause":
+        return "paused"
+    if plan.operator == "home":
+        return "home" if plan.holding else "homing"
+    if plan.holding:
+        return "holding"  # finished its script with after_script == "hold"
+    if plan.sector is None and plan.waypoint is not None:
+        return "scripted"
+    return "patrol"
+
+
+# --- validation ---------------------------------------------------------------
+
+
+def _fleet(core: PlannerCore) -> set[str]:
+    """The UAVs a region must provide for: the known ones and the scenario's vehicles."""
+    return set(core.plans) | set(core.p.starts)
+
+
+def _uav(core: PlannerCore, u: str) -> None:
+    if u not in core.plans:
+        known = ", ".join(sorted(core.plans)) or "none"
+        raise Rejected(f"unknown UAV {u!r} (known: {known})")
+
+
+def _sector(core: PlannerCore, s: int) -> None:
+    n = len(core.p.sectors)
+    if not 0 <= s < n:
+        raise Rejected(f"sector {s} does not exist (sectors 0-{n - 1})")
+
+
+def _weights(weights: Sequence[float], n: int, excluded: set[int]) -> list[float]:
+    try:
+        scen.check_weights(list(weights), n, "weights")
+    except scen.ScenarioError as exc:
+        raise Rejected(str(exc)) from None
+    for s in sorted(excluded):
+        if weights[s] != 0.0:
+            raise Rejected(f"weights[{s}]: sector {s} is excluded; its weight must be 0")
+    return [float(w) for w in weights]
+
+
+# --- requests -------------------------------------------------------------------
+
+
+def _apply(core: PlannerCore, req: Request, now: float) -> tuple[str, Out]:
+    if isinstance(req, GetStatus):
+        return "status", []
+    if isinstance(req, SetWeights):
+        core.weights = _weights(req.weights, len(core.p.sectors), core.excluded)
+        return f"weights set for {len(core.weights)} sectors", []
+    if isinstance(req, Exclude):
+        return _exclude(core, req.sector, now)
+    if isinstance(req, Include):
+        _sector(core, req.sector)
+        if req.sector not in core.excluded:
+            raise Rejected(f"sector {req.sector} is not excluded")
+        core.excluded.discard(req.sector)
+        core.weights[req.sector] = 0.0  # as if just visited (eq 6)
+        return f"sector {req.sector} included with weight 0", []
+    if isinstance(req, SetRegion):
+        return _set_region(core, req, now)
+    if isinstance(req, Pause):
+        return _pause(core, req.uav, now)
+    if isinstance(req, Resume):
+        return _resume(core, req.uav, now)
+    if isinstance(req, Home):
+        return _home(core, req.uav, now)
+    raise Rejected(f"unknown request {op_of(req)!r}")  # pragma: no cover - the union is closed
+
+
+def _exclude(core: PlannerCore, s: int, now: float) -> tuple[str, Out]:
+    _sector(core, s)
+    if s in core.excluded:
+        raise Rejected(f"sector {s} is already excluded")
+    n = len(core.p.sectors)
+    rest = [i for i in range(n) if i != s and i not in core.excluded]
+    fleet = _fleet(core)
+    if len(rest) < len(fleet):
+        raise Rejected(
+            f"excluding sector {s} leaves {len(rest)} visitable sectors for {len(fleet)} UAVs"
+        )
+    w_s = core.weights[s]
+    share = w_s / len(rest)  # eq 5 over the remaining visitable sectors
+    for i in rest:
+        core.weights[i] += share
+    core.weights[s] = 0.0  # eq 6
+    core.excluded.add(s)
+    out: Out = []
+    moved = []
+    for u in sorted(core.plans):
+        plan = core.plans[u]
+        if plan.sector != s:
+            continue
+        if plan.operator == "pause" or plan.holding:
+            plan.sector = None  # keeps holding; draws afresh when resumed
+            continue
+        moved.append(u)
+        out.extend(core.redirect(u, now))
+    what = f"sector {s} excluded; its weight {w_s:.4g} spread over {len(rest)} sectors"
+    if moved:
+        what += "; reassigned " + ", ".join(moved)
+    return what, out
+
+
+def _set_region(core: PlannerCore, req: SetRegion, now: float) -> tuple[str, Out]:
+    sectors = [(float(x), float(y)) for x, y in req.sectors]
+    fleet = _fleet(core)
+    if len(sectors) < len(fleet):
+        raise Rejected(f"region: {len(sectors)} sectors for {len(fleet)} UAVs; need one each")
+    seen: dict[tuple[float, float], int] = {}
+    for i, p in enumerate(sectors):
+        if p in seen:
+            raise Rejected(f"region: sectors {seen[p]} and {i} are the same point {list(p)}")
+        seen[p] = i
+    n = len(sectors)
+    weights = [1.0 / n] * n if req.weights is None else _weights(req.weights, n, set())  # eq 4
+    core.p = dataclasses.replace(core.p, sectors=tuple(sectors), weights=tuple(weights))
+    core.weights = list(weights)
+    core.excluded.clear()
+    out: Out = []
+    moved = []
+    for u in sorted(core.plans):
+        plan = core.plans[u]
+        if plan.sector is None:
+            continue  # scripted, homing, paused: no sector of the old list to drop
+        plan.sector = None
+        if plan.holding:
+            continue
+        plan.waypoint = None
+        moved.append(u)
+        out.extend(core.redirect(u, now))
+    what = f"region set: {n} sectors"
+    if moved:
+        what += "; reassigned " + ", ".join(moved)
+    return what, out
+
+
+def _pause(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
+    _uav(core, u)
+    plan = core.plans[u]
+    if plan.operator == "pause":
+        raise Rejected(f"{u} is already paused")
+    pos = core.positions.get(u)
+    if pos is None:
+        raise Rejected(f"{u} has no known position yet; cannot hold it in place")
+    plan.operator = "pause"
+    plan.holding = True
+    plan.sector = None  # give the sector up: the others may draw it
+    plan.waypoint = (float(pos[0]), float(pos[1]))
+    out = core.redirect(u, now, draw=False)
+    return f"{u} paused at ({pos[0]:.2f}, {pos[1]:.2f})", out
+
+
+def _resume(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
+    _uav(core, u)
+    plan = core.plans[u]
+    if plan.operator not in ("pause", "home"):
+        raise Rejected(f"{u} is neither paused nor sent home")
+    plan.operator = ""
+    plan.holding = False
+    plan.sector = None
+    out = core.redirect(u, now)
+    where = f"sector {plan.sector}" if plan.sector is not None else "its script"
+    return f"{u} resumed; next {where}", out
+
+
+def _home(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
+    _uav(core, u)
+    start = core.p.starts.get(u)
+    if start is None:
+        raise Rejected(f"{u} has no start position in the scenario")
+    plan = core.plans[u]
+    home = (float(start[0]), float(start[1]))
+    pos = core.positions.get(u)
+    at_home = pos is not None and math.dist(pos, home) <= core.p.waypoint_tolerance
+    plan.operator = "home"
+    plan.holding = at_home
+    plan.sector = None
+    plan.waypoint = home
+    out = core.redirect(u, now, draw=False)
+    return f"{u} sent home to ({home[0]:.2f}, {home[1]:.2f})", out
