@@ -88,6 +88,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "patrol.recover",
     "patrol.up",
     "patrol.op",
+    "patrol.batch",
+    "patrol.bench",
 )
 
 

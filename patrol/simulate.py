@@ -30,9 +30,13 @@ from patrol import wire
 from patrol.mcaplog import LogWriter
 from patrol.scenario import Scenario
 from patrol.wire import Pose, Target
+from planner import deconfliction as dc
 from planner.core import PlannerCore
 from planner.core import params_from as planner_params
 from sim.core import SimCore
+from sim.unicycle import step, wrap
+
+Vec = tuple[float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,7 +134,9 @@ class InProcess:
                     st.min_sep, st.min_sep_time = d, now
         for u in ids:
             self._log(wire.pose_key(u), poses[u])
-        perceived = {u: self._perceive(p) for u, p in poses.items()} if self.perturb.active else poses
+        perceived = (
+            {u: self._perceive(p) for u, p in poses.items()} if self.perturb.active else poses
+        )
         # planner: poses in, targets and events out
         if self.perturb.active:
             for _key, m in self._deliver([(wire.pose_key(u), p) for u, p in perceived.items()]):
@@ -166,6 +172,173 @@ class InProcess:
         st.ticks = self.k
         st.t_end = self.k / self.sc.control_rate
 
+    # --- batch runs: run to rest, with the exact early stop ----------------------
+    def at_rest(self) -> bool:
+        """Every UAV has reached its last scripted waypoint and hovers (after_script="hold")."""
+        return all(p.holding for p in self.planner.plans.values()) and all(
+            ob.mode == "hold" for ob in self.onboard.values()
+        )
+
+    def run_to_rest(self, limit: float, early_stop: bool = True) -> bool:
+        """Tick until at rest or ``limit`` [s] of sim time; True if at rest.
+
+        With ``early_stop`` the quiet stretches between events are skipped
+        exactly (``fast_forward``); the result is the same as ticking through.
+        """
+        n_max = round(limit / self.dt)
+        while self.k < n_max:
+            self.tick()
+            if self.at_rest():
+                return True
+            if early_stop:
+                self.fast_forward(n_max)
+        return False
+
+    def fast_forward(self, n_max: int) -> bool:
+        """Skip ticks in which provably nothing but straight flight happens; True if it did.
+
+        Quiet means: no log, no perturbation, no active conflict, no UAV in
+        emergency or yield, every UAV either hovers at its reached waypoint or
+        flies straight at it (heading already on the line). The skipped ticks
+        are then stepped with the same unicycle arithmetic as ``tick`` (so
+        positions are bit-identical), stopping before the first tick at which
+        a core could decide anything, which is then ticked for real:
+
+        - an arrival: a mover within the waypoint tolerance (the planner's
+          event), or within r_a + tolerance of a hovering UAV that sits within
+          r_a of its waypoint (default mode's occupied-waypoint rule);
+        - emergency (eq 18): a separation <= r_s;
+        - default mode's per-step conflict monitor: the skip is taken only if
+          the straight-line CPA of each pair is >= r_a over a horizon that
+          covers every check of the skipped ticks (for two movers the
+          planner's horizon has a fixed end, so later checks see a
+          sub-interval; for a mover and a hovering UAV the union of the
+          rolling horizons is checked).
+
+        Each skipped tick's separation and path length go into the stats.
+        """
+        pl = self.planner
+        if self.log is not None or self.perturb.active or pl.conflicts:
+            return False
+        dt = self.dt
+        r_a = self.sc.r_a
+        tol = pl.p.waypoint_tolerance
+        movers: list[tuple[str, Vec, float, float | None]] = []  # id, waypoint, V, turn rate
+        static: list[tuple[str, float, float]] = []
+        states = self.sim.states
+        for u in self.ids:
+            ob = self.onboard[u]
+            plan = pl.plans.get(u)
+            s = states[u]
+            if plan is None or plan.waypoint is None or pl.p.target_period >= ob.p.target_timeout:
+                return False
+            if plan.holding:
+                if ob.mode != "hold" or s.v != 0.0:
+                    return False
+                static.append((u, s.x, s.y))
+                continue
+            tgt = ob.target
+            if ob.mode != "transit" or tgt is None or tgt.mode != "transit":
+                return False
+            wp = plan.waypoint
+            if tgt.target[0] != wp[0] or tgt.target[1] != wp[1] or s.v != ob.p.speed:
+                return False
+            if abs(wrap(math.atan2(wp[1] - s.y, wp[0] - s.x) - s.psi)) > 1e-9:
+                return False  # still turning (turn-rate limit)
+            movers.append((u, wp, ob.p.speed, self.sim.turn_rate[u]))
+        if not movers:
+            return False
+        default = pl.p.mode == "default"
+        n_left = n_max - self.k
+        if default:
+            tracks: list[tuple[str, float, float, Vec | None, float]] = [
+                (u, states[u].x, states[u].y, wp, v) for u, wp, v, _ in movers
+            ]
+            tracks += [(u, x, y, None, 0.0) for u, x, y in static]
+            for i, a in enumerate(tracks):
+                for b in tracks[i + 1 :]:
+                    if not self._quiet_pair(a, b, n_left * dt):
+                        return False
+        emergency = any(ob.p.emergency_enabled for ob in self.onboard.values())
+        r_s = self.sc.r_s
+        stop_at = max(tol, max(ob.p.arrive_tolerance for ob in self.onboard.values()))
+        occupied = [
+            (u, h)
+            for u, wp, _v, _tr in movers
+            for h in static
+            if default and math.hypot(wp[0] - h[1], wp[1] - h[2]) < r_a
+        ]
+        ids = self.ids
+        st = self.stats
+        path = st.path
+        n = 0
+        while n < n_left:
+            # tick k + n would sample these positions: is it quiet?
+            for u, wp, _v, _tr in movers:
+                s = states[u]
+                if math.hypot(s.x - wp[0], s.y - wp[1]) <= stop_at:
+                    break
+            else:
+                for u, h in occupied:
+                    s = states[u]
+                    if math.hypot(s.x - h[1], s.y - h[2]) <= r_a + tol:
+                        break
+                else:
+                    sep = math.inf
+                    for i, ua in enumerate(ids):
+                        sa = states[ua]
+                        for ub in ids[i + 1 :]:
+                            sb = states[ub]
+                            d = math.hypot(sa.x - sb.x, sa.y - sb.y)
+                            sep = min(sep, d)
+                    if not (emergency and sep <= r_s):
+                        if sep < st.min_sep:
+                            st.min_sep, st.min_sep_time = sep, (self.k + n) / self.sc.control_rate
+                        for u, wp, v, tr in movers:  # the onboard heading, then eqs 1-3
+                            s = states[u]
+                            psi = math.atan2(wp[1] - s.y, wp[0] - s.x)
+                            ns = states[u] = step(s, psi, v, dt, tr)
+                            path[u] += math.hypot(ns.x - s.x, ns.y - s.y)
+                        n += 1
+                        continue
+            break
+        if n == 0:
+            return False
+        self.k += n
+        st.ticks = self.k
+        st.t_end = self.k / self.sc.control_rate
+        st.stopped_early = True
+        return True
+
+    def _quiet_pair(
+        self,
+        a: tuple[str, float, float, Vec | None, float],
+        b: tuple[str, float, float, Vec | None, float],
+        span: float,
+    ) -> bool:
+        """Default mode: the planner's conflict monitor cannot fire for this pair in ``span`` [s].
+
+        ``a``, ``b``: (id, x, y, waypoint or None if hovering, speed).
+        """
+        pl = self.planner
+        r_a = self.sc.r_a
+        if a[3] is not None and b[3] is not None:
+            sa, sb = pl.speeds.get(a[0], 0.0), pl.speeds.get(b[0], 0.0)
+            apr = dc.straight_cpa((a[1], a[2]), a[3], sa, (b[1], b[2]), b[3], sb, r_a)
+            return apr.sep >= r_a + 1e-9
+        if a[3] is None and b[3] is None:
+            return math.hypot(a[1] - b[1], a[2] - b[2]) >= r_a + 1e-9
+        m, h = (a, b) if a[3] is not None else (b, a)
+        assert m[3] is not None
+        sm = pl.speeds.get(m[0], 0.0)
+        if sm <= 0.0:
+            return False
+        vm = dc.velocity_to((m[1], m[2]), m[3], sm)
+        dist = math.hypot(m[3][0] - m[1], m[3][1] - m[2])
+        horizon = min(span, dist / sm) + r_a / sm  # the skip ends before m arrives
+        apr = dc.closest_approach((m[1], m[2]), vm, (h[1], h[2]), (0.0, 0.0), horizon)
+        return apr.sep >= r_a + 1e-9
+
     def finish(self) -> RunStats:
         st = self.stats
         st.emergencies = sum(ob.emergencies for ob in self.onboard.values())
@@ -184,7 +357,7 @@ def simulate(
 ) -> RunStats:
     """Run the scenario for `duration` [s] (default: the scenario's) and return its stats."""
     run = InProcess(sc, mode or sc.mode, log, perturb, perturb_seed=sc.seed)
-    n = int(round((duration if duration is not None else sc.duration) / sc.dt))
+    n = round((duration if duration is not None else sc.duration) / sc.dt)
     for _ in range(n):
         run.tick()
         if progress is not None and run.k % 1000 == 0:

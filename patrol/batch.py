@@ -1,0 +1,349 @@
+"""``patrol batch``: the Monte Carlo safety harness (issue 2, section 7).
+
+Flies pairwise encounters (patrol.encounters: random draws or a JSON file,
+plus the deterministic edge cases) in four configurations -- ``none`` (no
+avoidance), ``emergency`` (eqs 18-22 only), ``paper`` (the paper as written)
+and ``default`` (this project's hardened logic) -- with the in-process
+simulator (patrol.simulate.InProcess), each UAV scripted to its goal and then
+hovering there. It reports, per configuration, collision and loss-of-separation
+rates (with a Wilson 95 % upper bound), separation percentiles, extra path,
+emergencies, stuck runs and runs with undefined paper geometry.
+
+A run ends when both UAVs hover at their goals, or is stuck after a generous
+limit: 3x the longer straight flight time plus 20 r_a / V. Without
+perturbations the quiet stretches are skipped exactly
+(InProcess.fast_forward); with ``--pose-noise``, ``--latency`` or ``--drop``
+every tick is flown. Runs are spread over worker processes (multiprocessing,
+'spawn'); results do not depend on the number of workers.
+
+Encounters file: a JSON list of ``{"uav1": {"start": [x, y], "goal": [x, y]},
+"uav2": {...}}`` [m]; ``uav1`` and ``uav2`` are the scenario's first and second
+vehicle (speeds, turn rates from the scenario).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from patrol import encounters as enc_mod
+from patrol.encounters import Encounter, Leg, RunResult
+
+CONFIGS: tuple[str, ...] = ("none", "emergency", "paper", "default")
+CHUNK = 100  # runs per task sent to a worker
+
+
+# --- the encounters file ------------------------------------------------------
+
+
+class _FileLeg(msgspec.Struct, forbid_unknown_fields=True):
+    start: tuple[float, float]
+    goal: tuple[float, float]
+
+
+class _FileEncounter(msgspec.Struct, forbid_unknown_fields=True):
+    uav1: _FileLeg
+    uav2: _FileLeg
+
+
+_FILE_DECODER = msgspec.json.Decoder(list[_FileEncounter])
+
+
+def load_encounters(path: str | Path) -> list[Encounter]:
+    """Read an encounters file; raises patrol.cli.UserError with a one-line reason."""
+    from patrol.cli import UserError
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise UserError(f"--encounters-file {path}: cannot read: {exc.strerror}") from None
+    try:
+        items = _FILE_DECODER.decode(data)
+    except msgspec.ValidationError as exc:
+        raise UserError(f"--encounters-file {path}: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise UserError(f"--encounters-file {path}: not valid JSON: {exc}") from None
+    if not items:
+        raise UserError(f"--encounters-file {path}: no encounters in the list")
+    out: list[Encounter] = []
+    for i, it in enumerate(items):
+        legs = []
+        for name, leg in (("uav1", it.uav1), ("uav2", it.uav2)):
+            for k, p in (("start", leg.start), ("goal", leg.goal)):
+                if not all(math.isfinite(c) and abs(c) <= 1.0e5 for c in p):
+                    raise UserError(
+                        f"--encounters-file {path}: $[{i}].{name}.{k}: coordinates must be "
+                        "finite and within +-1e5 m"
+                    )
+            if math.dist(leg.start, leg.goal) <= 0.0:
+                raise UserError(f"--encounters-file {path}: $[{i}].{name}: start equals goal")
+            legs.append(Leg(tuple(leg.start), tuple(leg.goal)))  # type: ignore[arg-type]
+        if math.dist(legs[0].start, legs[1].start) <= 0.0:
+            raise UserError(f"--encounters-file {path}: $[{i}]: both UAVs start at one point")
+        out.append(Encounter(legs[0], legs[1], name=f"file[{i}]"))
+    return out
+
+
+# --- flying one encounter --------------------------------------------------------
+
+
+def fly(sc: Any, enc: Encounter, config: str, perturb: Any, seed: int) -> RunResult:
+    """Fly one encounter under one configuration; ``sc`` gives the vehicles' parameters."""
+    from patrol.simulate import InProcess
+
+    v1, v2 = sc.vehicles[0], sc.vehicles[1]
+    vehicles = []
+    for veh, leg in ((v1, enc.uav1), (v2, enc.uav2)):
+        heading = math.atan2(leg.goal[1] - leg.start[1], leg.goal[0] - leg.start[0])
+        vehicles.append(msgspec.structs.replace(veh, start=leg.start, heading=heading))
+    run_sc = msgspec.structs.replace(
+        sc,
+        vehicles=vehicles,
+        scripted={v1.id: [enc.uav1.goal], v2.id: [enc.uav2.goal]},
+        mode=config,
+        seed=seed,
+    )
+    vmin = min(v1.speed, v2.speed)
+    t_straight = max(enc.uav1.length / v1.speed, enc.uav2.length / v2.speed)
+    limit = 3.0 * t_straight + 20.0 * sc.r_a / vmin
+    run = InProcess(run_sc, config, perturb=perturb, after_script="hold", perturb_seed=seed)
+    done = run.run_to_rest(limit, early_stop=not perturb.active)
+    st = run.finish()
+    flown = 0.0
+    for veh, leg in ((v1, enc.uav1), (v2, enc.uav2)):
+        s = run.sim.states[veh.id]
+        flown += st.path[veh.id] + math.dist((s.x, s.y), leg.goal)
+    straight = enc.uav1.length + enc.uav2.length
+    return RunResult(
+        min_sep=st.min_sep,
+        extra_path=flown / straight - 1.0,
+        emergencies=st.emergencies,
+        stuck=not done,
+        undefined=st.undefined_geometry,
+        conflicts=st.conflicts,
+        ticks=st.ticks,
+    )
+
+
+def _work(task: tuple[Any, str, list[tuple[int, Encounter]], Any, int]) -> list[Any]:
+    sc, config, items, perturb, seed = task
+    return [(config, i, fly(sc, e, config, perturb, seed * 1_000_003 + i)) for i, e in items]
+
+
+def run_all(
+    sc: Any,
+    items: Sequence[Encounter],
+    perturb: Any,
+    seed: int,
+    workers: int,
+    configs: Sequence[str] = CONFIGS,
+) -> dict[str, list[RunResult]]:
+    """Fly every encounter in every configuration; results in encounter order per config."""
+    tasks = []
+    for start in range(0, len(items), CHUNK):
+        chunk = [(i, items[i]) for i in range(start, min(len(items), start + CHUNK))]
+        for config in configs:
+            tasks.append((sc, config, chunk, perturb, seed))
+    out: dict[str, dict[int, RunResult]] = {c: {} for c in configs}
+    results: Iterable[list[Any]]
+    if workers <= 1 or len(tasks) <= 1:
+        results = map(_work, tasks)
+        for batch in results:
+            for config, i, r in batch:
+                out[config][i] = r
+    else:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(min(workers, len(tasks))) as pool:
+            for batch in pool.imap_unordered(_work, tasks):
+                for config, i, r in batch:
+                    out[config][i] = r
+    return {c: [out[c][i] for i in range(len(items))] for c in configs}
+
+
+# --- the command -----------------------------------------------------------------
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def batch(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the harness for parsed arguments; returns the JSON document."""
+    from patrol import scenario as scen
+    from patrol.cli import UserError
+    from patrol.simulate import Perturb
+
+    if args.encounters < 0:
+        raise UserError(f"--encounters: {args.encounters} is not >= 0")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers: {args.workers} is not >= 1")
+    if not (math.isfinite(args.pose_noise) and args.pose_noise >= 0.0):
+        raise UserError(f"--pose-noise: {args.pose_noise} is not a number >= 0")
+    if not (math.isfinite(args.latency) and 0.0 <= args.latency <= 10.0):
+        raise UserError(f"--latency: {args.latency} is not within [0, 10] s")
+    if not (0.0 <= args.drop < 1.0):
+        raise UserError(f"--drop: {args.drop} is not within [0, 1)")
+    sc = scen.load(args.scenario)
+    if len(sc.vehicles) < 2:
+        raise UserError(f"--scenario {args.scenario}: needs two vehicles for pairwise encounters")
+    perturb = Perturb(pose_noise=args.pose_noise, latency=args.latency, drop=args.drop)
+    speeds = (sc.vehicles[0].speed, sc.vehicles[1].speed)
+    if args.encounters_file:
+        items = load_encounters(args.encounters_file)
+        rejected = 0
+        source = "file"
+    else:
+        items, rejected = enc_mod.generate(args.encounters, args.seed, sc.r_a, speeds)
+        source = "random"
+    edges = enc_mod.edge_cases(sc.r_a, speeds)
+    flown_edges = [e for e in edges if not e.skip]
+    workers = args.workers or _default_workers()
+    t0 = time.perf_counter()
+    res = run_all(sc, list(items) + flown_edges, perturb, args.seed, workers)
+    wall = time.perf_counter() - t0
+    n = len(items)
+    doc: dict[str, Any] = {}
+    for config in CONFIGS:
+        doc[config] = enc_mod.summarize(res[config][:n], sc.r_s, sc.d_collision)
+    doc["rejected_draws"] = rejected
+    cases: dict[str, Any] = {}
+    k = n
+    for e in edges:
+        entry: dict[str, Any] = {"note": e.note, "skipped": e.skip}
+        if not e.skip:
+            per: dict[str, Any] = {}
+            for config in CONFIGS:
+                r = res[config][k]
+                per[config] = {
+                    "min_sep": r.min_sep,
+                    "collision": r.min_sep < sc.d_collision,
+                    "los": r.min_sep < sc.r_s,
+                    "stuck": r.stuck,
+                    "emergencies": r.emergencies,
+                    "undefined_geometry": r.undefined,
+                    "extra_path": r.extra_path,
+                }
+            entry["configs"] = per
+            k += 1
+        cases[e.name] = entry
+    doc["edge_cases"] = cases
+    doc["settings"] = {
+        "scenario": sc.name,
+        "source": source,
+        "encounters": n,
+        "seed": args.seed,
+        "r_a": sc.r_a,
+        "r_s": sc.r_s,
+        "d_collision": sc.d_collision,
+        "pose_noise": perturb.pose_noise,
+        "latency": perturb.latency,
+        "drop": perturb.drop,
+        "early_stop": not perturb.active,
+        "workers": workers,
+        "wall_s": round(wall, 3),
+    }
+    return doc
+
+
+def _fmt(x: float, nd: int = 3) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def render(doc: dict[str, Any]) -> str:
+    """The human-readable tables."""
+    s = doc["settings"]
+    lines = [
+        f"{s['encounters']} {s['source']} encounters, scenario {s['scenario']!r}, seed {s['seed']}"
+        f" (r_a {s['r_a']} m, r_s {s['r_s']} m, collision {s['d_collision']} m); "
+        f"rejected draws {doc['rejected_draws']}; {s['wall_s']:.1f} s wall on "
+        f"{s['workers']} worker(s)",
+    ]
+    if s["pose_noise"] or s["latency"] or s["drop"]:
+        lines.append(
+            f"perturbations: pose noise {s['pose_noise']} m, latency {s['latency']} s, "
+            f"drop {s['drop']}"
+        )
+    hdr = (
+        f"{'config':<10}{'runs':>7}{'coll':>7}{'LOS':>7}{'LOS<=95%':>10}{'p1':>7}{'p5':>7}"
+        f"{'p50':>7}{'extra':>8}{'emerg':>7}{'stuck':>7}{'undef':>7}"
+    )
+    lines += ["", hdr, "-" * len(hdr)]
+    for c in CONFIGS:
+        d = doc[c]
+        lines.append(
+            f"{c:<10}{d['runs']:>7}{d['collisions']:>7}{d['los']:>7}"
+            f"{d['los_rate_upper95']:>10.2e}{_fmt(d['min_sep_p1'], 2):>7}"
+            f"{_fmt(d['min_sep_p5'], 2):>7}{_fmt(d['min_sep_p50'], 2):>7}"
+            f"{_fmt(100 * d['extra_path_mean'], 1) + '%':>8}{d['emergency_per_run']:>7.2f}"
+            f"{d['stuck']:>7}{d['undefined_geometry']:>7}"
+        )
+    lines += ["", "edge cases: min separation [m], flags C collision, L loss of separation, "
+              "S stuck, U undefined geometry, E emergencies"]  # fmt: skip
+    hdr2 = f"{'case':<24}" + "".join(f"{c:>16}" for c in CONFIGS)
+    lines += [hdr2, "-" * len(hdr2)]
+    for name, e in doc["edge_cases"].items():
+        if e["skipped"]:
+            lines.append(f"{name:<24}{e['note']}")
+            continue
+        row = f"{name:<24}"
+        for c in CONFIGS:
+            r = e["configs"][c]
+            flags = (
+                ("C" if r["collision"] else "")
+                + ("L" if r["los"] else "")
+                + ("S" if r["stuck"] else "")
+                + ("U" if r["undefined_geometry"] else "")
+                + ("E" if r["emergencies"] else "")
+            )
+            row += f"{r['min_sep']:>9.3f} {flags:<6}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    doc = batch(args)
+    if args.json:
+        sys.stdout.write(json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
+    else:
+        print(render(doc))
+    return 0
+
+
+def _clean(x: Any) -> Any:
+    """NaN and infinities (no runs, every run stuck) become null: JSON has no NaN."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_clean(v) for v in x]
+    return x
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("batch", help="Monte Carlo safety harness: pairwise encounters")
+    p.add_argument("--encounters", type=int, default=1000, help="random encounters to fly")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws and perturbations")
+    p.add_argument("--encounters-file", help="JSON list of encounters instead of random draws")
+    p.add_argument("--scenario", default="paper", help="vehicle parameters: built-in name or file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--pose-noise", type=float, default=0.0, help="pose noise std [m]")
+    p.add_argument("--latency", type=float, default=0.0, help="message latency [s]")
+    p.add_argument("--drop", type=float, default=0.0, help="message drop probability")
+    p.add_argument("--workers", type=int, help="worker processes (default: the CPUs available)")
+    p.set_defaults(func=cmd_batch)
