@@ -1,0 +1,235 @@
+"""``patrol bench latency``: the onboard reaction path against the raw Zenoh round trip.
+
+Both are measured in the same run, interleaved sample by sample, from this
+process:
+
+- reaction: this process plays the sim. It publishes a vehicle state on
+  ``patrol/sim/{uav}/state``; a real ``python -m onboard`` process (SimLink)
+  decodes it, steps OnboardCore and publishes its command on
+  ``patrol/sim/{uav}/cmd``; the time until that command (matched by its
+  stamp) is back here is one sample.
+- raw: a plain echo process (``python -m patrol.bench``) takes a payload of
+  the same size from a ring channel and puts it back, with the same handler
+  types and express publishers; the round trip is one sample.
+
+Both children run over loopback on a private port (peer mode, multicast
+off). Samples are paced (``--period``) so that neither path queues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+from patrol import zenohcfg
+
+PING_KEY = "bench/ping"  # the raw round trip (outside patrol/**: not recorded)
+PONG_KEY = "bench/pong"
+ALIVE_KEY = "bench/alive/echo"
+RECV_TIMEOUT = 5.0  # [s] wall per sample
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bench", help="benchmarks (not timed tests)")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    lat = bsub.add_parser("latency", help="reaction path sim -> onboard -> sim vs raw Zenoh RTT")
+    lat.add_argument("--count", type=int, default=2000, help="samples of each path (default 2000)")
+    lat.add_argument(
+        "--warmup", type=int, default=200, help="samples discarded first (default 200)"
+    )
+    lat.add_argument(
+        "--period", type=float, default=0.002, help="wall seconds between samples (default 0.002)"
+    )
+    lat.add_argument("--json", action="store_true", help="print one JSON object")
+    lat.set_defaults(func=cmd_latency)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _session(listen: list[str] | None, connect: list[str]) -> Any:
+    import zenoh
+
+    ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=connect, listen=listen)
+    return zenoh.open(zenohcfg.config(ns))
+
+
+def percentile(xs: list[float], q: float) -> float:
+    """Nearest-rank percentile (q in [0, 100]) of a non-empty list."""
+    s = sorted(xs)
+    k = max(0, min(len(s) - 1, math.ceil(q / 100.0 * len(s)) - 1))
+    return s[k]
+
+
+def _stats(xs_ns: list[int]) -> dict[str, float]:
+    us = [x / 1000.0 for x in xs_ns]
+    return {
+        "p50_us": round(percentile(us, 50), 1),
+        "p99_us": round(percentile(us, 99), 1),
+        "mean_us": round(sum(us) / len(us), 1),
+        "n": len(us),
+    }
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _recv(handler: Any) -> Any:
+    """Blocking recv with a wall-clock bound (SIGALRM interrupts the wait)."""
+    signal.setitimer(signal.ITIMER_REAL, RECV_TIMEOUT)
+    try:
+        return handler.recv()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+def cmd_latency(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from patrol import node, wire
+    from patrol.cli import UserError
+
+    if args.count < 10 or args.warmup < 0 or not (0 < args.period <= 1.0):
+        raise UserError("bench latency: need --count >= 10, --warmup >= 0, 0 < --period <= 1")
+
+    def on_alarm(_s: int, _f: object) -> None:
+        raise _Timeout
+
+    signal.signal(signal.SIGALRM, on_alarm)
+    port = _free_port()
+    hub = f"tcp/127.0.0.1:{port}"
+    uav = "uav1"
+    children: list[subprocess.Popen[bytes]] = []
+    session = _session([hub], [])
+    try:
+        state_pub = session.declare_publisher(wire.state_key(uav), express=True)
+        ping_pub = session.declare_publisher(PING_KEY, express=True)
+        cmd_sub = session.declare_subscriber(wire.command_key(uav), zenoh.handlers.RingChannel(1))
+        pong_sub = session.declare_subscriber(PONG_KEY, zenoh.handlers.RingChannel(1))
+        alive = session.liveliness().declare_subscriber(
+            "**", zenoh.handlers.FifoChannel(64), history=True
+        )
+        base = [sys.executable, "-m"]
+        children.append(
+            subprocess.Popen(
+                [*base, "onboard", "--uav", uav, "--scenario", "paper", "--connect", hub],
+                stdin=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        children.append(subprocess.Popen([*base, "patrol.bench", hub], stdin=subprocess.DEVNULL))
+        seen: set[str] = set()
+
+        def ready() -> bool:
+            for s in node.drain(alive):
+                seen.add(str(s.key_expr))
+            if any(c.poll() is not None for c in children):
+                raise UserError("bench latency: a child process exited during start-up")
+            return (
+                {wire.alive_key("onboard", uav), ALIVE_KEY} <= seen
+                and state_pub.matching_status
+                and ping_pub.matching_status
+            )
+
+        if not node.wait_until(ready, 60.0):
+            raise UserError("bench latency: the onboard or echo process did not come up in 60 s")
+        reaction: list[int] = []
+        raw: list[int] = []
+        i = 0
+        next_t = time.perf_counter()
+        while len(raw) < args.count:
+            i += 1
+            stamp = i * 0.001  # sim time of this state [s]
+            pose = wire.Pose(stamp=stamp, uav=uav, x=1.0, y=1.0, heading=0.0, speed=0.0)
+            payload = wire.encode(pose)
+            # reaction path
+            t0 = time.perf_counter_ns()
+            state_pub.put(payload)
+            while True:
+                cmd = wire.decode(wire.command_key(uav), _recv(cmd_sub).payload.to_bytes())
+                if getattr(cmd, "stamp", None) == stamp:
+                    break
+            t1 = time.perf_counter_ns()
+            next_t += args.period
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+            # raw round trip, same payload size
+            ping = str(i).encode().ljust(len(payload), b" ")
+            t2 = time.perf_counter_ns()
+            ping_pub.put(ping)
+            while _recv(pong_sub).payload.to_bytes() != ping:
+                pass
+            t3 = time.perf_counter_ns()
+            if i > args.warmup:
+                reaction.append(t1 - t0)
+                raw.append(t3 - t2)
+            next_t += args.period
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+    except _Timeout:
+        raise UserError(f"bench latency: no reply within {RECV_TIMEOUT} s") from None
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(signal.SIGTERM)
+        for c in children:
+            try:
+                c.wait(10)
+            except subprocess.TimeoutExpired:
+                c.kill()
+                c.wait()
+        session.close()
+    r, w = _stats(reaction), _stats(raw)
+    ratio = {"p50": round(r["p50_us"] / w["p50_us"], 2), "p99": round(r["p99_us"] / w["p99_us"], 2)}
+    if args.json:
+        print(json.dumps({"reaction": r, "raw": w, "ratio": ratio}))
+    else:
+        print(
+            f"reaction (state -> onboard -> command): p50 {r['p50_us']:.0f} us, "
+            f"p99 {r['p99_us']:.0f} us (n={r['n']})"
+        )
+        print(
+            f"raw zenoh round trip:                  p50 {w['p50_us']:.0f} us, "
+            f"p99 {w['p99_us']:.0f} us (n={w['n']})"
+        )
+        print(f"ratio reaction/raw: p50 {ratio['p50']:.2f}, p99 {ratio['p99']:.2f}")
+    return 0
+
+
+def echo_main(argv: list[str]) -> int:
+    """The plain echo process: ping -> pong, no decoding, same handler types as the onboard."""
+    import zenoh
+
+    from patrol import node
+
+    node.install_stop()
+    session = _session(None, [argv[0]])
+    try:
+        sub = session.declare_subscriber(PING_KEY, zenoh.handlers.RingChannel(1))
+        pub = session.declare_publisher(PONG_KEY, express=True)
+        token = session.liveliness().declare_token(ALIVE_KEY)
+        try:
+            while True:
+                pub.put(sub.recv().payload.to_bytes())
+        finally:
+            token.undeclare()
+    except node.Stopped:
+        return 0
+    finally:
+        node.quiet_stop()
+        session.close()
+
+
+if __name__ == "__main__":
+    sys.exit(echo_main(sys.argv[1:]))
