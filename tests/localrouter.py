@@ -78,3 +78,13 @@ def until(
         if time.monotonic() > deadline:
             raise AssertionError(f"{what}: not after {timeout} s\n{logs() if logs else ''}")
         time.sleep(0.01)  # poll period of the deadline loop, not a synchronisation
+
+
+def matching(pub: Any) -> bool:
+    """Whether a publisher has a matching subscriber.
+
+    zenoh 1.10.2's ``Publisher.matching_status`` returns a ``MatchingStatus`` object, which
+    is always truthy (the type stub says ``bool``): read its ``matching`` field.
+    """
+    status = pub.matching_status
+    return bool(getattr(status, "matching", status))

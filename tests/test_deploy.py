@@ -189,7 +189,7 @@ def test_onboard_retries_an_unreachable_router_then_connects_and_hovers(
         cmds = hub.declare_subscriber(wire.command_key(uav), zenoh.handlers.FifoChannel(64))
         status = hub.declare_subscriber(wire.status_key(uav), zenoh.handlers.FifoChannel(64))
         state = hub.declare_publisher(wire.state_key(uav))
-        localrouter.until(lambda: state.matching_status.matching, 30, "state subscriber")
+        localrouter.until(lambda: localrouter.matching(state), 30, "state subscriber")
         got: list[wire.Command] = []
         states: list[wire.Status] = []
 
