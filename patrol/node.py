@@ -40,9 +40,17 @@ class Stopped(Exception):
 
 
 def install_stop() -> None:
-    """SIGTERM and SIGINT raise Stopped in the main thread (interrupting a blocking recv)."""
+    """SIGTERM and SIGINT raise Stopped in the main thread (interrupting a blocking recv).
+
+    Only the first signal raises; later ones (Ctrl-C, then the launcher's SIGTERM)
+    are ignored so that they cannot interrupt the ``finally:`` that closes up.
+    """
+    raised: list[int] = []
 
     def _handler(signum: int, _frame: object) -> None:
+        if raised:
+            return
+        raised.append(signum)
         raise Stopped(signal.Signals(signum).name)
 
     signal.signal(signal.SIGTERM, _handler)

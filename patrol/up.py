@@ -135,18 +135,25 @@ def cmd_up(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     old_term = signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)  # also when started with SIGINT ignored (`cmd &`)
     import zenoh
 
     obs_args = argparse.Namespace(
         zenoh_config=None, zenoh_mode="peer", connect=[args.hub], listen=None
     )
-    session = zenoh.open(zenohcfg.config(obs_args))
+    session = None
     try:
+        # Children first, before this process has a Zenoh session (and its threads).
+        # Each gets its own session id, so Ctrl-C reaches only `patrol up`, which
+        # stops them in order (recorder last); they get SIGTERM if `patrol up` dies.
         for name, argv in specs:
             cmd = [sys.executable, "-m", argv[0], *argv[1:]]
             if name != "sim":
                 cmd += ["--connect", args.hub]
-            procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+            procs[name] = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent
+            )
+        session = zenoh.open(zenohcfg.config(obs_args))
         failed = _watch(session, procs, watch, sc, tty, args.no_status)
     except KeyboardInterrupt:
         interrupted = True
@@ -154,7 +161,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         failed += _stop(procs)
-        session.close()
+        if session is not None:
+            session.close()
         signal.signal(signal.SIGTERM, old_term)
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if tty:
@@ -163,6 +171,16 @@ def cmd_up(args: argparse.Namespace) -> int:
     if failed:
         return 1
     return 130 if interrupted else 0
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass  # not Linux: children outlive a killed `patrol up`
 
 
 def _watch(

@@ -330,3 +330,40 @@ def test_recorder_sigkill_leaves_a_readable_first_second(tmp_path: Path) -> None
         kind = wire.type_of_key(k)
         if kind is not None:
             assert wire.decode(k, data).stamp == pytest.approx(t)  # type: ignore[attr-defined]
+
+
+def _children(pid: int) -> dict[str, int]:
+    """Child pids of `pid` by module name (Linux /proc)."""
+    out: dict[str, int] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for c in (task / "children").read_text().split():
+            argv = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")
+            if b"-m" in argv:
+                out[argv[argv.index(b"-m") + 1].decode()] = int(c)
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_patrol_up_exits_non_zero_when_a_process_dies(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    port = free_port()
+    scenario = _scenario(tmp_path, CROSSING.replace("duration = 30.0", "duration = 600.0"), "c")
+    up = _up(tmp_path, port, scenario, tmp_path / "up.mcap", "--speedup", "2")
+    try:
+        with bus(port) as b:
+            b.until(lambda: b.t >= 1.0, "the clock to run")
+        planner = _children(up.pid)["planner"]
+        os.kill(planner, signal.SIGKILL)
+        rc = up.wait(DEADLINE)
+    finally:
+        if up.poll() is None:
+            up.kill()
+    assert rc == 1
+    err = (tmp_path / "up.stderr").read_text()
+    assert "patrol up: process died: planner" in err
+    # the others were stopped cleanly and the log was finalised
+    assert "process died: recorder" not in err and "process died: sim" not in err
+    log = mcaplog.read(tmp_path / "up.mcap")  # finalised: the seeking reader opens it
+    assert max(r.msg.stamp for r in log.records if r.topic == wire.CLOCK_KEY) >= 1.0
