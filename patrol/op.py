@@ -57,9 +57,7 @@ def _operator(args: argparse.Namespace) -> str:
         except Exception:  # no user name in the environment
             name = DEFAULT_OPERATOR
     if not _NAME.match(name):
-        from patrol.cli import UserError
-
-        raise UserError(f"--operator: {name!r} is not 1-64 of letters, digits, _ . @ -")
+        raise ValueError(f"--operator: {name!r} is not 1-64 of letters, digits, _ . @ -")
     return str(name)
 
 
@@ -93,9 +91,7 @@ def build_request(args: argparse.Namespace) -> Request:
     if verb == "weights":
         for i, w in enumerate(args.weights):
             if not math.isfinite(w):
-                from patrol.cli import UserError
-
-                raise UserError(f"weights[{i}]: {w} is not a finite number")
+                raise ValueError(f"weights[{i}]: {w} is not a finite number")
         return SetWeights(weights=list(args.weights), operator=who, stamp=stamp)
     if verb == "exclude":
         return Exclude(sector=args.sector, operator=who, stamp=stamp)
@@ -170,9 +166,7 @@ def format_state(st: PlannerState) -> str:
 
 def cmd_op(args: argparse.Namespace) -> int:
     if not args.timeout > 0:
-        from patrol.cli import UserError
-
-        raise UserError(f"--timeout: {args.timeout} is not > 0")
+        raise ValueError(f"--timeout: {args.timeout} is not > 0")
     request = build_request(args)
     import zenoh
 
