@@ -10,7 +10,12 @@ against every other UAV's path (planner.deconfliction) and, if the paths
 conflict, the UAV nearer the intersection leads and the other follows.
 Active conflicts are then checked for release. In ``default`` mode the planner
 also re-checks conflict-free pairs every step (the paper checks only at new
-waypoints), with a cool-down after a release so roles cannot flap.
+waypoints), with a cool-down after a release so roles cannot flap. A default-
+mode follower of a hovering leader (one holding at its last waypoint) detours
+round the leader's r_a circle towards its own goal (eqs 30-31 with the goal's
+side, planner.deconfliction.detour_point) and is released once its straight
+path to the goal clears r_a: without this the paper's release tests (after eq
+31: path crossed, intersection passed) never fire for a leader that does not move.
 
 Outputs are wire messages: a ``Target`` per UAV (sent when it changes and at
 least every ``target_period``), ``Assignment`` on every draw, ``Conflict`` on
@@ -186,9 +191,10 @@ class PlannerCore:
         for v, rv in pos.items():
             if v == u or poses[v].speed > 0.0:
                 continue
-            if math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a and math.hypot(
-                rv[0] - r[0], rv[1] - r[1]
-            ) <= self.p.r_a + self.p.waypoint_tolerance:
+            if (
+                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
+                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
+            ):
                 return True
         return False
 
@@ -286,12 +292,15 @@ class PlannerCore:
             passed = dc.passed_point(r_l, d, c.r_int)
             if self.p.mode == "paper":
                 if crossed or passed:
-                    out.append(self._release(c, now, "crossed path" if crossed else "leader passed"))
+                    out.append(
+                        self._release(c, now, "crossed path" if crossed else "leader passed")
+                    )
                 continue
             if now - c.started > self.p.conflict_timeout:
                 out.append(self._release(c, now, "timeout"))
                 continue
-            if not (crossed or passed):
+            hovering = self.plans[c.leader].holding  # no path to cross, no point to pass
+            if not (crossed or passed or hovering):
                 continue
             wf = self.plans[c.follower].waypoint
             wl = self.plans[c.leader].waypoint
@@ -300,10 +309,13 @@ class PlannerCore:
                 r_f, wf, self._speed(c.follower), r_l, wl, self._speed(c.leader), self.p.r_a
             )
             if apr.sep >= self.p.r_a:
-                out.append(self._release(c, now, "crossed path" if crossed else "leader passed"))
+                why = "crossed path" if crossed else "leader passed" if passed else "path clear"
+                out.append(self._release(c, now, why))
         return out
 
-    def _monitor(self, now: float, live: Sequence[str], pos: Mapping[str, Vec]) -> list[msgspec.Struct]:
+    def _monitor(
+        self, now: float, live: Sequence[str], pos: Mapping[str, Vec]
+    ) -> list[msgspec.Struct]:
         """Default mode: re-check conflict-free pairs every step."""
         out: list[msgspec.Struct] = []
         following = {c.follower for c in self.conflicts}
@@ -320,7 +332,9 @@ class PlannerCore:
         return out
 
     # --- targets ------------------------------------------------------------
-    def _follower_target(self, c: _Conflict, pos: Mapping[str, Vec], poses: Mapping[str, Pose]) -> Vec:
+    def _follower_target(
+        self, c: _Conflict, pos: Mapping[str, Vec], poses: Mapping[str, Pose]
+    ) -> Vec:
         r_l, r_f = pos[c.leader], pos[c.follower]
         wl = self.plans[c.leader].waypoint
         assert wl is not None
@@ -333,6 +347,10 @@ class PlannerCore:
                 assert wf is not None
                 return wf
             return tp
+        if self.plans[c.leader].holding:  # hovering leader: walk round its r_a circle
+            wf = self.plans[c.follower].waypoint
+            assert wf is not None
+            return dc.detour_point(r_l, r_f, wf, self.p.r_a)
         tp = dc.tangent_point(r_l, wl, r_f, self.p.r_a, clamp=True, keep_right=True)
         assert tp is not None
         lp = poses[c.leader]
@@ -357,7 +375,9 @@ class PlannerCore:
             if plan.waypoint is None:
                 continue
             if plan.holding:
-                tgt = Target(stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="hold")
+                tgt = Target(
+                    stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="hold"
+                )
             elif u in follow:
                 c = follow[u]
                 tgt = Target(
@@ -369,7 +389,9 @@ class PlannerCore:
                     leader=c.leader,
                 )
             else:
-                tgt = Target(stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="transit")
+                tgt = Target(
+                    stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="transit"
+                )
             last = plan.last_sent
             same = (
                 last is not None

@@ -35,6 +35,15 @@ Two modes are kept side by side:
     nearest edge of the cone, preferring the follower's right.
   - Release also when the leader reaches its waypoint or after a timeout, and
     only once straight flight to both waypoints keeps r_a (CPA test).
+  - Hovering leader (it reached its last waypoint and holds): eq 30's "aft"
+    side is undefined without a leader velocity, and neither release test of
+    the paper can fire (no path to cross, no motion past the intersection),
+    so a follower whose straight path passes within r_a of the hovering UAV
+    parked on the tangent point until the timeout, then re-detected: stuck
+    (the batch harness found ~2 % of shallow crossings doing this). Fix: the
+    follower takes the eq 30/31 tangent point on the side of its own goal
+    (``detour_point``), which walks it round the r_a circle, and the conflict
+    is released as soon as its straight path to the goal clears r_a (CPA).
 
 Typos fixed in both modes (the code says so where it happens):
   - eq 27 as printed subtracts [p_1]_1 in the slope; the line through p_2
@@ -137,7 +146,9 @@ def closest_approach(r1: Vec, v1: Vec, r2: Vec, v2: Vec, horizon: float) -> Appr
     return Approach(t, _norm(_sub(p2, p1)), p1, p2)
 
 
-def straight_cpa(r1: Vec, wp1: Vec, s1: float, r2: Vec, wp2: Vec, s2: float, r_a: float) -> Approach:
+def straight_cpa(
+    r1: Vec, wp1: Vec, s1: float, r2: Vec, wp2: Vec, s2: float, r_a: float
+) -> Approach:
     """CPA of both UAVs flying straight to their waypoints at speeds s1, s2 [m/s].
 
     The horizon is the first arrival plus the time to fly r_a (the phantom
@@ -208,6 +219,38 @@ def tangent_point(
         right0 = _cross(los, _sub(pt0, r_f)) > 0.0
         return pt0 if right0 else pt1
     return pt0 if a0 < a1 else pt1
+
+
+def detour_point(r_l: Vec, r_f: Vec, goal_f: Vec, r_a: float) -> Vec:
+    """Default mode, hovering leader: eq 30's tangent point on the side of the follower's goal.
+
+    A hovering leader has no aft side, so of the two tangent points
+    (phi_FL +- phi_t, eq 31 clamped inside r_a) the follower takes the one on
+    the side of the follower->leader line where its own goal lies; tracking it
+    every step walks the follower round the leader's r_a circle until its
+    straight path to the goal is clear. Goal dead behind the leader: keep right.
+    """
+    rel = _sub(r_f, r_l)
+    sep = _norm(rel)
+    phi_t = tangent_phi_t(sep, r_a, clamp=True)
+    assert phi_t is not None
+    phi_fl = math.atan2(rel[1], rel[0]) if sep > _EPS else 0.0
+    los = (-rel[0], -rel[1])  # follower -> leader
+    side = _cross(los, _sub(goal_f, r_f))
+    best: Vec | None = None
+    for sign in (1.0, -1.0):
+        ang = phi_fl + sign * phi_t
+        pt = (r_l[0] + r_a * math.cos(ang), r_l[1] + r_a * math.sin(ang))
+        on_right = _cross(los, _sub(pt, r_f)) > 0.0
+        if (side > 0.0 and on_right) or (side < 0.0 and not on_right):
+            return pt
+        if side == 0.0 and on_right:
+            best = pt
+    return (
+        best
+        if best is not None
+        else (r_l[0] + r_a * math.cos(phi_fl), r_l[1] + r_a * math.sin(phi_fl))
+    )
 
 
 def crossed_path(r_l0: Vec, wp_l: Vec, r_f0: Vec, r_f: Vec) -> bool:
