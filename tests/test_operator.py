@@ -347,33 +347,48 @@ def test_excluded_sector_never_eligible_even_in_fallback() -> None:
     assert patrol.update([1.0, 0.0], 0, {1}) == [1.0, 0.0]
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     st.lists(
         st.one_of(
-            st.tuples(st.just("exclude"), st.integers(0, 7)),
-            st.tuples(st.just("include"), st.integers(0, 7)),
+            st.tuples(st.sampled_from(["exclude", "include"]), st.integers(0, 7)),
+            st.tuples(
+                st.sampled_from(["pause", "resume", "home"]), st.sampled_from(["uav1", "uav2"])
+            ),
             st.tuples(st.just("draw"), unit_draw),
         ),
         max_size=40,
     )
 )
-def test_invariants_hold_under_any_request_sequence(ops: list[tuple[str, float]]) -> None:
+def test_invariants_hold_under_any_request_sequence(ops: list[tuple[str, object]]) -> None:
     core = paper_core()
     t = 1.0
+    kinds: dict[str, type[Request]] = {
+        "exclude": Exclude,
+        "include": Include,
+        "pause": Pause,
+        "resume": Resume,
+        "home": Home,
+    }
     for kind, arg in ops:
         t += 0.1
-        if kind == "draw":
-            u = "uav1" if arg < 0.5 else "uav2"
+        if kind == "draw":  # a UAV on patrol reaches its waypoint
+            u = "uav1" if float(arg) < 0.5 else "uav2"  # type: ignore[arg-type]
+            if core.plans[u].operator:
+                continue
             out = core.redirect(u, t)
+        elif kind in ("exclude", "include"):
+            _, out = operator.apply(core, req(kinds[kind], sector=arg), t)
         else:
-            r = Exclude if kind == "exclude" else Include
-            _, out = operator.apply(core, req(r, sector=int(arg)), t)
+            _, out = operator.apply(core, req(kinds[kind], uav=arg), t)
         for m in out:
             if isinstance(m, Assignment):
                 assert m.sector not in core.excluded
                 assert abs(math.fsum(m.weights_after) - 1.0) <= 1e-9
         check_invariants(core)
+        for u, plan in core.plans.items():
+            mode = operator.uav_mode(core, u)
+            assert (plan.sector is None) == (mode != "patrol")
 
 
 # --- a patrol in which the operator excludes a sector mid-way ------------------------
