@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from patrol import contract, mcaplog, wire
@@ -187,7 +188,7 @@ def _bad_payloads(key: str) -> list[bytes]:
 
 def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> None:
     port = free_port()
-    scenario = _scenario(tmp_path, CROSSING.replace("duration = 30.0", "duration = 60.0"), "c")
+    scenario = _scenario(tmp_path, CROSSING.replace("duration = 30.0", "duration = 90.0"), "c")
     log_path = tmp_path / "up.mcap"
     up = _up(tmp_path, port, scenario, log_path, "--speedup", "10")
     # every key a process subscribes to, plus UAVs that are not in the scenario
@@ -199,6 +200,21 @@ def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> 
         wire.command_key("ghost"): wire.Command(stamp=1.0, uav="ghost", heading=0, speed=0),
         wire.target_key("ghost"): wire.Target(stamp=1.0, uav="ghost", target=(1, 1)),
     }
+    # (process, key) pairs whose rejection must show on stderr
+    per_key = {
+        "sim": [wire.command_key("uav1"), wire.command_key("uav2"), wire.command_key("ghost")],
+        "planner": [wire.CLOCK_KEY, wire.pose_key("uav1"), wire.pose_key("ghost")],
+        "onboard uav1": [wire.state_key("uav1"), wire.pose_key("uav2"), wire.target_key("uav1")],
+        "onboard uav2": [wire.state_key("uav2"), wire.pose_key("uav1"), wire.pose_key("ghost")],
+    }
+    err_path = tmp_path / "up.stderr"
+
+    def reported(proc: str, key: str) -> bool:
+        return (
+            re.search(rf"^{proc}: dropped {re.escape(key)}: ", err_path.read_text(), re.M)
+            is not None
+        )
+
     sent = 0
     try:
         with bus(port) as b:
@@ -214,11 +230,30 @@ def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> 
             bad = wire.Conflict(stamp=1.0, leader="ghost", follower="uav1", intersection=(1, 1))
             b.put_matched(wire.CONFLICT_KEY, wire.encode(bad))
             sent += 1
+            # State and clock are rings of one (the newest wins): a bad sample can be
+            # overwritten by the next good one before the process reads it, and is then
+            # never seen. Re-send until each process has reported one (deadline polling).
+            for proc, pkeys in per_key.items():
+                for key in pkeys:
+                    payload = ghost[key] if key in ghost else _bad_payloads(key)[0]
+                    if isinstance(payload, msgspec.Struct):
+                        payload = wire.encode(payload)
+
+                    def seen(proc: str = proc, key: str = key, payload: bytes = payload) -> bool:
+                        nonlocal sent
+                        if reported(proc, key):
+                            return True
+                        b.put_matched(key, payload)
+                        sent += 1
+                        return False
+
+                    wait_for(seen, f"{proc} to report a bad message on {key}", DEADLINE)
+            assert b.t < 89.0, "the run ended before the injection finished"
         rc = up.wait(DEADLINE * 2)
     finally:
         if up.poll() is None:
             up.kill()
-    err = (tmp_path / "up.stderr").read_text()
+    err = err_path.read_text()
     assert rc == 0, err
     assert "Traceback" not in err
 
@@ -229,21 +264,13 @@ def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> 
 
     # the recorder subscribes to everything: it rejected every bad message
     assert dropped("recorder") == sent
-    per_key = {
-        "sim": [wire.command_key("uav1"), wire.command_key("uav2"), wire.command_key("ghost")],
-        "planner": [wire.CLOCK_KEY, wire.pose_key("uav1"), wire.pose_key("ghost")],
-        "onboard uav1": [wire.state_key("uav1"), wire.pose_key("uav2"), wire.target_key("uav1")],
-        "onboard uav2": [wire.state_key("uav2"), wire.pose_key("uav1"), wire.pose_key("ghost")],
-    }
-    for proc, pkeys in per_key.items():
+    for proc in per_key:
         assert dropped(proc) > 0
-        for key in pkeys:
-            assert re.search(rf"^{proc}: dropped {re.escape(key)}: ", err, re.M), (proc, key)
     assert "unknown UAV 'ghost'" in err
     assert "malformed JSON" in err
     # the run went on unharmed: full duration, a clean log, separation kept
     log = _log_checks(log_path)
-    assert max(r.msg.stamp for r in log.records if r.topic == wire.CLOCK_KEY) >= 59.8
+    assert max(r.msg.stamp for r in log.records if r.topic == wire.CLOCK_KEY) >= 89.8
     assert log.bad == 0
 
 
