@@ -106,9 +106,12 @@ class OnboardCore:
                 self.mode, self.reason = "emergency", f"separation {min_sep:.3f} m <= r_s"
                 self.emergency_since = now
                 self.emergencies += 1
-            elif self.mode == "emergency":
-                if min_sep >= p.r_a and now - self.emergency_since >= p.emergency_dwell:
-                    self.mode = ""  # fall through to the table below
+            elif (
+                self.mode == "emergency"
+                and min_sep >= p.r_a
+                and now - self.emergency_since >= p.emergency_dwell
+            ):
+                self.mode = ""  # fall through to the table below
         elif self.mode == "emergency":
             self.mode = ""
 
@@ -141,10 +144,21 @@ class OnboardCore:
             target_pt = None
 
         cmd = Command(stamp=now, uav=self.uav, heading=self.heading, speed=speed)
+        # _maybe_status's test, before building the Status (the hot path sends none)
+        last = self.last_status
+        mode_now = self.mode
+        if not (
+            last is None
+            or last.mode != mode_now
+            or last.sector != sector
+            or (mode_now == "transit" and last.target != target_pt)
+            or now - self.last_status_time >= STATUS_PERIOD
+        ):
+            return cmd, None
         status = Status(
             stamp=now,
             uav=self.uav,
-            mode=self.mode,  # type: ignore[arg-type]
+            mode=mode_now,  # type: ignore[arg-type]
             target=target_pt,
             sector=sector,
             reason=self.reason,

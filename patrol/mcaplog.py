@@ -15,12 +15,15 @@ status messages it writes (patrol.scene); ``read`` skips that channel.
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import msgspec
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from patrol import wire
@@ -30,6 +33,25 @@ from patrol.scene import schema_bytes as scene_schema_bytes
 SCENARIO_METADATA = "patrol.scenario"
 PROFILE = ""
 NS = 1_000_000_000
+
+
+# An MCAP Message record header: opcode, record length, channel id, sequence, log time,
+# publish time (little endian, no padding).
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+
+
+def _fast_path(w: Writer, chunk_size: int) -> tuple[Any, Any, int, Any] | None:
+    """(statistics, chunk builder, chunk size, finalize) of a chunked mcap Writer, or None."""
+    try:
+        stats = w._Writer__statistics  # type: ignore[attr-defined]
+        cb = w._Writer__chunk_builder  # type: ignore[attr-defined]
+        finalize = w._Writer__finalize_chunk  # type: ignore[attr-defined]
+        cb.record_writer._buffer.tell()
+        _ = (cb.num_messages, cb.message_indices, cb.message_start_time, cb.message_end_time)
+        _ = (stats.message_count, stats.channel_message_counts, stats.message_end_time)
+    except AttributeError:
+        return None
+    return stats, cb, chunk_size, finalize
 
 
 class LogError(ValueError):
@@ -61,6 +83,7 @@ class LogWriter:
         self._channels: dict[str, int] = {}
         self.count = 0
         self._closed = False
+        self._fast = _fast_path(self._w, chunk_size)  # write path, see _add_message
         self._scene: SceneBuilder | None = None
         self._scene_ch = 0
         if scene:
@@ -97,19 +120,55 @@ class LogWriter:
     def write_raw(
         self, key: str, payload: bytes, log_time_ns: int, kind: type[msgspec.Struct] | None = None
     ) -> None:
-        if kind is None:
-            kind = wire.type_of_key(key)
-        ch = self._channel(key, kind)
+        ch = self._channels.get(key)
+        if ch is None:
+            if kind is None:
+                kind = wire.type_of_key(key)
+            ch = self._channel(key, kind)
         # Foxglove scene hook (keep when optimising): cheap unless an update is due (2 Hz).
         sc = self._scene
         if sc is not None:
             due = sc.see(key, payload, log_time_ns)
             if due is not None:
-                self._w.add_message(
-                    self._scene_ch, log_time=due[0], data=due[1], publish_time=due[0]
-                )
-        self._w.add_message(ch, log_time=log_time_ns, data=payload, publish_time=log_time_ns)
+                self._add_message(self._scene_ch, due[0], due[1])
+        self._add_message(ch, log_time_ns, payload)
         self.count += 1
+
+    def _add_message(self, ch: int, t: int, data: bytes) -> None:
+        """mcap's Writer.add_message (log_time = publish_time = t, sequence 0), inlined.
+
+        The library's version costs ~8 us a message (a record object, six
+        struct.pack calls, a seek back to patch the length); this one writes
+        the same bytes with one pack into the same chunk and updates the same
+        statistics and message index, so the file is identical. It reaches into
+        the pinned mcap writer's private state; if that is not there (another
+        mcap version), the public add_message is used.
+        """
+        fast = self._fast
+        if fast is None:
+            self._w.add_message(ch, log_time=t, data=data, publish_time=t)
+            return
+        stats, cb, chunk_size, finalize = fast
+        if stats.message_count == 0 or t < stats.message_start_time:
+            stats.message_start_time = t
+        if t > stats.message_end_time:
+            stats.message_end_time = t
+        stats.channel_message_counts[ch] += 1
+        stats.message_count += 1
+        if cb.num_messages == 0 or t < cb.message_start_time:
+            cb.message_start_time = t
+        if t > cb.message_end_time:
+            cb.message_end_time = t
+        index = cb.message_indices.get(ch)
+        if index is None:
+            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((t, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEADER.pack(Opcode.MESSAGE, 22 + len(data), ch, 0, t, t))
+        buf.write(data)
+        if buf.tell() > chunk_size:
+            finalize()
 
     def flush(self) -> None:
         """Close the current chunk and push it to disk (bounded loss on SIGKILL)."""

@@ -91,6 +91,10 @@ class InProcess:
         self.stats = RunStats(path={u: 0.0 for u in self.ids})
         self.commands: dict[str, wire.Command] = {}
         self.last_poses: dict[str, Pose] = {}
+        # key expressions per UAV, built once: (pose, target, status)
+        self._keys = {
+            u: (wire.pose_key(u), wire.target_key(u), wire.status_key(u)) for u in self.ids
+        }
 
     @property
     def now(self) -> float:
@@ -120,9 +124,12 @@ class InProcess:
         return []
 
     def tick(self) -> None:
-        now = self.now
-        poses = self.sim.poses(now)
+        now = self.k / self.sc.control_rate
+        sim = self.sim
+        poses = sim.poses(now)
         ids = self.ids
+        log = self.log
+        keys = self._keys
         # true separation (the safety metric), over every pair
         st = self.stats
         for i, a in enumerate(ids):
@@ -132,42 +139,48 @@ class InProcess:
                 d = math.hypot(pa.x - pb.x, pa.y - pb.y)
                 if d < st.min_sep:
                     st.min_sep, st.min_sep_time = d, now
-        for u in ids:
-            self._log(wire.pose_key(u), poses[u])
-        perceived = (
-            {u: self._perceive(p) for u, p in poses.items()} if self.perturb.active else poses
-        )
+        if log is not None:
+            for u in ids:
+                log.write(keys[u][0], poses[u])
+        perturbed = self.perturb.active
+        perceived = {u: self._perceive(p) for u, p in poses.items()} if perturbed else poses
         # planner: poses in, targets and events out
-        if self.perturb.active:
-            for _key, m in self._deliver([(wire.pose_key(u), p) for u, p in perceived.items()]):
+        if perturbed:
+            for _key, m in self._deliver([(keys[u][0], p) for u, p in perceived.items()]):
                 if isinstance(m, Pose):
                     self.last_poses[m.uav] = m
             planner_in = self.last_poses
         else:
             planner_in = poses
         out = self.planner.step(now, planner_in)
+        onboard = self.onboard
         for m in out:
             if isinstance(m, Target):
-                self._log(wire.target_key(m.uav), m)
-                self.onboard[m.uav].on_target(m, now)
-            elif isinstance(m, wire.Assignment):
-                self._log(wire.ASSIGNMENT_KEY, m)
-            else:
-                self._log(wire.CONFLICT_KEY, m)
+                if log is not None:
+                    log.write(keys[m.uav][1], m)
+                onboard[m.uav].on_target(m, now)
+            elif log is not None:
+                log.write(
+                    wire.ASSIGNMENT_KEY if isinstance(m, wire.Assignment) else wire.CONFLICT_KEY, m
+                )
         # onboard: own pose from the vehicle link, peer poses from the bus
+        commands = self.commands
         for u in ids:
-            ob = self.onboard[u]
+            ob = onboard[u]
             for v in ids:
                 if v != u:
                     ob.on_peer(perceived[v])
             cmd, status = ob.step(now, poses[u])
-            self.commands[u] = cmd
-            if status is not None:
-                self._log(wire.status_key(u), status)
-        before = {u: (s.x, s.y) for u, s in self.sim.states.items()}
-        self.sim.step(self.dt, self.commands)
-        for u, s in self.sim.states.items():
-            st.path[u] += math.hypot(s.x - before[u][0], s.y - before[u][1])
+            commands[u] = cmd
+            if status is not None and log is not None:
+                log.write(keys[u][2], status)
+        states = sim.states
+        before = list(states.values())
+        sim.step(self.dt, commands)
+        path = st.path
+        for s0, (u, s) in zip(before, states.items(), strict=True):
+            if s is not s0:
+                path[u] += math.hypot(s.x - s0.x, s.y - s0.y)
         self.k += 1
         st.ticks = self.k
         st.t_end = self.k / self.sc.control_rate

@@ -223,8 +223,9 @@ class PlannerCore:
         if wa is None or wb is None:
             return None
         ra, rb = pos[a], pos[b]
-        r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)
+        r_int: Vec | None
         if self.p.mode == "paper":
+            r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)
             if dc.phantom(ra, wa, self.p.r_a) is None or dc.phantom(rb, wb, self.p.r_a) is None:
                 self.undefined_geometry += 1  # eqs 23-26 divide by ||r_wp - r|| = 0
             if r_int is None:
@@ -236,6 +237,7 @@ class PlannerCore:
             apr = dc.straight_cpa(ra, wa, sa, rb, wb, sb, self.p.r_a)
             if apr.sep >= self.p.r_a:
                 return None
+            r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)  # only once in conflict (hot path)
             if r_int is None:
                 r_int = ((apr.p1[0] + apr.p2[0]) / 2.0, (apr.p1[1] + apr.p2[1]) / 2.0)
                 kind = "cpa"

@@ -170,10 +170,8 @@ def choose_leader(
     Within ``tie_tol`` [m] the smaller id leads (deterministic tie-break).
     """
     d0, d1 = _norm(_sub(r[0], r_int)), _norm(_sub(r[1], r_int))
-    if abs(d0 - d1) <= tie_tol:
-        lead = 0 if ids[0] < ids[1] else 1
-    else:
-        lead = 0 if d0 < d1 else 1
+    tie = abs(d0 - d1) <= tie_tol
+    lead = (0 if ids[0] < ids[1] else 1) if tie else (0 if d0 < d1 else 1)
     return ids[lead], ids[1 - lead]
 
 
