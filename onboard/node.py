@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 from onboard.core import OnboardCore, params_from
 from onboard.link import LINKS
@@ -65,7 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     now = 0.0
     steps = 0
-    session = zenoh.open(zenohcfg.config(args))
+    try:
+        session = node.open_session(name, zenohcfg.config(args))
+    except node.SessionError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        return 2
     try:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))

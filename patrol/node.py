@@ -134,10 +134,18 @@ def wait_until(pred: Callable[[], bool], timeout: float, poll: float = 0.005) ->
     return True
 
 
-def open_session(cfg: Any) -> Any:
+class SessionError(RuntimeError):
+    """The Zenoh session could not be opened (e.g. the listen port is taken)."""
+
+
+def open_session(name: str, cfg: Any) -> Any:
+    """zenoh.open, with a one-line SessionError instead of a traceback on failure."""
     import zenoh
 
-    return zenoh.open(cfg)
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise SessionError(f"{name}: cannot open the Zenoh session: {exc}") from None
 
 
 def scenario_args(parser: Any, env: bool = True) -> None:

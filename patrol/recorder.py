@@ -15,6 +15,7 @@ Payloads that fail to decode are dropped and counted, not recorded.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -65,7 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     inbox = node.Inbox(NAME, sc.vehicle_ids())
     log = LogWriter(args.log, scen.to_json(sc))
     last_stamp = 0.0
-    session = zenoh.open(zenohcfg.config(args))
+    try:
+        session = node.open_session(NAME, zenohcfg.config(args))
+    except node.SessionError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        return 2
     try:
         data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
         alive = session.liveliness().declare_subscriber(

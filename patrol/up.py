@@ -88,6 +88,7 @@ class Watch:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    from patrol import node
     from patrol.cli import UserError, _scenario
 
     sc = _scenario(args)
@@ -136,7 +137,6 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     old_term = signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)  # also when started with SIGINT ignored (`cmd &`)
-    import zenoh
 
     obs_args = argparse.Namespace(
         zenoh_config=None, zenoh_mode="peer", connect=[args.hub], listen=None
@@ -153,7 +153,10 @@ def cmd_up(args: argparse.Namespace) -> int:
             procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent
             )
-        session = zenoh.open(zenohcfg.config(obs_args))
+        try:
+            session = node.open_session("patrol up", zenohcfg.config(obs_args))
+        except node.SessionError as exc:
+            raise UserError(str(exc)) from None
         failed = _watch(session, procs, watch, sc, tty, args.no_status)
     except KeyboardInterrupt:
         interrupted = True

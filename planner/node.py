@@ -16,6 +16,7 @@ afresh from the scenario (weights of eq 4, seed, scripted waypoints).
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from patrol import node, wire, zenohcfg
@@ -50,7 +51,11 @@ def main(argv: list[str] | None = None) -> int:
     poses: dict[str, Pose] = {}
     now = 0.0
     steps = 0
-    session = zenoh.open(zenohcfg.config(args))
+    try:
+        session = node.open_session(NAME, zenohcfg.config(args))
+    except node.SessionError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        return 2
     try:
         clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
         pose_sub = session.declare_subscriber(

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 
 from patrol import node, wire, zenohcfg
@@ -80,7 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     period = dt / args.speedup
     k = 0
     slips = 0
-    session = zenoh.open(zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
+    try:
+        session = node.open_session(NAME, zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
+    except node.SessionError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        return 2
     try:
         token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
         cmd_sub = session.declare_subscriber(

@@ -394,3 +394,42 @@ def test_patrol_up_exits_non_zero_when_a_process_dies(tmp_path: Path) -> None:
     assert "process died: recorder" not in err and "process died: sim" not in err
     log = mcaplog.read(tmp_path / "up.mcap")  # finalised: the seeking reader opens it
     assert max(r.msg.stamp for r in log.records if r.topic == wire.CLOCK_KEY) >= 1.0
+
+
+THREE = """
+name = "three-test"
+seed = 7
+duration = 40.0
+
+[region.grid]
+rows = 4
+cols = 4
+cell = 2.0
+exclude = [[0, 0]]
+""" + "".join(
+    f"""
+[[vehicles]]
+id = "{u}"
+start = [{x}, {y}]
+speed = 0.5
+turn_rate = 3.0
+"""
+    for u, x, y in (("uav1", 0.5, 7.5), ("uav2", 7.5, 0.5), ("uav3", 7.5, 7.5))
+)
+
+
+def test_patrol_up_runs_three_uavs(tmp_path: Path) -> None:
+    """Nothing assumes two UAVs: three onboards, one planner, the same log contract."""
+    scenario = _scenario(tmp_path, THREE, "three")
+    log_path = tmp_path / "three.mcap"
+    up = _up(tmp_path, free_port(), scenario, log_path, "--speedup", "10")
+    assert up.wait(DEADLINE * 2) == 0, (tmp_path / "up.stderr").read_text()
+    assert contract.check(log_path) == []
+    log = mcaplog.read(log_path)
+    assert {r.msg.uav for r in log.records if isinstance(r.msg, wire.Assignment)} == {
+        "uav1",
+        "uav2",
+        "uav3",
+    }
+    err = (tmp_path / "up.stderr").read_text()
+    assert "onboard uav3: stopped" in err
