@@ -110,7 +110,7 @@ def generate(
     for i in range(n):
         lo, hi = HEAD_ON_BAND if i < n_head else (0.0, 180.0)
         while True:
-            u = rng.random(7)
+            u = rng.random(7).tolist()
             theta = math.radians(lo + (hi - lo) * u[0])
             miss = MAX_MISS * r_a * u[1]
             dt = MAX_OFFSET * r_a / vbar * (2.0 * u[2] - 1.0)
