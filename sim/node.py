@@ -11,8 +11,11 @@ Falling behind
 - The sim never waits for anyone once the clock runs. A command that arrives
   after the deadline of the period it answers is applied from the next
   step; until then the previous command stays in force (a vehicle with no
-  command yet hovers at its start). Onboard and planner follow sim time from
-  the stamps, so a late process sees older stamps, never a skipped one.
+  command yet hovers at its start). A vehicle whose latest command is older
+  than ``--command-timeout`` (1 s of sim time) hovers, as a flight
+  controller's failsafe would (its onboard died or is far behind). Onboard
+  and planner follow sim time from the stamps, so a late process sees older
+  stamps, never a skipped one.
 - If the sim itself is more than one period late (an overloaded machine),
   it does not run steps back to back to catch up: it re-bases its schedule, so
   sim time slows down instead of jumping. Each such slip is counted and
@@ -29,6 +32,8 @@ import argparse
 import math
 import sys
 import time
+
+import msgspec
 
 from patrol import node, wire, zenohcfg
 from sim.core import SimCore
@@ -49,6 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="ROLE/NAME",
         help="liveliness token patrol/alive/ROLE/NAME to wait for before starting the clock",
+    )
+    p.add_argument(
+        "--command-timeout",
+        type=float,
+        default=1.0,
+        help="sim seconds without a fresh command after which a vehicle hovers "
+        "(the flight controller's failsafe; 0 = never; default 1)",
     )
     p.add_argument(
         "--wait-timeout",
@@ -81,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     period = dt / args.speedup
     k = 0
     slips = 0
+    failsafes = 0
     try:
         session = node.open_session(NAME, zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
     except node.SessionError as exc:
@@ -114,6 +127,13 @@ def main(argv: list[str] | None = None) -> int:
                 msg = inbox.decode(s)
                 if isinstance(msg, wire.Command):
                     commands[msg.uav] = msg
+            if args.command_timeout > 0:
+                for u, c in commands.items():
+                    if c.speed > 0.0 and now - c.stamp > args.command_timeout:
+                        # the flight controller's failsafe: no fresh command -> hover
+                        commands[u] = msgspec.structs.replace(c, speed=0.0)
+                        failsafes += 1
+                        node.say(NAME, f"{u}: no command since t={c.stamp:.2f} s, hovering")
             core.step(dt, commands)
             k += 1
         token.undeclare()
@@ -126,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         node.say(
             NAME,
             f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips; "
+            f"{failsafes} command-timeout hovers; "
             f"dropped {inbox.dropped} bad messages",
         )
 

@@ -433,3 +433,46 @@ def test_patrol_up_runs_three_uavs(tmp_path: Path) -> None:
     }
     err = (tmp_path / "up.stderr").read_text()
     assert "onboard uav3: stopped" in err
+
+
+def test_uav_leaving_and_rejoining_is_followed_through_liveliness(tmp_path: Path) -> None:
+    port = free_port()
+    scenario = "paper"
+    waits = ["--wait", "onboard/uav1", "--wait", "onboard/uav2", "--wait", "planner/planner"]
+    sim = Proc(tmp_path, "sim", "sim", *sim_args(port, scenario, "--speedup", "5", *waits))
+    planner = Proc(tmp_path, "planner", "planner", *node_args(port, scenario))
+    uav1 = Proc(tmp_path, "onboard uav1", "onboard", *node_args(port, scenario, "--uav", "uav1"))
+    uav2 = Proc(tmp_path, "onboard uav2", "onboard", *node_args(port, scenario, "--uav", "uav2"))
+    try:
+        with bus(port) as b:
+            b.until(lambda: {a.uav for a in b.assignments()} == {"uav1", "uav2"}, "assignments")
+            b.until(lambda: b.latest["uav2"].speed > 0.0, "uav2 to fly")
+            uav2.kill()
+            b.until(lambda: "onboard/uav2" not in b.alive, "uav2's token to go")
+            wait_for(lambda: "uav2 left" in planner.stderr(), "the planner to drop uav2")
+            t_left = b.t
+            # uav1 forgets the peer that left (on_peer_left): it is not held by a stale pose
+            b.until(
+                lambda: any(
+                    s.uav == "uav1" and s.stamp > t_left + 1.0 and s.mode == "transit"
+                    for s in b.statuses
+                ),
+                "uav1 to patrol on alone",
+            )
+            assert not [t for t in b.targets if t.uav == "uav2" and t.stamp > t_left + 0.5]
+            # the sim's failsafe: a vehicle without fresh commands hovers
+            b.until(lambda: b.latest["uav2"].speed == 0.0, "uav2 to hover")
+            wait_for(lambda: "uav2: no command since" in sim.stderr(), "the sim's failsafe line")
+            uav2 = Proc(tmp_path, "uav2b", "onboard", *node_args(port, scenario, "--uav", "uav2"))
+            b.until(lambda: "onboard/uav2" in b.alive, "uav2's new token")
+            t_back = b.t
+            wait_for(
+                lambda: planner.stderr().count("uav2 joined") == 2, "the planner to re-add uav2"
+            )
+            b.until(
+                lambda: any(t.uav == "uav2" and t.stamp > t_back for t in b.targets),
+                "targets for uav2 again",
+            )
+    finally:
+        codes = {p.name: p.stop() for p in (sim, planner, uav1, uav2)}
+    assert codes == {"sim": 0, "planner": 0, "onboard uav1": 0, "uav2b": 0}
