@@ -45,7 +45,13 @@ def test_services_are_the_documented_ones() -> None:
 
 def test_router_is_the_official_image_at_the_python_package_version() -> None:
     router = compose()["services"]["router"]
-    assert router["image"] == f"eclipse/zenoh:{version('eclipse-zenoh')}"
+    image, _, tag = router["image"].partition(":")
+    assert image == "eclipse/zenoh"
+    assert re.fullmatch(r"\d+\.\d+\.\d+", tag), f"pin an exact release, not {tag!r}"
+    # Zenoh speaks one protocol across the patch releases of a minor version
+    # (pyproject.toml: eclipse-zenoh>=1.10.1,<1.11; the image is the release tested, 1.10.2).
+    installed = version("eclipse-zenoh")
+    assert tag.split(".")[:2] == installed.split(".")[:2], f"router {tag}, Python {installed}"
     cmd = router["command"]
     assert isinstance(cmd, list), "exec form"
     assert flag(cmd, "--listen") == "tcp/0.0.0.0:7447"
