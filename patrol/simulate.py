@@ -20,6 +20,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -35,6 +36,8 @@ from planner.core import PlannerCore
 from planner.core import params_from as planner_params
 from sim.core import SimCore
 from sim.unicycle import step, wrap
+
+_M = TypeVar("_M", bound=msgspec.Struct)
 
 Vec = tuple[float, float]
 
@@ -86,7 +89,7 @@ class InProcess:
         self.perturb = perturb or Perturb()
         self.prng = np.random.Generator(np.random.PCG64(perturb_seed))
         self.delay = max(0, round(self.perturb.latency / self.dt))
-        self.queue: deque[list[tuple[str, msgspec.Struct]]] = deque()
+        self.queues: dict[str, deque[list[Any]]] = {}
         self.k = 0
         self.stats = RunStats(path={u: 0.0 for u in self.ids})
         self.commands: dict[str, wire.Command] = {}
@@ -111,16 +114,20 @@ class InProcess:
         dx, dy = self.prng.normal(0.0, n, 2)
         return msgspec.structs.replace(pose, x=pose.x + float(dx), y=pose.y + float(dy))
 
-    def _deliver(self, msgs: list[tuple[str, msgspec.Struct]]) -> list[tuple[str, msgspec.Struct]]:
-        """Messages crossing a process boundary this tick, after latency and drop."""
-        if not self.perturb.active:
-            return msgs
+    def _deliver(self, channel: str, msgs: list[_M]) -> list[_M]:
+        """Messages crossing one process boundary this tick, after drop and latency.
+
+        Each channel (poses to the planner, poses to each onboard, targets to the
+        onboard processes) loses messages independently and delays them by the
+        same whole number of ticks, in order.
+        """
         if self.perturb.drop > 0.0:
             keep = self.prng.random(len(msgs)) >= self.perturb.drop
             msgs = [m for m, k in zip(msgs, keep, strict=True) if k]
-        self.queue.append(msgs)
-        if len(self.queue) > self.delay:
-            return self.queue.popleft()
+        q = self.queues.setdefault(channel, deque())
+        q.append(msgs)
+        if len(q) > self.delay:
+            return q.popleft()
         return []
 
     def tick(self) -> None:
@@ -146,30 +153,39 @@ class InProcess:
         perceived = {u: self._perceive(p) for u, p in poses.items()} if perturbed else poses
         # planner: poses in, targets and events out
         if perturbed:
-            for _key, m in self._deliver([(keys[u][0], p) for u, p in perceived.items()]):
-                if isinstance(m, Pose):
-                    self.last_poses[m.uav] = m
+            for pose in self._deliver("planner", list(perceived.values())):
+                self.last_poses[pose.uav] = pose
             planner_in = self.last_poses
         else:
             planner_in = poses
         out = self.planner.step(now, planner_in)
         onboard = self.onboard
+        targets: list[Target] = []
         for m in out:
             if isinstance(m, Target):
                 if log is not None:
                     log.write(keys[m.uav][1], m)
-                onboard[m.uav].on_target(m, now)
+                targets.append(m)
             elif log is not None:
                 log.write(
                     wire.ASSIGNMENT_KEY if isinstance(m, wire.Assignment) else wire.CONFLICT_KEY, m
                 )
+        if perturbed:
+            targets = self._deliver("targets", targets)
+        for t in targets:
+            onboard[t.uav].on_target(t, now)
         # onboard: own pose from the vehicle link, peer poses from the bus
         commands = self.commands
         for u in ids:
             ob = onboard[u]
-            for v in ids:
-                if v != u:
-                    ob.on_peer(perceived[v])
+            if perturbed:
+                peers = [perceived[v] for v in ids if v != u]
+                for peer in self._deliver("peers:" + u, peers):
+                    ob.on_peer(peer)
+            else:
+                for v in ids:
+                    if v != u:
+                        ob.on_peer(perceived[v])
             cmd, status = ob.step(now, poses[u])
             commands[u] = cmd
             if status is not None and log is not None:

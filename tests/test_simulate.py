@@ -81,3 +81,24 @@ def test_default_patrol_keeps_separation_over_several_seeds() -> None:
         sc = msgspec.structs.replace(scenario.load("paper"), seed=seed, duration=300.0)
         st = simulate(sc)
         assert st.min_sep > sc.r_s, (seed, st.min_sep)
+
+
+def test_perturbations_reach_every_channel() -> None:
+    from patrol.simulate import InProcess, Perturb
+
+    sc = scenario.load("paper")
+    # everything between processes lost: no planner input, no target, no peer pose
+    run = InProcess(sc, perturb=Perturb(drop=1.0))
+    for _ in range(20):
+        run.tick()
+    assert all(ob.target is None and not ob.peers for ob in run.onboard.values())
+    assert all(p.waypoint is None for p in run.planner.plans.values())
+    assert all(s.v == 0.0 for s in run.sim.states.values())  # hovering: no target (hold)
+    # latency: the first target arrives `latency` after the planner sent it
+    run = InProcess(sc, perturb=Perturb(latency=0.5))
+    arrivals = []
+    for _ in range(20):
+        run.tick()
+        arrivals.append(run.onboard["uav1"].target is not None)
+    first = arrivals.index(True)
+    assert first >= 5  # 0.5 s at 10 Hz (poses to the planner and targets back are both late)
