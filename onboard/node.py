@@ -71,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     except node.SessionError as exc:
         print(exc, file=sys.stderr, flush=True)
         return 2
+    except node.Stopped:  # stopped while still waiting for the router: nothing to close
+        return 0
     try:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))

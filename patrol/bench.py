@@ -139,8 +139,8 @@ def cmd_latency(args: argparse.Namespace) -> int:
                 raise UserError("bench latency: a child process exited during start-up")
             return (
                 {wire.alive_key("onboard", uav), ALIVE_KEY} <= seen
-                and state_pub.matching_status
-                and ping_pub.matching_status
+                and state_pub.matching_status.matching
+                and ping_pub.matching_status.matching
             )
 
         if not node.wait_until(ready, 60.0):

@@ -139,13 +139,27 @@ class SessionError(RuntimeError):
 
 
 def open_session(name: str, cfg: Any) -> Any:
-    """zenoh.open, with a one-line SessionError instead of a traceback on failure."""
+    """zenoh.open, retrying while the router or hub cannot be reached.
+
+    zenohcfg gives every session a finite connect timeout (1 s): a peer opens
+    anyway and keeps connecting in the background; a client cannot open
+    without its router, so zenoh.open raises and we try again. The retry loop
+    runs in Python, so SIGTERM / Ctrl-C stop a process that is still waiting
+    (inside one blocking zenoh.open, signal handlers would never run). Any
+    other failure (e.g. the listen port is taken) is a one-line SessionError.
+    """
     import zenoh
 
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as exc:
-        raise SessionError(f"{name}: cannot open the Zenoh session: {exc}") from None
+    waiting = False
+    while True:
+        try:
+            return zenoh.open(cfg)
+        except zenoh.ZError as exc:
+            if "Unable to connect" not in str(exc):
+                raise SessionError(f"{name}: cannot open the Zenoh session: {exc}") from None
+            if not waiting:
+                say(name, "router unreachable; retrying every second until it answers")
+                waiting = True
 
 
 def scenario_args(parser: Any, env: bool = True) -> None:

@@ -69,8 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         session = node.open_session(NAME, zenohcfg.config(args))
     except node.SessionError as exc:
+        log.close()
         print(exc, file=sys.stderr, flush=True)
         return 2
+    except node.Stopped:  # stopped while still waiting for the router: an empty, valid log
+        log.close()
+        return 0
     try:
         data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
         alive = session.liveliness().declare_subscriber(

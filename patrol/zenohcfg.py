@@ -5,8 +5,11 @@ scouting off, explicit endpoints. Every process listens on an ephemeral
 loopback port and connects to the hub endpoint ``tcp/127.0.0.1:7447`` (the
 sim listens there by default); gossip then links the peers directly, so the
 loss of any one process (the sim included) does not cut the others apart.
-A process that starts before its hub retries for ever (``connect/timeout_ms:
--1``).
+A process that starts before its hub or router retries for ever: each
+connect attempt times out after 1 s (``connect/timeout_ms``); a peer session
+opens anyway and keeps connecting in the background, a client session is
+re-opened in a loop by ``patrol.node.open_session`` (a Python loop, so
+SIGTERM still stops a process that is waiting).
 
 To join a router on another machine: ``--mode client --connect tcp/HOST:7447``,
 or a Zenoh config file with ``--zenoh-config``; the environment variables
@@ -63,8 +66,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 def settings(args: argparse.Namespace, listen_default: list[str] | None = None) -> dict[str, Any]:
     """The resolved settings (mode, connect, listen, file) as plain data, for logs and tests."""
     connect = args.connect or _env_list("PATROL_ZENOH_CONNECT") or [HUB]
-    listen = args.listen or _env_list("PATROL_ZENOH_LISTEN") or listen_default or []
     mode = args.zenoh_mode or "peer"
+    # a process's default listen endpoint (the sim's hub) applies to the peer mesh only:
+    # a client talks to its router and listens on nothing unless told to
+    default = (listen_default or []) if mode == "peer" else []
+    listen = args.listen or _env_list("PATROL_ZENOH_LISTEN") or default
     if not listen and mode == "peer":
         listen = ["tcp/127.0.0.1:0"]
     # do not connect to ourselves
@@ -81,7 +87,7 @@ def config(args: argparse.Namespace, listen_default: list[str] | None = None) ->
     cfg.insert_json5("mode", json.dumps(s["mode"]))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("connect/endpoints", json.dumps(s["connect"]))
-    cfg.insert_json5("connect/timeout_ms", "-1")  # retry until the hub or router is up
+    cfg.insert_json5("connect/timeout_ms", "1000")  # [ms] per attempt; see the module docstring
     if s["mode"] == "peer" or s["listen"]:
         cfg.insert_json5("listen/endpoints", json.dumps(s["listen"]))
     return cfg

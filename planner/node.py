@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     except node.SessionError as exc:
         print(exc, file=sys.stderr, flush=True)
         return 2
+    except node.Stopped:  # stopped while still waiting for the router: nothing to close
+        return 0
     try:
         clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
         pose_sub = session.declare_subscriber(

@@ -99,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     except node.SessionError as exc:
         print(exc, file=sys.stderr, flush=True)
         return 2
+    except node.Stopped:  # stopped while still waiting for the router: nothing to close
+        return 0
     try:
         token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
         cmd_sub = session.declare_subscriber(
@@ -169,7 +171,7 @@ def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict
         if not want <= seen:
             return False
         if any(w.startswith("onboard/") for w in want):
-            return all(p.matching_status for p in state_pub.values())
+            return all(p.matching_status.matching for p in state_pub.values())
         return True
 
     ok = node.wait_until(ready, timeout)

@@ -160,7 +160,7 @@ class Bus:
     def put_matched(self, key: str, payload: bytes, timeout: float = DEADLINE) -> None:
         """Publish once a subscriber matches `key` (so the message is not lost before routing)."""
         pub = self.session.declare_publisher(key)
-        wait_for(lambda: bool(pub.matching_status), f"a subscriber on {key}", timeout)
+        wait_for(lambda: pub.matching_status.matching, f"a subscriber on {key}", timeout)
         pub.put(payload)
         pub.undeclare()
 

@@ -138,11 +138,6 @@ def local_command(
     assert argv[0] == "python"
     argv[0] = sys.executable
     env = {**os.environ, **{k: str(v) for k, v in (svc.get("environment") or {}).items()}}
-    if name == "sim":
-        # The sim listens on its hub default tcp/127.0.0.1:7447 even in client mode
-        # (zenohcfg applies listen_default whatever the mode): harmless inside its
-        # container, but here it must not take a fixed host port.
-        env["PATROL_ZENOH_LISTEN"] = f"tcp/127.0.0.1:{free_port()}"
     return argv, env
 
 

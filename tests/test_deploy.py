@@ -209,11 +209,6 @@ def test_onboard_retries_an_unreachable_router_then_connects_and_hovers(
         assert proc.wait(30) == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="client mode blocks inside zenoh.open (connect/timeout_ms -1) where Python "
-    "signal handlers cannot run: SIGTERM is ignored until the router appears",
-)
 def test_onboard_stops_on_sigterm_while_the_router_is_unreachable(
     dialer: tuple[subprocess.Popen[bytes], int],
 ) -> None:
