@@ -377,32 +377,30 @@ class PlannerCore:
             if plan.waypoint is None:
                 continue
             if plan.holding:
-                tgt = Target(
-                    stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="hold"
-                )
+                point, mode, leader = plan.waypoint, "hold", None
             elif u in follow:
                 c = follow[u]
-                tgt = Target(
-                    stamp=now,
-                    uav=u,
-                    target=self._follower_target(c, pos, poses),
-                    sector=plan.sector,
-                    mode="yield",
-                    leader=c.leader,
-                )
+                point, mode, leader = self._follower_target(c, pos, poses), "yield", c.leader
             else:
-                tgt = Target(
-                    stamp=now, uav=u, target=plan.waypoint, sector=plan.sector, mode="transit"
-                )
+                point, mode, leader = plan.waypoint, "transit", None
             last = plan.last_sent
             same = (
                 last is not None
-                and last.target == tgt.target
-                and last.mode == tgt.mode
-                and last.sector == tgt.sector
-                and last.leader == tgt.leader
+                and last.target == point
+                and last.mode == mode
+                and last.sector == plan.sector
+                and last.leader == leader
             )
+            # unchanged targets are re-sent every target_period as a heartbeat
             if not same or now - plan.last_sent_time >= self.p.target_period:
+                tgt = Target(
+                    stamp=now,
+                    uav=u,
+                    target=point,
+                    sector=plan.sector,
+                    mode=mode,  # type: ignore[arg-type]
+                    leader=leader,
+                )
                 plan.last_sent, plan.last_sent_time = tgt, now
                 out.append(tgt)
         return out
