@@ -24,7 +24,11 @@ band), so the mode cannot chatter at the r_s boundary.
 Staleness bounds (documented in the README):
 - a peer pose older than ``peer_timeout`` is *unknown*: the UAV cannot know
   where that peer is, so it is conservative and hovers (hold) until the peer
-  is heard again or its liveliness token goes away (``peer_left``).
+  is heard again. When its liveliness token goes away (``on_peer_left``) it
+  stays an unknown peer for ``peer_forget`` more seconds and is then
+  forgotten: a token also vanishes when the router crashes or the link
+  drops, while the peer may still be flying close by, so losing the token
+  must not make the UAV *less* careful than losing the pose stream does.
   In emergency it keeps escaping from the last known position.
 - no planner target for ``target_timeout`` means hold (hover in place): a
   miniature helicopter can hover, so hold is a zero-speed loiter.
@@ -54,6 +58,7 @@ class OnboardParams:
     emergency_dwell: float = 0.5  # [s]
     emergency_enabled: bool = True  # False for the `none` configuration
     arrive_tolerance: float = 0.05  # [m] closer than this to the target: keep heading
+    peer_forget: float = 5.0  # [s] a peer whose token went away is forgotten after this
 
 
 class OnboardCore:
@@ -63,6 +68,7 @@ class OnboardCore:
         self.uav = uav
         self.p = params
         self.peers: dict[str, Pose] = {}
+        self.departed: dict[str, float] = {}  # peer -> sim time [s] its token went away
         self.target: Target | None = None
         self.target_received = -math.inf  # [s] sim time the target arrived
         self.mode = "hold"
@@ -77,9 +83,12 @@ class OnboardCore:
     def on_peer(self, pose: Pose) -> None:
         if pose.uav != self.uav:
             self.peers[pose.uav] = pose
+            self.departed.pop(pose.uav, None)  # heard again: it is back
 
-    def on_peer_left(self, uav: str) -> None:
-        self.peers.pop(uav, None)
+    def on_peer_left(self, uav: str, now: float) -> None:
+        """The peer's liveliness token went away at sim time `now` [s] (see module docstring)."""
+        if uav in self.peers:
+            self.departed.setdefault(uav, now)
 
     def on_target(self, target: Target, now: float) -> None:
         if target.uav == self.uav:
@@ -90,6 +99,10 @@ class OnboardCore:
     def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
         p = self.p
         pos = (own.x, own.y)
+        if self.departed:
+            for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
+                del self.departed[pid]
+                self.peers.pop(pid, None)
         known: list[tuple[str, float, float, float]] = []  # (id, x, y, separation)
         stale = []
         for pid in sorted(self.peers):
@@ -205,6 +218,7 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         r_s=sc.r_s,
         speed=veh.speed,
         peer_timeout=sc.peer_timeout,
+        peer_forget=sc.peer_forget,
         target_timeout=sc.target_timeout,
         emergency_dwell=0.0 if mode == "paper" else sc.emergency_dwell,
         emergency_enabled=mode != "none",

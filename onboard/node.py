@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                         core.on_peer(msg)
                 for _role, peer, is_alive in node.liveliness_events(alive):
                     if not is_alive and peer != uav:
-                        core.on_peer_left(peer)
+                        core.on_peer_left(peer, now)
                 for s in node.drain(targets):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Target):

@@ -76,6 +76,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # Per-UAV scripted waypoint lists; a scripted UAV flies its list, then patrols.
     scripted: dict[str, list[Point]] = {}
     peer_timeout: Length = 0.5  # [s] a peer pose older than this is "unknown"
+    peer_forget: Length = 5.0  # [s] a peer whose liveliness token went away is forgotten after
     target_timeout: Length = 1.5  # [s] no planner target for this long means hold
     emergency_dwell: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.5  # [s] min emergency time
     conflict_timeout: Length = 60.0  # [s] a conflict older than this is released (default mode)

@@ -116,10 +116,24 @@ def test_stale_peer_makes_the_uav_hover() -> None:
     assert core.mode == "transit"
     cmd, _ = core.step(0.8, pose("uav1", 0.0, 0.0, t=0.8))  # peer pose 0.8 s old > 0.5 s
     assert core.mode == "hold" and cmd.speed == 0.0
-    core.on_peer_left("uav2")  # liveliness token gone: no longer a peer
+    core.on_peer_left("uav2", 0.9)  # liveliness token gone: still unknown for peer_forget
     core.on_target(target("uav1", 10.0, 0.0, t=0.9), 0.9)
     core.step(0.9, pose("uav1", 0.0, 0.0, t=0.9))
-    assert core.mode == "transit"
+    assert core.mode == "hold"  # a vanished token (router crash?) is no reason to relax
+    core.on_target(target("uav1", 10.0, 0.0, t=5.9), 5.9)
+    core.step(5.9, pose("uav1", 0.0, 0.0, t=5.9))  # 5 s later: forgotten
+    assert core.mode == "transit" and "uav2" not in core.peers
+
+
+def test_a_peer_heard_again_after_its_token_went_away_is_not_forgotten() -> None:
+    core = _core_with_target()
+    core.on_peer(pose("uav2", 5.0, 5.0, t=0.0))
+    core.on_peer_left("uav2", 0.1)
+    core.on_peer(pose("uav2", 5.0, 5.0, t=0.2))  # back (e.g. the router restarted)
+    core.on_target(target("uav1", 10.0, 0.0, t=6.0), 6.0)
+    core.on_peer(pose("uav2", 5.0, 5.0, t=6.0))
+    core.step(6.0, pose("uav1", 0.0, 0.0, t=6.0))
+    assert "uav2" in core.peers and core.mode == "transit"
 
 
 def test_emergency_works_with_no_planner_at_all() -> None:

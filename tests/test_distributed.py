@@ -451,13 +451,18 @@ def test_uav_leaving_and_rejoining_is_followed_through_liveliness(tmp_path: Path
             b.until(lambda: "onboard/uav2" not in b.alive, "uav2's token to go")
             wait_for(lambda: "uav2 left" in planner.stderr(), "the planner to drop uav2")
             t_left = b.t
-            # uav1 forgets the peer that left (on_peer_left): it is not held by a stale pose
+            # uav1 hovers while uav2 is unknown, forgets it peer_forget (5 s) after its token
+            # went away (on_peer_left), then patrols on alone
             b.until(
                 lambda: any(
-                    s.uav == "uav1" and s.stamp > t_left + 1.0 and s.mode == "transit"
+                    s.uav == "uav1" and s.stamp > t_left + 5.0 and s.mode == "transit"
                     for s in b.statuses
                 ),
                 "uav1 to patrol on alone",
+            )
+            assert any(
+                s.uav == "uav1" and s.mode == "hold" and "stale" in s.reason and s.stamp > t_left
+                for s in b.statuses
             )
             assert not [t for t in b.targets if t.uav == "uav2" and t.stamp > t_left + 0.5]
             # the sim's failsafe: a vehicle without fresh commands hovers
