@@ -48,3 +48,25 @@ def escape_heading(
 def escape_target(own: tuple[float, float], heading: float, r_a: float) -> tuple[float, float]:
     """Eqs 21-22: the point r_a ahead along the escape heading."""
     return (own[0] + r_a * math.cos(heading), own[1] + r_a * math.sin(heading))
+
+
+def trigger_separation(
+    own: tuple[float, float, float, float],
+    peer: tuple[float, float, float, float],
+    horizon: float,
+) -> float:
+    """The separation [m] that eq 18 is tested on: the smallest one over [0, horizon] [s].
+
+    ``own`` and ``peer`` are (x, y, heading, speed) poses; both are assumed to
+    keep their velocity. ``horizon`` = 0 gives the present separation (the
+    paper's test). The onboard core and the batch harness's fast-forward both
+    call this, so they decide alike to the last bit.
+    """
+    dx, dy = peer[0] - own[0], peer[1] - own[1]
+    if horizon <= 0.0:
+        return math.hypot(dx, dy)
+    wx = peer[3] * math.cos(peer[2]) - own[3] * math.cos(own[2])
+    wy = peer[3] * math.sin(peer[2]) - own[3] * math.sin(own[2])
+    ww = wx * wx + wy * wy
+    t = 0.0 if ww < 1e-12 else max(0.0, min(horizon, -(dx * wx + dy * wy) / ww))
+    return math.hypot(dx + wx * t, dy + wy * t)

@@ -16,6 +16,15 @@ status message.
     yield      the planner's target is a follower point      the planner's target point
     transit    otherwise                                     the planner's target (waypoint)
 
+Reaction-time compensation (default; off in ``paper`` mode): eq 18 is tested
+on the smallest separation over the next ``reaction_time`` seconds (plus the
+age of the peer's pose), predicted from both UAVs' poses at constant
+velocity. A command takes effect one control period after the pose it was
+computed from, and a sampled separation can already be up to one period of
+closing inside r_s when it is first seen; with 1 m/s closing at 10 Hz that is
+0.2 m of the 0.2 m between r_s and the collision distance. Testing the
+predicted separation starts the same escape those periods earlier.
+
 Priority is top to bottom. Emergency has hysteresis (Fig 5b): it starts at
 separation <= r_s and holds until every known peer is back at >= r_a, and for
 at least ``emergency_dwell`` seconds (0 in ``paper`` mode, the paper's plain
@@ -41,7 +50,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from onboard.avoidance import escape_heading, escape_target
+from onboard.avoidance import escape_heading, escape_target, trigger_separation
 from patrol.scenario import Scenario
 from patrol.wire import Command, Pose, Status, Target
 
@@ -59,6 +68,7 @@ class OnboardParams:
     emergency_enabled: bool = True  # False for the `none` configuration
     arrive_tolerance: float = 0.05  # [m] closer than this to the target: keep heading
     peer_forget: float = 5.0  # [s] a peer whose token went away is forgotten after this
+    reaction_time: float = 0.0  # [s] eq 18 look-ahead (module docstring); 0 = the paper's test
 
 
 class OnboardCore:
@@ -105,18 +115,26 @@ class OnboardCore:
                 self.peers.pop(pid, None)
         known: list[tuple[str, float, float, float]] = []  # (id, x, y, separation)
         stale = []
+        soon = math.inf  # smallest separation expected within the reaction time [m]
+        me = (own.x, own.y, own.heading, own.speed)
         for pid in sorted(self.peers):
             peer = self.peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
             known.append((pid, peer.x, peer.y, sep))
-            if now - peer.stamp > p.peer_timeout:
+            age = now - peer.stamp
+            if age > p.peer_timeout:
                 stale.append(pid)
+            if p.reaction_time > 0.0:
+                horizon = p.reaction_time + max(0.0, age)
+                them = (peer.x, peer.y, peer.heading, peer.speed)
+                soon = min(soon, trigger_separation(me, them, horizon))
         min_sep = min((k[3] for k in known), default=math.inf)
+        trigger = min(min_sep, soon)
 
         # --- emergency, eq 18 with the r_s / r_a hysteresis band (Fig 5b) ----
         if p.emergency_enabled:
-            if self.mode != "emergency" and min_sep <= p.r_s:
-                self.mode, self.reason = "emergency", f"separation {min_sep:.3f} m <= r_s"
+            if self.mode != "emergency" and trigger <= p.r_s:
+                self.mode, self.reason = "emergency", f"separation {trigger:.3f} m <= r_s"
                 self.emergency_since = now
                 self.emergencies += 1
             elif (
@@ -210,7 +228,8 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
     """Onboard parameters of vehicle `uav` under one avoidance configuration.
 
     ``none`` disables the emergency layer; ``paper`` uses the paper's plain
-    r_s / r_a band with no minimum dwell.
+    r_s / r_a band with no minimum dwell and no reaction-time look-ahead; the
+    others look two control periods ahead (module docstring).
     """
     veh = next(v for v in sc.vehicles if v.id == uav)
     return OnboardParams(
@@ -222,4 +241,5 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         target_timeout=sc.target_timeout,
         emergency_dwell=0.0 if mode == "paper" else sc.emergency_dwell,
         emergency_enabled=mode != "none",
+        reaction_time=0.0 if mode == "paper" else 2.0 / sc.control_rate,
     )

@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 import msgspec
 import numpy as np
 
+from onboard.avoidance import trigger_separation
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
 from patrol import wire
@@ -236,7 +237,8 @@ class InProcess:
         - an arrival: a mover within the waypoint tolerance (the planner's
           event), or within r_a + tolerance of a hovering UAV that sits within
           r_a of its waypoint (default mode's occupied-waypoint rule);
-        - emergency (eq 18): a separation <= r_s;
+        - emergency (eq 18): a separation <= r_s, tested as the onboard core
+          tests it (onboard.avoidance.trigger_separation, with its look-ahead);
         - default mode's per-step conflict monitor: the skip is taken only if
           the straight-line CPA of each pair is >= r_a over a horizon that
           covers every check of the skipped ticks (for two movers the
@@ -289,6 +291,7 @@ class InProcess:
                     if not self._quiet_pair(a, b, n_left * dt):
                         return False
         emergency = any(ob.p.emergency_enabled for ob in self.onboard.values())
+        lookahead = max(ob.p.reaction_time for ob in self.onboard.values())
         r_s = self.sc.r_s
         stop_at = max(tol, max(ob.p.arrive_tolerance for ob in self.onboard.values()))
         occupied = [
@@ -320,7 +323,18 @@ class InProcess:
                             sb = states[ub]
                             d = math.hypot(sa.x - sb.x, sa.y - sb.y)
                             sep = min(sep, d)
-                    if not (emergency and sep <= r_s):
+                    # eq 18 as each onboard core tests it (with its reaction-time look-ahead)
+                    trigger = sep
+                    if emergency and lookahead:
+                        for ua in ids:
+                            sa = states[ua]
+                            me = (sa.x, sa.y, sa.psi, sa.v)
+                            for ub in ids:
+                                if ub != ua:
+                                    sb = states[ub]
+                                    them = (sb.x, sb.y, sb.psi, sb.v)
+                                    trigger = min(trigger, trigger_separation(me, them, lookahead))
+                    if not (emergency and trigger <= r_s):
                         if sep < st.min_sep:
                             st.min_sep, st.min_sep_time = sep, (self.k + n) / self.sc.control_rate
                         for u, wp, v, tr in movers:  # the onboard heading, then eqs 1-3

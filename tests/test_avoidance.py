@@ -149,3 +149,24 @@ def test_emergency_disabled_in_the_none_configuration() -> None:
     core.on_peer(pose("uav2", 0.1, 0.0))
     core.step(0.0, pose("uav1", 0.0, 0.0))
     assert core.mode == "transit"
+
+
+def test_reaction_time_look_ahead_starts_the_escape_earlier() -> None:
+    # head-on at 0.65 m, closing at 1 m/s: 0.45 m <= r_s expected within 0.2 s
+    me = Pose(stamp=0.0, uav="uav1", x=0.0, y=0.0, heading=0.0, speed=0.5)
+    peer = Pose(stamp=0.0, uav="uav2", x=0.65, y=0.0, heading=math.pi, speed=0.5)
+    for reaction, expected in ((0.0, "transit"), (0.2, "emergency")):
+        core = OnboardCore(
+            "uav1", OnboardParams(r_a=1.0, r_s=0.5, speed=0.5, reaction_time=reaction)
+        )
+        core.on_target(target("uav1", 10.0, 0.0), 0.0)
+        core.on_peer(peer)
+        core.step(0.0, me)
+        assert core.mode == expected, reaction
+    # diverging peers at the same distance: no emergency however far ahead it looks
+    away = Pose(stamp=0.0, uav="uav2", x=0.65, y=0.0, heading=0.0, speed=0.5)
+    core = OnboardCore("uav1", OnboardParams(r_a=1.0, r_s=0.5, speed=0.5, reaction_time=0.2))
+    core.on_target(target("uav1", 10.0, 0.0), 0.0)
+    core.on_peer(away)
+    core.step(0.0, Pose(stamp=0.0, uav="uav1", x=0.0, y=0.0, heading=math.pi, speed=0.5))
+    assert core.mode == "transit"
