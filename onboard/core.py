@@ -25,6 +25,14 @@ closing inside r_s when it is first seen; with 1 m/s closing at 10 Hz that is
 0.2 m of the 0.2 m between r_s and the collision distance. Testing the
 predicted separation starts the same escape those periods earlier.
 
+Escape bias (default; 0 in ``paper`` mode): the escape heading of eqs 19-20
+is turned 20 deg to the right. Straight away is perfectly symmetric: two UAVs
+whose goals lie beyond each other escape, recover r_a, turn back and meet
+again, over and over (the emergency layer alone chattered 128 times in the
+exactly head-on batch case). Both turning right makes them circle past each
+other, like aircraft that both give way to the right, while the separation
+still opens at 2 V cos(20 deg) = 1.88 V.
+
 Priority is top to bottom. Emergency has hysteresis (Fig 5b): it starts at
 separation <= r_s and holds until every known peer is back at >= r_a, and for
 at least ``emergency_dwell`` seconds (0 in ``paper`` mode, the paper's plain
@@ -55,6 +63,8 @@ from patrol.scenario import Scenario
 from patrol.wire import Command, Pose, Status, Target
 
 STATUS_PERIOD = 1.0  # [s] a status is re-sent at least this often
+# [rad] default escape bias (module docstring): 20 deg to the right of straight away
+ESCAPE_BIAS = math.radians(20.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +79,7 @@ class OnboardParams:
     arrive_tolerance: float = 0.05  # [m] closer than this to the target: keep heading
     peer_forget: float = 5.0  # [s] a peer whose token went away is forgotten after this
     reaction_time: float = 0.0  # [s] eq 18 look-ahead (module docstring); 0 = the paper's test
+    escape_bias: float = 0.0  # [rad] escape turned this much to the right; 0 = eqs 19-20
 
 
 class OnboardCore:
@@ -154,7 +165,8 @@ class OnboardCore:
             close = [(k[0], k[1], k[2]) for k in known if k[3] < p.r_a] or [
                 (k[0], k[1], k[2]) for k in known if k[3] == min_sep
             ]
-            self.heading = escape_heading(self.uav, pos, close)
+            # eqs 19-20, turned escape_bias to the right (+ is clockwise in NED)
+            self.heading = escape_heading(self.uav, pos, close) + p.escape_bias
             target_pt = escape_target(pos, self.heading, p.r_a)  # eqs 21-22
         else:
             mode, reason = self._nominal_mode(now, stale)
@@ -242,4 +254,5 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         emergency_dwell=0.0 if mode == "paper" else sc.emergency_dwell,
         emergency_enabled=mode != "none",
         reaction_time=0.0 if mode == "paper" else 2.0 / sc.control_rate,
+        escape_bias=0.0 if mode == "paper" else ESCAPE_BIAS,
     )

@@ -102,3 +102,30 @@ def test_perturbations_reach_every_channel() -> None:
         arrivals.append(run.onboard["uav1"].target is not None)
     first = arrivals.index(True)
     assert first >= 5  # 0.5 s at 10 Hz (poses to the planner and targets back are both late)
+
+
+def test_emergency_layer_alone_does_not_chatter_head_on() -> None:
+    # Exactly head-on with no deconfliction: straight-away escapes (eqs 19-20, paper
+    # mode) ping-pong; the default's right-hand escape bias lets the UAVs slide past.
+    base = scenario.load("paper")
+    sc = msgspec.structs.replace(
+        base,
+        scripted={"uav1": [(5.8, 3.0)], "uav2": [(0.2, 3.0)]},
+        vehicles=[
+            msgspec.structs.replace(base.vehicles[0], start=(0.2, 3.0), heading=0.0),
+            msgspec.structs.replace(base.vehicles[1], start=(5.8, 3.0), heading=math.pi),
+        ],
+        duration=60.0,
+    )
+    from patrol.simulate import InProcess
+
+    def fly(mode: str) -> tuple[bool, int, float]:
+        run = InProcess(sc, mode, after_script="hold")  # hover at the goal
+        arrived = run.run_to_rest(limit=60.0)
+        st = run.finish()
+        return arrived, st.emergencies, st.min_sep
+
+    arrived, n_biased, sep = fly("emergency")
+    assert arrived and sep > sc.r_s and n_biased <= 10
+    arrived, n_straight, _ = fly("paper")
+    assert n_straight > 3 * n_biased
