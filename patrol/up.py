@@ -260,30 +260,23 @@ def _stop(procs: dict[str, subprocess.Popen[bytes]]) -> list[str]:
 
 
 def _summary(path: str, watch: Watch, sc: Any, failed: list[str], interrupted: bool) -> None:
+    """The run's outcome, then the report of its log (the log is the authority: the live
+    watcher may have joined the bus a moment after the first messages)."""
+    from patrol import report
+
     print(
         f"patrol up: scenario {sc.name!r} seed {sc.seed}: reached t={watch.t:.1f} s "
         f"of {sc.duration:.1f} s{' (interrupted)' if interrupted else ''}"
-    )
-    sep = (
-        "n/a"
-        if math.isinf(watch.min_sep)
-        else f"{watch.min_sep:.3f} m at t={watch.min_sep_t:.1f} s"
-    )
-    print(
-        f"min separation {sep} (r_s {sc.r_s} m, d_collision {sc.d_collision} m); "
-        f"emergencies {watch.emergencies}; assignments {watch.assignments}; "
-        f"conflicts {watch.conflicts}"
     )
     for name in dict.fromkeys(failed):
         print(f"patrol up: process died: {name}", file=sys.stderr)
     print(f"log: {path}")
     try:
-        from patrol import report
-    except ImportError:
-        return
-    fn = getattr(report, "print_report", None)
-    if callable(fn):
-        try:
-            fn(path)
-        except Exception as exc:  # the report is a bonus; the run's result stands
-            print(f"patrol up: report failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        report.print_report(path)
+    except Exception as exc:  # no usable log: fall back to what was seen live
+        print(f"patrol up: no report: {type(exc).__name__}: {exc}", file=sys.stderr)
+        sep = "n/a" if math.isinf(watch.min_sep) else f"{watch.min_sep:.3f} m"
+        print(
+            f"seen live: min separation {sep}; emergencies {watch.emergencies}; "
+            f"assignments {watch.assignments}; conflicts {watch.conflicts}"
+        )
