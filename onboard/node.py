@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 
 from onboard.core import OnboardCore, params_from
 from onboard.link import LINKS
@@ -66,13 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     now = 0.0
     steps = 0
-    try:
-        session = node.open_session(name, zenohcfg.config(args))
-    except node.SessionError as exc:
-        print(exc, file=sys.stderr, flush=True)
-        return 2
-    except node.Stopped:  # stopped while still waiting for the router: nothing to close
-        return 0
+    session = node.open_or_exit(name, zenohcfg.config(args))
+    if isinstance(session, int):
+        return session
     try:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))

@@ -162,6 +162,21 @@ def open_session(name: str, cfg: Any) -> Any:
                 waiting = True
 
 
+def open_or_exit(name: str, cfg: Any) -> Any:
+    """open_session for a process's main(): the session, or the exit status to return.
+
+    A session that cannot open is one line on stderr and status 2; a SIGTERM /
+    Ctrl-C while still waiting for the router is status 0 (nothing to close).
+    """
+    try:
+        return open_session(name, cfg)
+    except SessionError as exc:
+        print(exc, file=sys.stderr, flush=True)
+        return 2
+    except Stopped:
+        return 0
+
+
 def scenario_args(parser: Any, env: bool = True) -> None:
     """--scenario (default $PATROL_SCENARIO or paper) and --seed, shared by every process."""
     import os

@@ -66,15 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     inbox = node.Inbox(NAME, sc.vehicle_ids())
     log = LogWriter(args.log, scen.to_json(sc))
     last_stamp = 0.0
-    try:
-        session = node.open_session(NAME, zenohcfg.config(args))
-    except node.SessionError as exc:
-        log.close()
-        print(exc, file=sys.stderr, flush=True)
-        return 2
-    except node.Stopped:  # stopped while still waiting for the router: an empty, valid log
-        log.close()
-        return 0
+    session = node.open_or_exit(NAME, zenohcfg.config(args))
+    if isinstance(session, int):
+        log.close()  # an empty, valid log
+        return session
     try:
         data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
         alive = session.liveliness().declare_subscriber(

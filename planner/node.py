@@ -16,7 +16,6 @@ afresh from the scenario (weights of eq 4, seed, scripted waypoints).
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
 from patrol import node, wire, zenohcfg
@@ -51,13 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     poses: dict[str, Pose] = {}
     now = 0.0
     steps = 0
-    try:
-        session = node.open_session(NAME, zenohcfg.config(args))
-    except node.SessionError as exc:
-        print(exc, file=sys.stderr, flush=True)
-        return 2
-    except node.Stopped:  # stopped while still waiting for the router: nothing to close
-        return 0
+    session = node.open_or_exit(NAME, zenohcfg.config(args))
+    if isinstance(session, int):
+        return session
     try:
         clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
         pose_sub = session.declare_subscriber(

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 
 import msgspec
@@ -94,13 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     k = 0
     slips = 0
     failsafes = 0
-    try:
-        session = node.open_session(NAME, zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
-    except node.SessionError as exc:
-        print(exc, file=sys.stderr, flush=True)
-        return 2
-    except node.Stopped:  # stopped while still waiting for the router: nothing to close
-        return 0
+    session = node.open_or_exit(NAME, zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
+    if isinstance(session, int):
+        return session
     try:
         token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
         cmd_sub = session.declare_subscriber(
