@@ -70,22 +70,13 @@ def update(
 
     With ``excluded`` (operator), over the N_v - 1 other visitable sectors only.
     """
-    n = len(weights)
-    if excluded:
-        others = [i for i in range(n) if i != selected and i not in excluded]
-        if not others:
-            return list(weights)  # the only visitable sector keeps the whole weight
-        share = weights[selected] / len(others)  # eq 5 over the visitable sectors
-        out = list(weights)
-        for i in others:
-            out[i] += share
-        out[selected] = 0.0  # eq 6
-        return out
-    if n == 1:
-        return [1.0]  # nothing to spread to; the single sector keeps the whole weight
-    w_s = weights[selected]
-    share = w_s / (n - 1)  # eq 5
-    out = [w + share for w in weights]
+    others = [i for i in range(len(weights)) if i != selected and i not in excluded]
+    if not others:
+        return list(weights)  # nothing to spread to: the only visitable sector keeps it all
+    share = weights[selected] / len(others)  # eq 5: W^s / (N - 1), or / (N_v - 1)
+    out = list(weights)
+    for i in others:
+        out[i] += share
     out[selected] = 0.0  # eq 6
     return out
 
