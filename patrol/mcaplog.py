@@ -17,10 +17,12 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Iterator
+from itertools import chain
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import msgspec
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import MessageIndex
@@ -38,6 +40,27 @@ NS = 1_000_000_000
 # An MCAP Message record header: opcode, record length, channel id, sequence, log time,
 # publish time (little endian, no padding).
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_ENCODE = wire.encode
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex record with the same bytes written by one pack instead of 2n.
+
+    The library writes each (log time, offset) entry with two struct.pack calls
+    (~1.5 us an entry, paid for every message when a chunk is finalised); this
+    packs the whole entry list at once through the same public RecordBuilder
+    calls, so the file is identical.
+    """
+
+    def write(self, stream: RecordBuilder) -> None:
+        recs = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(_INDEX_HEAD.pack(self.channel_id, len(recs) * 16))
+        stream.write(struct.pack(f"<{2 * len(recs)}Q", *chain.from_iterable(recs)))
+        stream.finish_record()
+
+
+_INDEX_HEAD = struct.Struct("<HI")
 
 
 def _fast_path(w: Writer, chunk_size: int) -> tuple[Any, Any, int, Any] | None:
@@ -113,9 +136,24 @@ class LogWriter:
         return ch
 
     def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None:
-        """Log `msg` on `key` at its stamp [s] (or the given one)."""
+        """Log `msg` on `key` at its stamp [s] (or the given one).
+
+        The same steps as ``write_raw`` (hot path: inlined), and the scene gets
+        the struct itself, so it need not decode the payload again.
+        """
         t = stamp if stamp is not None else float(getattr(msg, "stamp", 0.0))
-        self.write_raw(key, wire.encode(msg), int(t * NS), type(msg))
+        t_ns = int(t * NS)
+        payload = _ENCODE(msg)
+        ch = self._channels.get(key)
+        if ch is None:
+            ch = self._channel(key, type(msg))
+        sc = self._scene
+        if sc is not None:
+            due = sc.see(key, msg, t_ns)
+            if due is not None:
+                self._add_message(self._scene_ch, due[0], due[1])
+        self._add_message(ch, t_ns, payload)
+        self.count += 1
 
     def write_raw(
         self, key: str, payload: bytes, log_time_ns: int, kind: type[msgspec.Struct] | None = None
@@ -161,7 +199,7 @@ class LogWriter:
             cb.message_end_time = t
         index = cb.message_indices.get(ch)
         if index is None:
-            index = cb.message_indices[ch] = MessageIndex(channel_id=ch, records=[])
+            index = cb.message_indices[ch] = _MessageIndex(channel_id=ch, records=[])
         buf = cb.record_writer._buffer
         index.records.append((t, buf.tell()))
         cb.num_messages += 1

@@ -36,6 +36,10 @@ PERIOD = 0.5  # [s] of sim time between scene updates (2 Hz)
 NS = 1_000_000_000
 _UAV_PREFIX = f"{wire.PREFIX}/uav/"
 _ZERO_TS = '"timestamp":{"sec":0,"nsec":0}'
+# UAV entity template pieces (SceneBuilder._uav_entity): the end of a pose with no rotation,
+# and the pose at the origin
+_AT_END = '},"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}}'
+_ORIGIN_POSE = '{"position":{"x":0.0000,"y":0.0000,"z":0.0' + _AT_END
 
 MODE_COLOURS: dict[str, tuple[float, float, float, float]] = {
     "transit": (0.20, 0.55, 0.95, 1.0),
@@ -222,8 +226,9 @@ class SceneBuilder:
     """Turns the stream of logged messages into SceneUpdate payloads at 2 Hz of sim time.
 
     ``see`` is on the LogWriter's hot path: it only compares times and keeps
-    the latest raw payload of each ``patrol/uav/...`` key; decoding and
-    building happen once per scene update.
+    the latest message of each ``patrol/uav/...`` key (the struct as written,
+    or the raw payload, decoded once per scene update); building happens once
+    per scene update.
     """
 
     def __init__(self, scenario_json: bytes, period: float = PERIOD) -> None:
@@ -239,14 +244,15 @@ class SceneBuilder:
         self.d_collision = float(doc.get("d_collision", 0.3))
         self.sectors = [(float(p[0]), float(p[1])) for p in doc.get("sectors") or []]
         self.grid = (doc.get("region") or {}).get("grid")
-        self._latest: dict[str, bytes] = {}
+        self._latest: dict[str, bytes | msgspec.Struct] = {}
         self._last_ns = -1
         self._due_ns = 0
         self.updates = 0
         self._static_json: str | None = None
 
-    def see(self, key: str, payload: bytes, t_ns: int) -> tuple[int, bytes] | None:
-        """Note one logged message; returns (log_time_ns, SceneUpdate payload) when one is due.
+    def see(self, key: str, msg: bytes | msgspec.Struct, t_ns: int) -> tuple[int, bytes] | None:
+        """Note one logged message (its payload, or the struct itself); returns
+        (log_time_ns, SceneUpdate payload) when one is due.
 
         The update describes the state after every message stamped at the
         previous time, and is stamped with that time.
@@ -259,7 +265,7 @@ class SceneBuilder:
                 self._due_ns = last + self.period_ns
             self._last_ns = t_ns
         if key.startswith(_UAV_PREFIX):
-            self._latest[key] = payload
+            self._latest[key] = msg
         return out
 
     # --- building -------------------------------------------------------------
@@ -318,14 +324,17 @@ class SceneBuilder:
         poses: dict[str, wire.Pose] = {}
         targets: dict[str, wire.Target] = {}
         statuses: dict[str, wire.Status] = {}
-        for key, payload in self._latest.items():
-            kind = wire.type_of_key(key)
-            if kind is None:
-                continue
-            try:
-                msg = wire.decoder(kind).decode(payload)
-            except (msgspec.ValidationError, msgspec.DecodeError):
-                continue
+        for key, latest in self._latest.items():
+            if isinstance(latest, bytes):  # a raw payload (LogWriter.write_raw): decode it
+                kind = wire.type_of_key(key)
+                if kind is None:
+                    continue
+                try:
+                    msg = wire.decoder(kind).decode(latest)
+                except (msgspec.ValidationError, msgspec.DecodeError):
+                    continue
+            else:
+                msg = latest
             if isinstance(msg, wire.Pose):
                 poses[msg.uav] = msg
             elif isinstance(msg, wire.Target):
@@ -351,15 +360,14 @@ class SceneBuilder:
         e, n = p.y, p.x  # ENU display: X east, Y north
         yaw = math.pi / 2.0 - p.heading  # NED heading -> ENU yaw
         qz, qw = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-        ident = '{"x":0.0,"y":0.0,"z":0.0,"w":1.0}'
-
-        def pos(x: float, y: float, z: float) -> str:
-            return f'{{"position":{{"x":{x:.4f},"y":{y:.4f},"z":{z}}},"orientation":{ident}}}'
+        # the UAV's display position, formatted once: every primitive but the waypoint sits on it
+        here = f'"x":{e:.4f},"y":{n:.4f}'
+        at = f'{{"position":{{{here},"z":'  # + z + _AT_END: a pose at (e, n, z), no rotation
 
         def disc(radius: float, rgba: str) -> str:
             d = 2.0 * radius
             return (
-                f'{{"pose":{pos(e, n, 0.005)},"size":{{"x":{d},"y":{d},"z":0.01}},'
+                f'{{"pose":{at}0.005{_AT_END},"size":{{"x":{d},"y":{d},"z":0.01}},'
                 f'"bottom_scale":1.0,"top_scale":1.0,"color":{rgba}}}'
             )
 
@@ -369,9 +377,9 @@ class SceneBuilder:
         ]
         if tg is not None and tg.mode != "yield":  # the UAV's current waypoint
             cylinders.append(
-                f'{{"pose":{pos(tg.target[1], tg.target[0], 0.03)},'
-                f'"size":{{"x":0.3,"y":0.3,"z":0.04}},"bottom_scale":1.0,"top_scale":1.0,'
-                f'"color":{col_half}}}'
+                f'{{"pose":{{"position":{{"x":{tg.target[1]:.4f},"y":{tg.target[0]:.4f},'
+                f'"z":0.03{_AT_END},"size":{{"x":0.3,"y":0.3,"z":0.04}},"bottom_scale":1.0,'
+                f'"top_scale":1.0,"color":{col_half}}}'
             )
         track = st.target if st is not None and st.target is not None else None
         if track is None and tg is not None:
@@ -379,8 +387,8 @@ class SceneBuilder:
         lines = ""
         if track is not None:  # a line to the point the UAV tracks
             lines = (
-                f'{{"type":0,"pose":{pos(0.0, 0.0, 0.0)},"thickness":0.02,'
-                f'"scale_invariant":false,"points":[{{"x":{e:.4f},"y":{n:.4f},"z":0.1}},'
+                f'{{"type":0,"pose":{_ORIGIN_POSE},"thickness":0.02,'
+                f'"scale_invariant":false,"points":[{{{here},"z":0.1}},'
                 f'{{"x":{track[1]:.4f},"y":{track[0]:.4f},"z":0.1}}],"color":{col_half},'
                 f'"colors":[],"indices":[]}}'
             )
@@ -391,13 +399,13 @@ class SceneBuilder:
         return (
             f'{{{ts},"frame_id":"{SCENE_FRAME}","id":"uav/{p.uav}",'
             f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
-            f'"arrows":[{{"pose":{{"position":{{"x":{e:.4f},"y":{n:.4f},"z":0.1}},'
+            f'"arrows":[{{"pose":{{"position":{{{here},"z":0.1}},'
             f'"orientation":{{"x":0.0,"y":0.0,"z":{qz:.6f},"w":{qw:.6f}}}}},'
             f'"shaft_length":0.25,"shaft_diameter":0.04,"head_length":0.1,'
             f'"head_diameter":0.1,"color":{col}}}],"cubes":[],'
-            f'"spheres":[{{"pose":{pos(e, n, 0.1)},"size":{{"x":{d},"y":{d},"z":0.1}},'
+            f'"spheres":[{{"pose":{at}0.1{_AT_END},"size":{{"x":{d},"y":{d},"z":0.1}},'
             f'"color":{col}}}],"cylinders":[{",".join(cylinders)}],"lines":[{lines}],'
-            f'"triangles":[],"texts":[{{"pose":{pos(e, n, 0.4)},"billboard":true,'
+            f'"triangles":[],"texts":[{{"pose":{at}0.4{_AT_END},"billboard":true,'
             f'"font_size":14.0,"scale_invariant":true,"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},'
             f'"text":{json.dumps(label)}}}],"models":[]}}'
         )
