@@ -127,19 +127,23 @@ class OnboardCore:
         known: list[tuple[str, float, float, float]] = []  # (id, x, y, separation)
         stale = []
         soon = math.inf  # smallest separation expected within the reaction time [m]
+        min_sep = math.inf  # smallest present separation [m]
         me = (own.x, own.y, own.heading, own.speed)
-        for pid in sorted(self.peers):
-            peer = self.peers[pid]
+        reaction_time = p.reaction_time
+        peers = self.peers
+        for i, pid in enumerate(sorted(peers) if len(peers) > 1 else peers):
+            peer = peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
             known.append((pid, peer.x, peer.y, sep))
+            if i == 0 or sep < min_sep:  # min() of the separations
+                min_sep = sep
             age = now - peer.stamp
             if age > p.peer_timeout:
                 stale.append(pid)
-            if p.reaction_time > 0.0:
-                horizon = p.reaction_time + max(0.0, age)
+            if reaction_time > 0.0:
+                horizon = reaction_time + max(0.0, age)
                 them = (peer.x, peer.y, peer.heading, peer.speed)
                 soon = min(soon, trigger_separation(me, them, horizon))
-        min_sep = min((k[3] for k in known), default=math.inf)
         trigger = min(min_sep, soon)
 
         # --- emergency, eq 18 with the r_s / r_a hysteresis band (Fig 5b) ----

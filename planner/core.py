@@ -122,15 +122,20 @@ class PlannerCore:
     # --- step ---------------------------------------------------------------
     def step(self, now: float, poses: Mapping[str, Pose]) -> list[msgspec.Struct]:
         out: list[msgspec.Struct] = []
-        live = sorted(u for u in self.plans if u in poses)
-        pos = {u: (poses[u].x, poses[u].y) for u in live}
-        self.positions = pos
+        plans = self.plans
+        live = [u for u in plans if u in poses]
+        live.sort()
+        pos: dict[str, Vec] = {}
+        speeds = self.speeds
         for u in live:
-            if poses[u].speed > 0.0:
-                self.speeds[u] = poses[u].speed
+            pose = poses[u]
+            pos[u] = (pose.x, pose.y)
+            if pose.speed > 0.0:
+                speeds[u] = pose.speed
+        self.positions = pos
         fresh: list[str] = []
         for u in live:
-            plan = self.plans[u]
+            plan = plans[u]
             if plan.waypoint is None or (not plan.holding and self._arrived(u, pos, poses)):
                 if plan.waypoint is not None:
                     plan.visits += 1
@@ -138,14 +143,16 @@ class PlannerCore:
                 if msg is not None:
                     out.append(msg)
                 fresh.append(u)
+        mode = self.p.mode
         for u in fresh:
             for c in [c for c in self.conflicts if u in (c.leader, c.follower)]:
                 out.append(self._release(c, now, "new waypoint"))
-            if self.p.mode != "none":
+            if mode != "none":
                 out.extend(self._deconflict(u, live, pos, now))
-        if self.p.mode != "none":
-            out.extend(self._check_releases(now, live, pos, poses))
-            if self.p.mode == "default":
+        if mode != "none":
+            if self.conflicts:
+                out.extend(self._check_releases(now, live, pos, poses))
+            if mode == "default":
                 out.extend(self._monitor(now, live, pos))
         out.extend(self._targets(now, live, pos, poses))
         return out
@@ -218,7 +225,7 @@ class PlannerCore:
         return out
 
     def _detect(self, u: str, v: str, pos: Mapping[str, Vec], now: float) -> _Conflict | None:
-        a, b = sorted((u, v))
+        a, b = (u, v) if u <= v else (v, u)  # sorted
         wa, wb = self.plans[a].waypoint, self.plans[b].waypoint
         if wa is None or wb is None:
             return None
@@ -321,11 +328,12 @@ class PlannerCore:
         """Default mode: re-check conflict-free pairs every step."""
         out: list[msgspec.Struct] = []
         following = {c.follower for c in self.conflicts}
+        released_at = self.released_at
         for i, a in enumerate(live):
             for b in live[i + 1 :]:
-                if self._in_conflict(a, b) or a in following or b in following:
+                if a in following or b in following or (self.conflicts and self._in_conflict(a, b)):
                     continue
-                if now - self.released_at.get((a, b), -math.inf) < self.p.release_cooldown:
+                if now - released_at.get((a, b), -math.inf) < self.p.release_cooldown:
                     continue
                 c = self._detect(a, b, pos, now)
                 if c is not None:

@@ -154,12 +154,29 @@ def straight_cpa(
     The horizon is the first arrival plus the time to fly r_a (the phantom
     extension, eqs 23-26, in time): after that the arriving UAV has a new
     waypoint and the planner checks again.
+
+    Hot path (default mode checks every pair every step): this is
+    ``closest_approach(r1, velocity_to(r1, wp1, s1), r2, velocity_to(r2, wp2, s2), horizon)``
+    written out operation for operation, so the result is bit-identical.
     """
-    t1 = _norm(_sub(wp1, r1)) / s1 if s1 > 0 else 0.0
-    t2 = _norm(_sub(wp2, r2)) / s2 if s2 > 0 else 0.0
+    d1x, d1y = wp1[0] - r1[0], wp1[1] - r1[1]
+    d2x, d2y = wp2[0] - r2[0], wp2[1] - r2[1]
+    n1, n2 = math.hypot(d1x, d1y), math.hypot(d2x, d2y)
+    t1 = n1 / s1 if s1 > 0 else 0.0
+    t2 = n2 / s2 if s2 > 0 else 0.0
     vmax = max(s1, s2, _EPS)
     horizon = min(t1, t2) + r_a / vmax
-    return closest_approach(r1, velocity_to(r1, wp1, s1), r2, velocity_to(r2, wp2, s2), horizon)
+    # velocity_to
+    v1x, v1y = (0.0, 0.0) if n1 < _EPS else (s1 * d1x / n1, s1 * d1y / n1)
+    v2x, v2y = (0.0, 0.0) if n2 < _EPS else (s2 * d2x / n2, s2 * d2y / n2)
+    # closest_approach
+    drx, dry = r2[0] - r1[0], r2[1] - r1[1]
+    dvx, dvy = v2x - v1x, v2y - v1y
+    vv = dvx * dvx + dvy * dvy
+    t = 0.0 if vv < _EPS else max(0.0, min(horizon, -(drx * dvx + dry * dvy) / vv))
+    p1 = (r1[0] + v1x * t, r1[1] + v1y * t)
+    p2 = (r2[0] + v2x * t, r2[1] + v2y * t)
+    return Approach(t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2)
 
 
 def choose_leader(
