@@ -99,6 +99,9 @@ class InProcess:
         self._keys = {
             u: (wire.pose_key(u), wire.target_key(u), wire.status_key(u)) for u in self.ids
         }
+        # the fixed team, built once: every pair (id order), and each UAV's peers
+        self._pairs = [(a, b) for i, a in enumerate(self.ids) for b in self.ids[i + 1 :]]
+        self._peers = {u: [v for v in self.ids if v != u] for u in self.ids}
 
     @property
     def now(self) -> float:
@@ -140,13 +143,11 @@ class InProcess:
         keys = self._keys
         # true separation (the safety metric), over every pair
         st = self.stats
-        for i, a in enumerate(ids):
-            pa = poses[a]
-            for b in ids[i + 1 :]:
-                pb = poses[b]
-                d = math.hypot(pa.x - pb.x, pa.y - pb.y)
-                if d < st.min_sep:
-                    st.min_sep, st.min_sep_time = d, now
+        for a, b in self._pairs:
+            pa, pb = poses[a], poses[b]
+            d = math.hypot(pa.x - pb.x, pa.y - pb.y)
+            if d < st.min_sep:
+                st.min_sep, st.min_sep_time = d, now
         if log is not None:
             for u in ids:
                 log.write(keys[u][0], poses[u])
@@ -177,16 +178,16 @@ class InProcess:
             onboard[t.uav].on_target(t, now)
         # onboard: own pose from the vehicle link, peer poses from the bus
         commands = self.commands
+        peers_of = self._peers
         for u in ids:
             ob = onboard[u]
             if perturbed:
-                peers = [perceived[v] for v in ids if v != u]
+                peers = [perceived[v] for v in peers_of[u]]
                 for peer in self._deliver("peers:" + u, peers):
                     ob.on_peer(peer)
             else:
-                for v in ids:
-                    if v != u:
-                        ob.on_peer(perceived[v])
+                for v in peers_of[u]:
+                    ob.on_peer(perceived[v])
             cmd, status = ob.step(now, poses[u])
             commands[u] = cmd
             if status is not None and log is not None:
