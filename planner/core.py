@@ -144,10 +144,13 @@ class PlannerCore:
                     out.append(msg)
                 fresh.append(u)
         mode = self.p.mode
-        for u in fresh:
-            for c in [c for c in self.conflicts if u in (c.leader, c.follower)]:
-                out.append(self._release(c, now, "new waypoint"))
-            if mode != "none":
+        # Release every conflict of the UAVs with new waypoints before checking any of
+        # their new paths: two UAVs that both got one in this step are checked once, not
+        # started, released and started again.
+        for c in [c for c in self.conflicts if c.leader in fresh or c.follower in fresh]:
+            out.append(self._release(c, now, "new waypoint"))
+        if mode != "none":
+            for u in fresh:
                 out.extend(self._deconflict(u, live, pos, now))
         if mode != "none":
             if self.conflicts:

@@ -129,3 +129,24 @@ def test_emergency_layer_alone_does_not_chatter_head_on() -> None:
     assert arrived and sep > sc.r_s and n_biased <= 10
     arrived, n_straight, _ = fly("paper")
     assert n_straight > 3 * n_biased
+
+
+def test_two_new_waypoints_in_one_step_give_one_conflict(tmp_path: Path) -> None:
+    # Both UAVs get their first waypoint at t = 0 on crossing paths: one conflict starts,
+    # none is released at once.
+    base = scenario.load("paper")
+    sc = msgspec.structs.replace(
+        base,
+        scripted={"uav1": [(5.8, 3.0)], "uav2": [(3.0, 5.8)]},
+        vehicles=[
+            msgspec.structs.replace(base.vehicles[0], start=(0.2, 3.0), heading=0.0),
+            msgspec.structs.replace(base.vehicles[1], start=(3.0, 0.2), heading=math.pi / 2),
+        ],
+        duration=1.0,
+    )
+    path = tmp_path / "t0.mcap"
+    with LogWriter(path, scenario.to_json(sc)) as writer:
+        simulate(sc, log=writer)
+    log = mcaplog.read(path)
+    events = [(r.msg.event, r.log_time) for r in log.records if isinstance(r.msg, Conflict)]
+    assert events == [("start", 0.0)]
