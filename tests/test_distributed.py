@@ -294,9 +294,11 @@ def test_planner_killed_emergency_keeps_separation_and_restart_resumes(tmp_path:
             planner.kill()
             b.until(lambda: "planner/planner" not in b.alive, "the planner's token to go")
             t_kill = b.t
+            # Each onboard decides on its own from the poses it has heard: usually both
+            # escape, but one may start first and, escaping, keep the other out of r_s.
             b.until(
-                lambda: {s.uav for s in b.statuses if s.mode == "emergency"} == {"uav1", "uav2"},
-                "both onboards in emergency",
+                lambda: any(s.mode == "emergency" and s.stamp > t_kill for s in b.statuses),
+                "an onboard in emergency",
             )
             # both passed each other (uav1 now north of uav2) with the planner still dead
             b.until(
