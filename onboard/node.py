@@ -44,11 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        sc = node.load_scenario(args)
-    except ValueError as exc:
-        node.say("onboard", f"error: {exc}")
-        return 2
+    sc = node.load_or_exit("onboard", args)
+    if isinstance(sc, int):
+        return sc
     ids = sc.vehicle_ids()
     if args.uav not in ids:
         node.say("onboard", f"error: --uav {args.uav!r} is not a vehicle of the scenario {ids}")

@@ -189,8 +189,15 @@ def scenario_args(parser: Any, env: bool = True) -> None:
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
 
 
-def load_scenario(args: Any) -> Any:
-    """The scenario with the command-line overrides (seed, duration) applied."""
-    from patrol.cli import _scenario
+def load_or_exit(name: str, args: Any) -> Any:
+    """The scenario with the command-line overrides (seed, duration), or exit status 2.
 
-    return _scenario(args)
+    A wrong scenario file or override is one line on stderr, never a traceback.
+    """
+    from patrol.cli import UserError, _scenario
+
+    try:
+        return _scenario(args)
+    except (ValueError, UserError) as exc:
+        say(name, f"error: {exc}")
+        return 2

@@ -55,11 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        sc = node.load_scenario(args)
-    except ValueError as exc:
-        node.say(NAME, f"error: {exc}")
-        return 2
+    sc = node.load_or_exit(NAME, args)
+    if isinstance(sc, int):
+        return sc
     node.install_stop()
     import zenoh
 

@@ -76,11 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
         node.say(NAME, f"error: --speedup {args.speedup} is not in (0, 1e6]")
         return 2
-    try:
-        sc = node.load_scenario(args)
-    except ValueError as exc:
-        node.say(NAME, f"error: {exc}")
-        return 2
+    sc = node.load_or_exit(NAME, args)
+    if isinstance(sc, int):
+        return sc
     node.install_stop()
     import zenoh
 
