@@ -15,8 +15,13 @@ from collections.abc import Sequence
 from patrol import scenario as scen
 
 
-class UserError(Exception):
-    """A mistake of the user's: printed as one line, exit status 2."""
+class UserError(ValueError):
+    """A mistake of the user's: printed as one line, exit status 2.
+
+    A ValueError, so that it is caught as one even when this module also runs as
+    ``python -m patrol.cli`` (then ``__main__.UserError`` and ``patrol.cli.UserError``
+    are two classes).
+    """
 
 
 def _scenario(args: argparse.Namespace) -> scen.Scenario:

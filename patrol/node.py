@@ -194,10 +194,10 @@ def load_or_exit(name: str, args: Any) -> Any:
 
     A wrong scenario file or override is one line on stderr, never a traceback.
     """
-    from patrol.cli import UserError, _scenario
+    from patrol.cli import _scenario
 
     try:
         return _scenario(args)
-    except (ValueError, UserError) as exc:
+    except ValueError as exc:  # ScenarioError and patrol.cli.UserError are ValueErrors
         say(name, f"error: {exc}")
         return 2

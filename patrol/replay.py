@@ -31,11 +31,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from patrol import mcaplog, wire, zenohcfg
-
-
-class UserError(ValueError):
-    """A wrong option (a ValueError, so patrol.cli prints it as one line, exit 2)."""
-
+from patrol.cli import UserError
 
 NS = mcaplog.NS
 
