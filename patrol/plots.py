@@ -17,7 +17,15 @@ from patrol.report import Series, scenario_doc, series
 
 
 def _plt() -> Any:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        from patrol.cli import UserError
+
+        raise UserError(
+            "--plots needs matplotlib, an optional dependency: pip install 'patrol[plots]' "
+            "(from a checkout: .venv/bin/pip install -e '.[plots]')"
+        ) from None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

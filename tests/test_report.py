@@ -220,3 +220,18 @@ def test_bad_input_cli_one_line_exit_2_no_traceback(tmp_path: Path) -> None:
 def test_reading_keeps_contract_records_only(handmade: Path) -> None:
     log = mcaplog.read(handmade)
     assert all(wire.type_of_key(r.topic) is not None for r in log.records)
+
+
+def test_plots_without_matplotlib_is_one_line(
+    handmade: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # `pip install -e .` has no matplotlib (it is the `plots` extra): --plots must say so
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    assert cli.main(["report", str(handmade), "--plots", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "patrol[plots]" in err[0]
