@@ -158,19 +158,7 @@ def uav_of_key(key: str) -> str | None:
     return None
 
 
-# --- topics: key pattern -> type, for decoders and the log contract ---------
-
-# (topic pattern as in the log contract, message type)
-TOPICS: tuple[tuple[str, type[msgspec.Struct]], ...] = (
-    (f"{PREFIX}/uav/{{uav}}/pose", Pose),
-    (f"{PREFIX}/uav/{{uav}}/status", Status),
-    (f"{PREFIX}/uav/{{uav}}/target", Target),
-    (ASSIGNMENT_KEY, Assignment),
-    (CONFLICT_KEY, Conflict),
-    (f"{PREFIX}/sim/{{uav}}/state", Pose),
-    (f"{PREFIX}/sim/{{uav}}/cmd", Command),
-    (CLOCK_KEY, Clock),
-)
+# --- topics: key -> message type, for decoders and the log contract ------------
 
 
 def type_of_key(key: str) -> type[msgspec.Struct] | None:
