@@ -14,6 +14,7 @@ status messages it writes (patrol.scene); ``read`` skips that channel.
 
 from __future__ import annotations
 
+import functools
 import json
 import struct
 from collections.abc import Iterator
@@ -38,9 +39,11 @@ NS = 1_000_000_000
 
 
 # An MCAP Message record header: opcode, record length, channel id, sequence, log time,
-# publish time (little endian, no padding).
+# publish time (little endian, no padding): 31 bytes, of which the record length counts 22.
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_OP_MESSAGE = int(Opcode.MESSAGE)  # an enum attribute lookup costs more than the pack
 _ENCODE = wire.encode
+_NO_TIME = 1 << 64  # above any log time [ns]: "no message yet" for a running minimum
 
 
 class _MessageIndex(MessageIndex):
@@ -63,18 +66,29 @@ class _MessageIndex(MessageIndex):
 _INDEX_HEAD = struct.Struct("<HI")
 
 
-def _fast_path(w: Writer, chunk_size: int) -> tuple[Any, Any, int, Any] | None:
-    """(statistics, chunk builder, chunk size, finalize) of a chunked mcap Writer, or None."""
+def _private_state(w: Writer) -> tuple[Any, Any, Any] | None:
+    """(statistics, chunk builder, finalize) of a chunked mcap Writer, or None."""
     try:
         stats = w._Writer__statistics  # type: ignore[attr-defined]
         cb = w._Writer__chunk_builder  # type: ignore[attr-defined]
         finalize = w._Writer__finalize_chunk  # type: ignore[attr-defined]
-        cb.record_writer._buffer.tell()
-        _ = (cb.num_messages, cb.message_indices, cb.message_start_time, cb.message_end_time)
-        _ = (stats.message_count, stats.channel_message_counts, stats.message_end_time)
+        _ = (cb.record_writer._buffer.tell(), cb.count, cb.num_messages, cb.message_indices)
+        _ = (cb.message_start_time, cb.message_end_time)
+        _ = (stats.message_count, stats.channel_message_counts, stats.message_start_time)
+        _ = stats.message_end_time
     except AttributeError:
         return None
-    return stats, cb, chunk_size, finalize
+    return stats, cb, finalize
+
+
+@functools.cache
+def _schema_data(kind: type[msgspec.Struct]) -> bytes:
+    """The jsonschema record data of a message type, generated once per process.
+
+    msgspec's schema generation inspects the type's annotations (~0.2 ms a
+    type); the simulator and the batch harness write a new log per run.
+    """
+    return json.dumps(wire.json_schema(kind)).encode()
 
 
 class LogError(ValueError):
@@ -86,6 +100,18 @@ class LogWriter:
 
     ``chunk_size`` is small by default so that a killed writer loses little: a
     chunk is written out as soon as it exceeds this many bytes.
+
+    Write path (the simulator writes ~27 messages per second of sim time, so
+    this is most of ``patrol simulate``'s cost): mcap's ``Writer.add_message``
+    costs ~8 us a message (a record object, six struct.pack calls, a seek back
+    to patch the length, a growing BytesIO). Here a message is one pack and two
+    list appends into the pending chunk (``_parts``, ``_index``); the pending
+    bytes go into mcap's chunk builder in one write, with the same message
+    index entries and statistics, just before anything else touches the chunk
+    (a channel or schema record, the chunk's end, flush, close), so the file
+    is byte for byte what ``add_message`` writes. This reaches into the pinned
+    mcap writer's private state; if that is not there (another mcap version),
+    the public ``add_message`` is used.
     """
 
     def __init__(
@@ -103,37 +129,65 @@ class LogWriter:
         self._w.start(profile=PROFILE, library="patrol")
         self._w.add_metadata(SCENARIO_METADATA, {"json": scenario_json.decode()})
         self._schemas: dict[type[Any], int] = {}
-        self._channels: dict[str, int] = {}
+        # key -> (channel id, whether the scene keeps its latest message)
+        self._channels: dict[str, tuple[int, bool]] = {}
         self.count = 0
         self._closed = False
-        self._fast = _fast_path(self._w, chunk_size)  # write path, see _add_message
+        self._chunk_size = chunk_size
+        self._private = _private_state(self._w)
+        # the pending chunk (class docstring): record bytes, channel -> [t, offset, t, ...],
+        # the chunk builder's size plus the pending bytes, and the pending log-time range [ns]
+        self._parts: list[bytes] = []
+        self._index: dict[int, list[int]] = {}
+        self._off = 0
+        self._t_min, self._t_max = _NO_TIME, -1
         self._scene: SceneBuilder | None = None
         self._scene_ch = 0
+        self._scene_latest: dict[str, bytes | msgspec.Struct] = {}
+        self._scene_now = -1  # [ns] latest log time the scene has seen
         if scene:
             self._scene = SceneBuilder(scenario_json)
-            sid = self._w.register_schema(
-                name=SCENE_SCHEMA, encoding="jsonschema", data=scene_schema_bytes()
+            self._scene_latest = self._scene.latest
+            sid = self._register(
+                self._w.register_schema,
+                name=SCENE_SCHEMA,
+                encoding="jsonschema",
+                data=scene_schema_bytes(),
             )
-            self._scene_ch = self._w.register_channel(
-                topic=SCENE_TOPIC, message_encoding="json", schema_id=sid
+            self._scene_ch = self._register(
+                self._w.register_channel,
+                topic=SCENE_TOPIC,
+                message_encoding="json",
+                schema_id=sid,
             )
 
-    def _channel(self, key: str, kind: type[msgspec.Struct] | None) -> int:
-        ch = self._channels.get(key)
-        if ch is None:
+    def _register(self, fn: Any, **kw: Any) -> int:
+        """A schema or channel record: mcap writes it into the chunk, after the pending bytes."""
+        self._push()
+        out = int(fn(**kw))
+        if self._private is not None:
+            self._off = self._private[1].count
+        return out
+
+    def _channel(self, key: str, kind: type[msgspec.Struct] | None) -> tuple[int, bool]:
+        entry = self._channels.get(key)
+        if entry is None:
             if kind is None:
                 sid = 0  # schemaless channel (e.g. liveliness events)
             else:
                 sid = self._schemas.get(kind, 0)
                 if not sid:
-                    data = json.dumps(wire.json_schema(kind)).encode()
-                    sid = self._schemas[kind] = self._w.register_schema(
-                        name=kind.__name__, encoding="jsonschema", data=data
+                    sid = self._schemas[kind] = self._register(
+                        self._w.register_schema,
+                        name=kind.__name__,
+                        encoding="jsonschema",
+                        data=_schema_data(kind),
                     )
-            ch = self._channels[key] = self._w.register_channel(
-                topic=key, message_encoding="json", schema_id=sid
+            ch = self._register(
+                self._w.register_channel, topic=key, message_encoding="json", schema_id=sid
             )
-        return ch
+            entry = self._channels[key] = (ch, SceneBuilder.wants(key))
+        return entry
 
     def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None:
         """Log `msg` on `key` at its stamp [s] (or the given one).
@@ -143,78 +197,106 @@ class LogWriter:
         """
         t = stamp if stamp is not None else float(getattr(msg, "stamp", 0.0))
         t_ns = int(t * NS)
-        payload = _ENCODE(msg)
-        ch = self._channels.get(key)
-        if ch is None:
-            ch = self._channel(key, type(msg))
-        sc = self._scene
-        if sc is not None:
-            due = sc.see(key, msg, t_ns)
-            if due is not None:
-                self._add_message(self._scene_ch, due[0], due[1])
-        self._add_message(ch, t_ns, payload)
+        entry = self._channels.get(key)
+        if entry is None:
+            entry = self._channel(key, type(msg))
+        if self._scene is not None:  # Foxglove scene hook: cheap unless an update is due (2 Hz)
+            if t_ns > self._scene_now:
+                self._scene_advance(t_ns)
+            if entry[1]:
+                self._scene_latest[key] = msg
+        self._add_message(entry[0], t_ns, _ENCODE(msg))
         self.count += 1
 
     def write_raw(
         self, key: str, payload: bytes, log_time_ns: int, kind: type[msgspec.Struct] | None = None
     ) -> None:
-        ch = self._channels.get(key)
-        if ch is None:
-            if kind is None:
-                kind = wire.type_of_key(key)
-            ch = self._channel(key, kind)
-        # Foxglove scene hook (keep when optimising): cheap unless an update is due (2 Hz).
-        sc = self._scene
-        if sc is not None:
-            due = sc.see(key, payload, log_time_ns)
-            if due is not None:
-                self._add_message(self._scene_ch, due[0], due[1])
-        self._add_message(ch, log_time_ns, payload)
+        entry = self._channels.get(key)
+        if entry is None:
+            entry = self._channel(key, kind if kind is not None else wire.type_of_key(key))
+        if self._scene is not None:  # as in write; the scene decodes the payload if it needs it
+            if log_time_ns > self._scene_now:
+                self._scene_advance(log_time_ns)
+            if entry[1]:
+                self._scene_latest[key] = payload
+        self._add_message(entry[0], log_time_ns, payload)
         self.count += 1
 
-    def _add_message(self, ch: int, t: int, data: bytes) -> None:
-        """mcap's Writer.add_message (log_time = publish_time = t, sequence 0), inlined.
+    def _scene_advance(self, t_ns: int) -> None:
+        """Log time moved on to t_ns: write the scene update that is due, if any."""
+        assert self._scene is not None
+        due = self._scene.advance(t_ns)
+        self._scene_now = t_ns
+        if due is not None:
+            self._add_message(self._scene_ch, due[0], due[1])
 
-        The library's version costs ~8 us a message (a record object, six
-        struct.pack calls, a seek back to patch the length); this one writes
-        the same bytes with one pack into the same chunk and updates the same
-        statistics and message index, so the file is identical. It reaches into
-        the pinned mcap writer's private state; if that is not there (another
-        mcap version), the public add_message is used.
-        """
-        fast = self._fast
-        if fast is None:
+    def _add_message(self, ch: int, t: int, data: bytes) -> None:
+        """mcap's Writer.add_message (log_time = publish_time = t, sequence 0) into the
+        pending chunk (class docstring)."""
+        if self._private is None:
             self._w.add_message(ch, log_time=t, data=data, publish_time=t)
             return
-        stats, cb, chunk_size, finalize = fast
-        if stats.message_count == 0 or t < stats.message_start_time:
-            stats.message_start_time = t
-        if t > stats.message_end_time:
-            stats.message_end_time = t
-        stats.channel_message_counts[ch] += 1
-        stats.message_count += 1
-        if cb.num_messages == 0 or t < cb.message_start_time:
-            cb.message_start_time = t
-        if t > cb.message_end_time:
-            cb.message_end_time = t
-        index = cb.message_indices.get(ch)
+        index = self._index.get(ch)
         if index is None:
-            index = cb.message_indices[ch] = _MessageIndex(channel_id=ch, records=[])
-        buf = cb.record_writer._buffer
-        index.records.append((t, buf.tell()))
-        cb.num_messages += 1
-        buf.write(_MESSAGE_HEADER.pack(Opcode.MESSAGE, 22 + len(data), ch, 0, t, t))
-        buf.write(data)
-        if buf.tell() > chunk_size:
-            finalize()
+            index = self._index[ch] = []
+        index += (t, self._off)
+        self._parts += (_MESSAGE_HEADER.pack(_OP_MESSAGE, 22 + len(data), ch, 0, t, t), data)
+        self._off += 31 + len(data)
+        if t < self._t_min:
+            self._t_min = t
+        if t > self._t_max:
+            self._t_max = t
+        if self._off > self._chunk_size:
+            self._push()
+            self._private[2]()  # finalize the chunk (compress, write, index)
+            self._off = self._private[1].count
+
+    def _push(self) -> None:
+        """Move the pending messages into mcap's chunk builder: bytes, index, statistics.
+
+        The same state, in the same order, as one ``add_message`` per message.
+        """
+        if not self._parts or self._private is None:
+            return
+        stats, cb, _finalize = self._private
+        cb.record_writer._buffer.write(b"".join(self._parts))
+        self._parts.clear()
+        n = 0
+        indices = cb.message_indices
+        counts = stats.channel_message_counts
+        for ch, flat in self._index.items():
+            k = len(flat) // 2
+            n += k
+            mi = indices.get(ch)
+            if mi is None:
+                mi = indices[ch] = _MessageIndex(channel_id=ch, records=[])
+            mi.records.extend(zip(flat[0::2], flat[1::2], strict=True))
+            counts[ch] += k
+        self._index.clear()
+        t_min, t_max = self._t_min, self._t_max
+        self._t_min, self._t_max = _NO_TIME, -1
+        if cb.num_messages == 0 or t_min < cb.message_start_time:
+            cb.message_start_time = t_min
+        if t_max > cb.message_end_time:
+            cb.message_end_time = t_max
+        cb.num_messages += n
+        if stats.message_count == 0 or t_min < stats.message_start_time:
+            stats.message_start_time = t_min
+        if t_max > stats.message_end_time:
+            stats.message_end_time = t_max
+        stats.message_count += n
 
     def flush(self) -> None:
         """Close the current chunk and push it to disk (bounded loss on SIGKILL)."""
+        self._push()
         self._w.flush()
+        if self._private is not None:
+            self._off = self._private[1].count
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            self._push()
             self._w.finish()
             self._file.close()
 

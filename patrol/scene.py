@@ -21,6 +21,7 @@ schema documentation.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from typing import Any
@@ -46,6 +47,12 @@ MODE_COLOURS: dict[str, tuple[float, float, float, float]] = {
     "yield": (1.00, 0.65, 0.10, 1.0),
     "emergency": (0.90, 0.10, 0.10, 1.0),
     "hold": (0.55, 0.55, 0.55, 1.0),
+}
+
+# per mode: the colour, opaque and half transparent, as JSON (the UAV entity's hot path)
+_MODE_JSON = {
+    m: (f'{{"r":{r},"g":{g},"b":{b},"a":1.0}}', f'{{"r":{r},"g":{g},"b":{b},"a":0.5}}')
+    for m, (r, g, b, _a) in MODE_COLOURS.items()
 }
 
 
@@ -158,7 +165,9 @@ def scene_schema() -> dict[str, Any]:
     return root
 
 
+@functools.cache
 def schema_bytes() -> bytes:
+    """The scene schema as record data, built once per process."""
     return json.dumps(scene_schema()).encode()
 
 
@@ -225,10 +234,10 @@ def _text(x: float, y: float, z: float, text: str) -> dict[str, Any]:
 class SceneBuilder:
     """Turns the stream of logged messages into SceneUpdate payloads at 2 Hz of sim time.
 
-    ``see`` is on the LogWriter's hot path: it only compares times and keeps
-    the latest message of each ``patrol/uav/...`` key (the struct as written,
-    or the raw payload, decoded once per scene update); building happens once
-    per scene update.
+    On the LogWriter's hot path the writer only compares times and keeps the
+    latest message of each ``patrol/uav/...`` key in ``latest`` (the struct as
+    written, or the raw payload, decoded once per scene update); ``advance``
+    builds an update once per ``period`` of sim time.
     """
 
     def __init__(self, scenario_json: bytes, period: float = PERIOD) -> None:
@@ -244,28 +253,34 @@ class SceneBuilder:
         self.d_collision = float(doc.get("d_collision", 0.3))
         self.sectors = [(float(p[0]), float(p[1])) for p in doc.get("sectors") or []]
         self.grid = (doc.get("region") or {}).get("grid")
-        self._latest: dict[str, bytes | msgspec.Struct] = {}
+        self.latest: dict[str, bytes | msgspec.Struct] = {}  # key -> latest message (advance)
         self._last_ns = -1
         self._due_ns = 0
         self.updates = 0
         self._static_json: str | None = None
+        self._uav_json: str | None = None  # _uav_template()
 
-    def see(self, key: str, msg: bytes | msgspec.Struct, t_ns: int) -> tuple[int, bytes] | None:
-        """Note one logged message (its payload, or the struct itself); returns
-        (log_time_ns, SceneUpdate payload) when one is due.
+    @staticmethod
+    def wants(key: str) -> bool:
+        """Whether the scene keeps the latest message on `key` (the UAVs' pose, target, status)."""
+        return key.startswith(_UAV_PREFIX)
 
-        The update describes the state after every message stamped at the
-        previous time, and is stamped with that time.
+    def advance(self, t_ns: int) -> tuple[int, bytes] | None:
+        """Log time moves on to t_ns [ns]: (log_time_ns, SceneUpdate payload) if one is due.
+
+        The writer calls this before it writes the first message stamped t_ns,
+        and keeps ``latest[key]`` (the struct as written, or the raw payload)
+        for every key that ``wants``: so the update describes the state after
+        every message stamped at the previous time, and is stamped with that
+        time.
         """
         out = None
         last = self._last_ns
         if t_ns > last:
-            if last >= self._due_ns and self._latest:
+            if last >= self._due_ns and self.latest:
                 out = (last, self.build(last))
                 self._due_ns = last + self.period_ns
             self._last_ns = t_ns
-        if key.startswith(_UAV_PREFIX):
-            self._latest[key] = msg
         return out
 
     # --- building -------------------------------------------------------------
@@ -324,7 +339,7 @@ class SceneBuilder:
         poses: dict[str, wire.Pose] = {}
         targets: dict[str, wire.Target] = {}
         statuses: dict[str, wire.Status] = {}
-        for key, latest in self._latest.items():
+        for key, latest in self.latest.items():
             if isinstance(latest, bytes):  # a raw payload (LogWriter.write_raw): decode it
                 kind = wire.type_of_key(key)
                 if kind is None:
@@ -350,43 +365,66 @@ class SceneBuilder:
         self.updates += 1
         return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
 
-    def _uav_entity(
-        self, ts: str, p: wire.Pose, st: wire.Status | None, tg: wire.Target | None
-    ) -> str:
-        mode = st.mode if st is not None else (tg.mode if tg is not None else "hold")
-        r, g, b, _a = MODE_COLOURS.get(mode, MODE_COLOURS["hold"])
-        col = f'{{"r":{r},"g":{g},"b":{b},"a":1.0}}'
-        col_half = f'{{"r":{r},"g":{g},"b":{b},"a":0.5}}'
-        e, n = p.y, p.x  # ENU display: X east, Y north
-        yaw = math.pi / 2.0 - p.heading  # NED heading -> ENU yaw
-        qz, qw = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-        # the UAV's display position, formatted once: every primitive but the waypoint sits on it
-        here = f'"x":{e:.4f},"y":{n:.4f}'
-        at = f'{{"position":{{{here},"z":'  # + z + _AT_END: a pose at (e, n, z), no rotation
+    def _uav_template(self) -> str:
+        """The UAV entity as one %-format string (``_uav_entity`` fills it), built once.
+
+        Slots, in order: timestamp, uav id, position (x, y) for the arrow, the
+        arrow's quaternion z and w, colour, position for the airframe, colour,
+        position for the r_a disc, for the r_s disc, the waypoint cylinder (or
+        nothing), the tracking line (or nothing), position for the label, label.
+        """
+        d = self.d_collision
 
         def disc(radius: float, rgba: str) -> str:
-            d = 2.0 * radius
+            w = 2.0 * radius
             return (
-                f'{{"pose":{at}0.005{_AT_END},"size":{{"x":{d},"y":{d},"z":0.01}},'
+                f'{{"pose":{{"position":{{%s,"z":0.005{_AT_END},"size":{{"x":{w},"y":{w},"z":0.01}},'
                 f'"bottom_scale":1.0,"top_scale":1.0,"color":{rgba}}}'
             )
 
-        cylinders = [
-            disc(self.r_a, '{"r":1.0,"g":0.65,"b":0.1,"a":0.15}'),  # avoidance zone r_a
-            disc(self.r_s, '{"r":0.9,"g":0.1,"b":0.1,"a":0.35}'),  # safe zone r_s, eq 18
-        ]
+        r_a = disc(self.r_a, '{"r":1.0,"g":0.65,"b":0.1,"a":0.15}')  # avoidance zone r_a
+        r_s = disc(self.r_s, '{"r":0.9,"g":0.1,"b":0.1,"a":0.35}')  # safe zone r_s, eq 18
+        return (
+            f'{{%s,"frame_id":"{SCENE_FRAME}","id":"uav/%s",'
+            f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
+            f'"arrows":[{{"pose":{{"position":{{%s,"z":0.1}},'
+            f'"orientation":{{"x":0.0,"y":0.0,"z":%.6f,"w":%.6f}}}},'
+            f'"shaft_length":0.25,"shaft_diameter":0.04,"head_length":0.1,'
+            f'"head_diameter":0.1,"color":%s}}],"cubes":[],'
+            f'"spheres":[{{"pose":{{"position":{{%s,"z":0.1{_AT_END},'
+            f'"size":{{"x":{d},"y":{d},"z":0.1}},"color":%s}}],'
+            f'"cylinders":[{r_a},{r_s}%s],"lines":[%s],'
+            f'"triangles":[],"texts":[{{"pose":{{"position":{{%s,"z":0.4{_AT_END},'
+            f'"billboard":true,"font_size":14.0,"scale_invariant":true,'
+            f'"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},"text":%s}}],"models":[]}}'
+        )
+
+    def _uav_entity(
+        self, ts: str, p: wire.Pose, st: wire.Status | None, tg: wire.Target | None
+    ) -> str:
+        """One UAV: airframe (colour = mode), heading arrow, r_a and r_s discs, its
+        waypoint, a line to the point it tracks, and a label."""
+        if self._uav_json is None:
+            self._uav_json = self._uav_template()
+        mode = st.mode if st is not None else (tg.mode if tg is not None else "hold")
+        col, col_half = _MODE_JSON.get(mode) or _MODE_JSON["hold"]
+        e, n = p.y, p.x  # ENU display: X east, Y north
+        yaw = math.pi / 2.0 - p.heading  # NED heading -> ENU yaw
+        # the UAV's display position, formatted once: every primitive but the waypoint sits on it
+        here = f'"x":{e:.4f},"y":{n:.4f}'
+        waypoint = ""
         if tg is not None and tg.mode != "yield":  # the UAV's current waypoint
-            cylinders.append(
-                f'{{"pose":{{"position":{{"x":{tg.target[1]:.4f},"y":{tg.target[0]:.4f},'
+            waypoint = (
+                f',{{"pose":{{"position":{{"x":{tg.target[1]:.4f},"y":{tg.target[0]:.4f},'
                 f'"z":0.03{_AT_END},"size":{{"x":0.3,"y":0.3,"z":0.04}},"bottom_scale":1.0,'
                 f'"top_scale":1.0,"color":{col_half}}}'
             )
         track = st.target if st is not None and st.target is not None else None
         if track is None and tg is not None:
             track = tg.target
-        lines = ""
+        line = ""
         if track is not None:  # a line to the point the UAV tracks
-            lines = (
+            line = (
                 f'{{"type":0,"pose":{_ORIGIN_POSE},"thickness":0.02,'
                 f'"scale_invariant":false,"points":[{{{here},"z":0.1}},'
                 f'{{"x":{track[1]:.4f},"y":{track[0]:.4f},"z":0.1}}],"color":{col_half},'
@@ -395,17 +433,19 @@ class SceneBuilder:
         label = f"{p.uav} {mode}"
         if tg is not None and tg.sector is not None:
             label += f" -> sector {tg.sector}"
-        d = self.d_collision
-        return (
-            f'{{{ts},"frame_id":"{SCENE_FRAME}","id":"uav/{p.uav}",'
-            f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
-            f'"arrows":[{{"pose":{{"position":{{{here},"z":0.1}},'
-            f'"orientation":{{"x":0.0,"y":0.0,"z":{qz:.6f},"w":{qw:.6f}}}}},'
-            f'"shaft_length":0.25,"shaft_diameter":0.04,"head_length":0.1,'
-            f'"head_diameter":0.1,"color":{col}}}],"cubes":[],'
-            f'"spheres":[{{"pose":{at}0.1{_AT_END},"size":{{"x":{d},"y":{d},"z":0.1}},'
-            f'"color":{col}}}],"cylinders":[{",".join(cylinders)}],"lines":[{lines}],'
-            f'"triangles":[],"texts":[{{"pose":{at}0.4{_AT_END},"billboard":true,'
-            f'"font_size":14.0,"scale_invariant":true,"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},'
-            f'"text":{json.dumps(label)}}}],"models":[]}}'
+        return self._uav_json % (
+            ts,
+            p.uav,
+            here,
+            math.sin(yaw / 2.0),
+            math.cos(yaw / 2.0),
+            col,
+            here,
+            col,
+            here,
+            here,
+            waypoint,
+            line,
+            here,
+            msgspec.json.encode(label).decode(),
         )
