@@ -92,7 +92,9 @@ class InProcess:
         self.delay = max(0, round(self.perturb.latency / self.dt))
         self.queues: dict[str, deque[list[Any]]] = {}
         self.k = 0
-        self.stats = RunStats(path={u: 0.0 for u in self.ids})
+        # the sim's odometer is the stats' path: fast_forward adds its skipped steps to it
+        self.stats = RunStats(path=self.sim.odometer)
+        self._perturbed = self.perturb.active
         self.commands: dict[str, wire.Command] = {}
         self.last_poses: dict[str, Pose] = {}
         # key expressions per UAV, built once: (pose, target, status)
@@ -151,7 +153,7 @@ class InProcess:
         if log is not None:
             for u in ids:
                 log.write(keys[u][0], poses[u])
-        perturbed = self.perturb.active
+        perturbed = self._perturbed
         perceived = {u: self._perceive(p) for u, p in poses.items()} if perturbed else poses
         # planner: poses in, targets and events out
         if perturbed:
@@ -192,13 +194,7 @@ class InProcess:
             commands[u] = cmd
             if status is not None and log is not None:
                 log.write(keys[u][2], status)
-        states = sim.states
-        before = list(states.values())
-        sim.step(self.dt, commands)
-        path = st.path
-        for s0, (u, s) in zip(before, states.items(), strict=True):
-            if s is not s0:
-                path[u] += math.hypot(s.x - s0.x, s.y - s0.y)
+        sim.step(self.dt, commands)  # and its odometer: the stats' path
         self.k += 1
         st.ticks = self.k
         st.t_end = self.k / self.sc.control_rate

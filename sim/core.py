@@ -5,6 +5,7 @@ A vehicle with no command yet hovers at its start pose. Pure: dt comes in.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from patrol.scenario import Scenario
@@ -19,6 +20,8 @@ class SimCore:
             v.id: State(float(v.start[0]), float(v.start[1]), wrap(v.heading), 0.0)
             for v in sc.vehicles
         }
+        # [m] path flown per vehicle: the sum of its steps' straight lengths
+        self.odometer: dict[str, float] = {v.id: 0.0 for v in sc.vehicles}
 
     def poses(self, now: float) -> dict[str, Pose]:
         return {
@@ -28,8 +31,10 @@ class SimCore:
 
     def step(self, dt: float, commands: Mapping[str, Command]) -> None:
         """Advance every vehicle by dt [s] under its latest command (eqs 1-3)."""
-        for u, s in self.states.items():
+        states, odometer = self.states, self.odometer
+        for u, s in states.items():
             cmd = commands.get(u)
             if cmd is None:
                 continue
-            self.states[u] = step(s, cmd.heading, cmd.speed, dt, self.turn_rate[u])
+            ns = states[u] = step(s, cmd.heading, cmd.speed, dt, self.turn_rate[u])
+            odometer[u] += math.hypot(ns.x - s.x, ns.y - s.y)
