@@ -68,5 +68,12 @@ def trigger_separation(
     wx = peer[3] * math.cos(peer[2]) - own[3] * math.cos(own[2])
     wy = peer[3] * math.sin(peer[2]) - own[3] * math.sin(own[2])
     ww = wx * wx + wy * wy
-    t = 0.0 if ww < 1e-12 else max(0.0, min(horizon, -(dx * wx + dy * wy) / ww))
+    # t = max(0.0, min(horizon, t_cpa)) as conditionals (same value; cheaper than the builtins)
+    t = 0.0
+    if ww >= 1e-12:
+        t = -(dx * wx + dy * wy) / ww
+        if not t < horizon:
+            t = horizon
+        if not t > 0.0:
+            t = 0.0
     return math.hypot(dx + wx * t, dy + wy * t)

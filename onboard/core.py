@@ -141,10 +141,12 @@ class OnboardCore:
             if age > p.peer_timeout:
                 stale.append(pid)
             if reaction_time > 0.0:
-                horizon = reaction_time + max(0.0, age)
+                horizon = reaction_time + (age if age > 0.0 else 0.0)
                 them = (peer.x, peer.y, peer.heading, peer.speed)
-                soon = min(soon, trigger_separation(me, them, horizon))
-        trigger = min(min_sep, soon)
+                ahead = trigger_separation(me, them, horizon)
+                if ahead < soon:
+                    soon = ahead
+        trigger = soon if soon < min_sep else min_sep
 
         # --- emergency, eq 18 with the r_s / r_a hysteresis band (Fig 5b) ----
         if p.emergency_enabled:

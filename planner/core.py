@@ -136,7 +136,7 @@ class PlannerCore:
         fresh: list[str] = []
         for u in live:
             plan = plans[u]
-            if plan.waypoint is None or (not plan.holding and self._arrived(u, pos, poses)):
+            if plan.waypoint is None or (not plan.holding and self._arrived(u, plan, pos, poses)):
                 if plan.waypoint is not None:
                     plan.visits += 1
                 msg = self._next_waypoint(u, now)
@@ -147,8 +147,9 @@ class PlannerCore:
         # Release every conflict of the UAVs with new waypoints before checking any of
         # their new paths: two UAVs that both got one in this step are checked once, not
         # started, released and started again.
-        for c in [c for c in self.conflicts if c.leader in fresh or c.follower in fresh]:
-            out.append(self._release(c, now, "new waypoint"))
+        if fresh and self.conflicts:
+            for c in [c for c in self.conflicts if c.leader in fresh or c.follower in fresh]:
+                out.append(self._release(c, now, "new waypoint"))
         if mode != "none":
             for u in fresh:
                 out.extend(self._deconflict(u, live, pos, now))
@@ -188,13 +189,16 @@ class PlannerCore:
             weights_after=after,
         )
 
-    def _arrived(self, u: str, pos: Mapping[str, Vec], poses: Mapping[str, Pose]) -> bool:
-        wp = self.plans[u].waypoint
+    def _arrived(
+        self, u: str, plan: _Plan, pos: Mapping[str, Vec], poses: Mapping[str, Pose]
+    ) -> bool:
+        wp = plan.waypoint
         assert wp is not None
         r = pos[u]
-        if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= self.p.waypoint_tolerance:
+        p = self.p
+        if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= p.waypoint_tolerance:
             return True
-        if self.p.mode != "default":
+        if p.mode != "default":
             return False
         # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
         # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
@@ -229,12 +233,14 @@ class PlannerCore:
 
     def _detect(self, u: str, v: str, pos: Mapping[str, Vec], now: float) -> _Conflict | None:
         a, b = (u, v) if u <= v else (v, u)  # sorted
-        wa, wb = self.plans[a].waypoint, self.plans[b].waypoint
+        plan_a, plan_b = self.plans[a], self.plans[b]
+        wa, wb = plan_a.waypoint, plan_b.waypoint
         if wa is None or wb is None:
             return None
         ra, rb = pos[a], pos[b]
         r_int: Vec | None
-        if self.p.mode == "paper":
+        p = self.p
+        if p.mode == "paper":
             r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)
             if dc.phantom(ra, wa, self.p.r_a) is None or dc.phantom(rb, wb, self.p.r_a) is None:
                 self.undefined_geometry += 1  # eqs 23-26 divide by ||r_wp - r|| = 0
@@ -243,9 +249,11 @@ class PlannerCore:
             kind = "intersection"
             leader, follower = dc.choose_leader((a, b), (ra, rb), r_int, tie_tol=0.0)
         else:
-            sa, sb = self._speed(a), self._speed(b)
-            apr = dc.straight_cpa(ra, wa, sa, rb, wb, sb, self.p.r_a)
-            if apr.sep >= self.p.r_a:
+            speeds = self.speeds  # self._speed, inlined (hot path: every pair, every step)
+            sa = 0.0 if plan_a.holding else speeds.get(a, 0.0)
+            sb = 0.0 if plan_b.holding else speeds.get(b, 0.0)
+            apr = dc.straight_cpa(ra, wa, sa, rb, wb, sb, p.r_a)
+            if apr.sep >= p.r_a:
                 return None
             r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)  # only once in conflict (hot path)
             if r_int is None:
@@ -330,13 +338,15 @@ class PlannerCore:
     ) -> list[msgspec.Struct]:
         """Default mode: re-check conflict-free pairs every step."""
         out: list[msgspec.Struct] = []
-        following = {c.follower for c in self.conflicts}
+        conflicts = self.conflicts
+        following = {c.follower for c in conflicts}
         released_at = self.released_at
+        cooldown = self.p.release_cooldown
         for i, a in enumerate(live):
             for b in live[i + 1 :]:
-                if a in following or b in following or (self.conflicts and self._in_conflict(a, b)):
+                if a in following or b in following or (conflicts and self._in_conflict(a, b)):
                     continue
-                if now - released_at.get((a, b), -math.inf) < self.p.release_cooldown:
+                if released_at and now - released_at.get((a, b), -math.inf) < cooldown:
                     continue
                 c = self._detect(a, b, pos, now)
                 if c is not None:

@@ -135,6 +135,9 @@ def velocity_to(r: Vec, wp: Vec, speed: float) -> Vec:
     return (speed * d[0] / n, speed * d[1] / n)
 
 
+_new_tuple = tuple.__new__
+
+
 def closest_approach(r1: Vec, v1: Vec, r2: Vec, v2: Vec, horizon: float) -> Approach:
     """CPA of two constant-velocity motions over t in [0, horizon] [s]."""
     dr = _sub(r2, r1)
@@ -164,8 +167,12 @@ def straight_cpa(
     n1, n2 = math.hypot(d1x, d1y), math.hypot(d2x, d2y)
     t1 = n1 / s1 if s1 > 0 else 0.0
     t2 = n2 / s2 if s2 > 0 else 0.0
-    vmax = max(s1, s2, _EPS)
-    horizon = min(t1, t2) + r_a / vmax
+    # max(s1, s2, _EPS), min(t1, t2) and the clamp of t below as conditionals: the builtins
+    # cost more than the arithmetic here, and these pick the same value (first wins on ties)
+    vmax = s2 if s2 > s1 else s1
+    if vmax < _EPS:
+        vmax = _EPS
+    horizon = (t2 if t2 < t1 else t1) + r_a / vmax
     # velocity_to
     v1x, v1y = (0.0, 0.0) if n1 < _EPS else (s1 * d1x / n1, s1 * d1y / n1)
     v2x, v2y = (0.0, 0.0) if n2 < _EPS else (s2 * d2x / n2, s2 * d2y / n2)
@@ -173,10 +180,17 @@ def straight_cpa(
     drx, dry = r2[0] - r1[0], r2[1] - r1[1]
     dvx, dvy = v2x - v1x, v2y - v1y
     vv = dvx * dvx + dvy * dvy
-    t = 0.0 if vv < _EPS else max(0.0, min(horizon, -(drx * dvx + dry * dvy) / vv))
+    t = 0.0
+    if vv >= _EPS:
+        t = -(drx * dvx + dry * dvy) / vv
+        if not t < horizon:
+            t = horizon
+        if not t > 0.0:
+            t = 0.0
     p1 = (r1[0] + v1x * t, r1[1] + v1y * t)
     p2 = (r2[0] + v2x * t, r2[1] + v2y * t)
-    return Approach(t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2)
+    # Approach(...) through tuple.__new__: the NamedTuple's own __new__ is a Python-level call
+    return _new_tuple(Approach, (t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2))
 
 
 def choose_leader(
