@@ -1,10 +1,15 @@
 """Benchmark: `patrol simulate --scenario paper --log ...` speed-up over real time.
 
-Prints the median of several runs (wall and CPU time) of the in-process
-simulation of the `paper` scenario at its 10 Hz control rate, with the MCAP
-log on (with and without the Foxglove scene channel) and off. Not a test.
+Runs the in-process simulation of the `paper` scenario (120 s at its 10 Hz
+control rate) as ``patrol simulate --log`` does (patrol.simulate.simulate_to_log:
+the log with the Foxglove scene), the same without the scene channel, and
+without a log, round robin so that drift on a shared machine hits all three
+alike. Prints each case's median wall and CPU time, its speed-up over real
+time, and its time relative to the no-log run of the same process (the
+baseline: the log's cost does not drift with the machine the way absolute
+times do). Not a test.
 
-    .venv/bin/python benchmarks/bench_simulate.py [--runs 9]
+    .venv/bin/python benchmarks/bench_simulate.py [--runs 15]
 """
 
 from __future__ import annotations
@@ -13,42 +18,43 @@ import argparse
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from patrol import scenario
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
+from patrol.simulate import simulate, simulate_to_log
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=9)
+    ap.add_argument("--runs", type=int, default=15)
     args = ap.parse_args()
     sc = scenario.load("paper")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "x.mcap"
-
-        def log_on(scene: bool) -> None:
-            with LogWriter(path, scenario.to_json(sc), scene=scene) as log:
-                simulate(sc, log=log)
-
-        cases = {
-            "log + scene (patrol simulate --log)": lambda: log_on(True),
-            "log, scene=False": lambda: log_on(False),
-            "no log": lambda: simulate(sc),
+        cases: dict[str, Callable[[], object]] = {
+            "log + scene (patrol simulate --log)": lambda: simulate_to_log(sc, path),
+            "log, no scene": lambda: simulate_to_log(sc, path, scene=False),
+            "no log (baseline)": lambda: simulate(sc),
         }
-        for name, fn in cases.items():
-            walls, cpus = [], []
-            for _ in range(args.runs):
+        walls: dict[str, list[float]] = {k: [] for k in cases}
+        cpus: dict[str, list[float]] = {k: [] for k in cases}
+        for fn in cases.values():  # warm-up: imports, schema generation
+            fn()
+        for _ in range(args.runs):
+            for name, fn in cases.items():
                 w0, c0 = time.perf_counter(), time.process_time()
                 fn()
-                walls.append(time.perf_counter() - w0)
-                cpus.append(time.process_time() - c0)
-            w, c = statistics.median(walls), statistics.median(cpus)
-            print(
-                f"{name:<38} median wall {w * 1e3:6.1f} ms ({sc.duration / w:5.0f}x real time), "
-                f"CPU {c * 1e3:6.1f} ms ({sc.duration / c:5.0f}x)"
-            )
+                walls[name].append(time.perf_counter() - w0)
+                cpus[name].append(time.process_time() - c0)
+    base = statistics.median(walls["no log (baseline)"])
+    print(f"paper scenario, {sc.duration:.0f} s at {sc.control_rate:.0f} Hz, {args.runs} runs each")
+    for name in cases:
+        w, c = statistics.median(walls[name]), statistics.median(cpus[name])
+        print(
+            f"{name:<36} median wall {w * 1e3:6.1f} ms ({sc.duration / w:5.0f}x real time), "
+            f"CPU {c * 1e3:6.1f} ms ({sc.duration / c:5.0f}x); {w / base:4.2f}x the baseline"
+        )
 
 
 if __name__ == "__main__":

@@ -43,17 +43,11 @@ def _scenario(args: argparse.Namespace) -> scen.Scenario:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from patrol.mcaplog import LogWriter
-    from patrol.simulate import simulate
+    from patrol.simulate import simulate, simulate_to_log
 
     sc = _scenario(args)
     t0 = time.perf_counter()
-    log = LogWriter(args.log, scen.to_json(sc)) if args.log else None
-    try:
-        st = simulate(sc, log=log)
-    finally:
-        if log is not None:
-            log.close()
+    st = simulate_to_log(sc, args.log) if args.log else simulate(sc)
     wall = time.perf_counter() - t0
     print(
         f"simulated {st.t_end:.1f} s of scenario {sc.name!r} (mode {sc.mode}, seed {sc.seed}) "

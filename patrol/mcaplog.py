@@ -8,8 +8,9 @@ resolved scenario as JSON under the key ``json``.
 log_time and publish_time are the message's sim-time stamp [ns].
 
 By default the writer also emits a Foxglove 3D scene (``foxglove.SceneUpdate``,
-JSON, on ``foxglove/scene``, 2 Hz of sim time) built from the pose, target and
-status messages it writes (patrol.scene); ``read`` skips that channel.
+JSON: the UAVs on ``foxglove/scene`` at 2 Hz of sim time, the static region on
+``foxglove/region`` every 10 s) built from the pose, target and status messages
+it writes (patrol.scene); ``read`` skips those channels.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from patrol import wire
-from patrol.scene import SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
+from patrol.scene import REGION_TOPIC, SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
 from patrol.scene import schema_bytes as scene_schema_bytes
 
 SCENARIO_METADATA = "patrol.scenario"
@@ -142,7 +143,7 @@ class LogWriter:
         self._off = 0
         self._t_min, self._t_max = _NO_TIME, -1
         self._scene: SceneBuilder | None = None
-        self._scene_ch = 0
+        self._scene_ch = self._region_ch = 0
         self._scene_latest: dict[str, bytes | msgspec.Struct] = {}
         self._scene_now = -1  # [ns] latest log time the scene has seen
         if scene:
@@ -154,11 +155,11 @@ class LogWriter:
                 encoding="jsonschema",
                 data=scene_schema_bytes(),
             )
-            self._scene_ch = self._register(
-                self._w.register_channel,
-                topic=SCENE_TOPIC,
-                message_encoding="json",
-                schema_id=sid,
+            self._scene_ch, self._region_ch = (
+                self._register(
+                    self._w.register_channel, topic=topic, message_encoding="json", schema_id=sid
+                )
+                for topic in (SCENE_TOPIC, REGION_TOPIC)
             )
 
     def _register(self, fn: Any, **kw: Any) -> int:
@@ -228,7 +229,10 @@ class LogWriter:
         due = self._scene.advance(t_ns)
         self._scene_now = t_ns
         if due is not None:
-            self._add_message(self._scene_ch, due[0], due[1])
+            t, scene, region = due
+            if region is not None:
+                self._add_message(self._region_ch, t, region)
+            self._add_message(self._scene_ch, t, scene)
 
     def _add_message(self, ch: int, t: int, data: bytes) -> None:
         """mcap's Writer.add_message (log_time = publish_time = t, sequence 0) into the

@@ -17,7 +17,7 @@ started against the same Zenoh network then runs on recorded traffic.
   for a subscriber matching one of the replayed keys (so nothing is lost
   while routes are set up); 0 = start at once.
 
-The Foxglove scene channel (``foxglove/scene``) and other non-contract
+The Foxglove scene channels (``foxglove/scene``, ``foxglove/region``) and other non-contract
 channels are never published. Publishers use congestion control BLOCK: a
 replay is faithful rather than lossy.
 """

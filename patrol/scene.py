@@ -1,12 +1,22 @@
-"""A Foxglove 3D scene of a run: ``foxglove.SceneUpdate`` messages (JSON) on ``SCENE_TOPIC``.
+"""A Foxglove 3D scene of a run: ``foxglove.SceneUpdate`` messages (JSON) on two topics.
 
 The LogWriter feeds every message it writes to a :class:`SceneBuilder`, which
-keeps the latest pose, target and status of each UAV and, every ``period`` of
-sim time (2 Hz), returns one SceneUpdate: the grid, the base (excluded cells),
-the sector waypoints with their indices, and per UAV its airframe (colour =
-mode), heading arrow, the r_s and r_a zones as flat translucent discs, a label, its current waypoint
-and a line to the point it tracks. Every update carries the whole scene (same
-entity ids, lifetime 0), so seeking in Foxglove shows the complete picture.
+keeps the latest pose, target and status of each UAV and returns
+
+- on ``SCENE_TOPIC``, every ``period`` of sim time (2 Hz), one SceneUpdate with
+  per UAV its airframe (colour = mode), heading arrow, the r_s and r_a zones as
+  flat translucent discs, a label, its current waypoint and a line to the
+  point it tracks;
+- on ``REGION_TOPIC``, with the first of those and then every
+  ``REGION_PERIOD``, the static region: the grid, the base (excluded cells)
+  and the sector waypoints with their indices.
+
+Every update carries the whole of its part (same entity ids, lifetime 0).
+Foxglove shows, after a seek, the latest message of each topic before the
+seek time, so the picture is complete anywhere in the log. The region has its
+own topic because it never changes: repeated in every 2 Hz update it was
+more than half of a log's bytes, and writing it cost ~5 % of ``patrol
+simulate``; the 10 s repeat is for players that do not look back on a seek.
 
 Display frame ``SCENE_FRAME``: the wire data are NED (x north, y east), which
 drawn as-is in Foxglove's right-handed z-up view would be mirrored; the scene
@@ -34,6 +44,8 @@ SCENE_TOPIC = "foxglove/scene"  # outside patrol/**: never replayed onto the bus
 SCENE_SCHEMA = "foxglove.SceneUpdate"
 SCENE_FRAME = "patrol_enu"
 PERIOD = 0.5  # [s] of sim time between scene updates (2 Hz)
+REGION_TOPIC = "foxglove/region"  # the static region (module docstring)
+REGION_PERIOD = 10.0  # [s] of sim time between region updates
 NS = 1_000_000_000
 _UAV_PREFIX = f"{wire.PREFIX}/uav/"
 _ZERO_TS = '"timestamp":{"sec":0,"nsec":0}'
@@ -193,6 +205,11 @@ def _pose(x: float, y: float, z: float = 0.0, yaw: float | None = None) -> dict[
     return {"position": _enu(x, y, z), "orientation": q}
 
 
+def _timestamp(t_ns: int) -> str:
+    """An entity's ``"timestamp"`` member, as JSON."""
+    return f'"timestamp":{{"sec":{t_ns // NS},"nsec":{t_ns % NS}}}'
+
+
 def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": t_ns // NS, "nsec": t_ns % NS}
 
@@ -240,7 +257,9 @@ class SceneBuilder:
     builds an update once per ``period`` of sim time.
     """
 
-    def __init__(self, scenario_json: bytes, period: float = PERIOD) -> None:
+    def __init__(
+        self, scenario_json: bytes, period: float = PERIOD, region_period: float = REGION_PERIOD
+    ) -> None:
         try:
             doc = json.loads(scenario_json)
         except ValueError:
@@ -248,6 +267,7 @@ class SceneBuilder:
         if not isinstance(doc, dict):
             doc = {}
         self.period_ns = int(period * NS)
+        self.region_period_ns = int(region_period * NS)
         self.r_a = float(doc.get("r_a", 1.0))
         self.r_s = float(doc.get("r_s", 0.5))
         self.d_collision = float(doc.get("d_collision", 0.3))
@@ -256,6 +276,7 @@ class SceneBuilder:
         self.latest: dict[str, bytes | msgspec.Struct] = {}  # key -> latest message (advance)
         self._last_ns = -1
         self._due_ns = 0
+        self._region_due_ns = 0
         self.updates = 0
         self._static_json: str | None = None
         self._uav_json: str | None = None  # _uav_template()
@@ -265,8 +286,9 @@ class SceneBuilder:
         """Whether the scene keeps the latest message on `key` (the UAVs' pose, target, status)."""
         return key.startswith(_UAV_PREFIX)
 
-    def advance(self, t_ns: int) -> tuple[int, bytes] | None:
-        """Log time moves on to t_ns [ns]: (log_time_ns, SceneUpdate payload) if one is due.
+    def advance(self, t_ns: int) -> tuple[int, bytes, bytes | None] | None:
+        """Log time moves on to t_ns [ns]: if an update is due, (log_time_ns, the
+        SCENE_TOPIC payload, the REGION_TOPIC payload or None if that is not due).
 
         The writer calls this before it writes the first message stamped t_ns,
         and keeps ``latest[key]`` (the struct as written, or the raw payload)
@@ -278,7 +300,11 @@ class SceneBuilder:
         last = self._last_ns
         if t_ns > last:
             if last >= self._due_ns and self.latest:
-                out = (last, self.build(last))
+                region = None
+                if last >= self._region_due_ns:
+                    region = self.region(last)
+                    self._region_due_ns = last + self.region_period_ns
+                out = (last, self.build(last), region)
                 self._due_ns = last + self.period_ns
             self._last_ns = t_ns
         return out
@@ -329,12 +355,19 @@ class SceneBuilder:
         texts = [_text(x, y, 0.15, f"sector {k}") for k, (x, y) in enumerate(self.sectors)]
         return _entity("region", t_ns, lines=lines, cubes=cubes, cylinders=cylinders, texts=texts)
 
-    def build(self, t_ns: int) -> bytes:
-        """The SceneUpdate payload for the current state, stamped t_ns.
+    def region(self, t_ns: int) -> bytes:
+        """The REGION_TOPIC payload, stamped t_ns: the region entity, encoded once."""
+        if self._static_json is None:
+            self._static_json = msgspec.json.encode(self._static(0)).decode()
+        entity = self._static_json.replace(_ZERO_TS, _timestamp(t_ns), 1)
+        return ('{"deletions":[],"entities":[' + entity + "]}").encode()
 
-        The region entity is encoded once and spliced in; the UAV entities are
-        formatted from a fixed template (several times cheaper than building
-        and encoding dicts, which matters on the simulator's hot path).
+    def build(self, t_ns: int) -> bytes:
+        """The SCENE_TOPIC payload for the current state, stamped t_ns.
+
+        The UAV entities are formatted from a fixed template (several times
+        cheaper than building and encoding dicts, which matters on the
+        simulator's hot path).
         """
         poses: dict[str, wire.Pose] = {}
         targets: dict[str, wire.Target] = {}
@@ -356,12 +389,11 @@ class SceneBuilder:
                 targets[msg.uav] = msg
             elif isinstance(msg, wire.Status):
                 statuses[msg.uav] = msg
-        if self._static_json is None:
-            self._static_json = msgspec.json.encode(self._static(0)).decode()
-        ts = f'"timestamp":{{"sec":{t_ns // NS},"nsec":{t_ns % NS}}}'
-        parts = [self._static_json.replace(_ZERO_TS, ts, 1)]
-        for uav in sorted(poses):
-            parts.append(self._uav_entity(ts, poses[uav], statuses.get(uav), targets.get(uav)))
+        ts = _timestamp(t_ns)
+        parts = [
+            self._uav_entity(ts, poses[uav], statuses.get(uav), targets.get(uav))
+            for uav in sorted(poses)
+        ]
         self.updates += 1
         return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
 

@@ -20,10 +20,11 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import msgspec
-import numpy as np
+from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
 from onboard.avoidance import trigger_separation
 from onboard.core import OnboardCore
@@ -31,6 +32,7 @@ from onboard.core import params_from as onboard_params
 from patrol import wire
 from patrol.mcaplog import LogWriter
 from patrol.scenario import Scenario
+from patrol.scenario import to_json as scenario_json
 from patrol.wire import Pose, Target
 from planner import deconfliction as dc
 from planner.core import PlannerCore
@@ -39,6 +41,13 @@ from sim.core import SimCore
 from sim.unicycle import step, wrap
 
 _M = TypeVar("_M", bound=msgspec.Struct)
+
+# [bytes] MCAP chunk size for a simulation's log. The LogWriter default (64 KiB) bounds
+# what a killed recorder loses; a simulation is re-run exactly from its seed, so the
+# chunk can be bigger: each chunk has a fixed cost (a zstd context, its index records),
+# and 256 KiB chunks make `patrol simulate --log` ~6 % faster than 64 KiB ones
+# (benchmarks/bench_simulate.py; 1 MiB is no faster).
+LOG_CHUNK_SIZE = 256 * 1024
 
 Vec = tuple[float, float]
 
@@ -88,7 +97,7 @@ class InProcess:
         self.onboard = {u: OnboardCore(u, onboard_params(sc, u, mode)) for u in self.ids}
         self.log = log
         self.perturb = perturb or Perturb()
-        self.prng = np.random.Generator(np.random.PCG64(perturb_seed))
+        self.prng = Generator(PCG64(perturb_seed))
         self.delay = max(0, round(self.perturb.latency / self.dt))
         self.queues: dict[str, deque[list[Any]]] = {}
         self.k = 0
@@ -385,6 +394,16 @@ class InProcess:
         st.conflicts = self.planner.conflicts_started
         st.undefined_geometry = self.planner.undefined_geometry
         return st
+
+
+def simulate_to_log(sc: Scenario, path: str | Path, scene: bool = True) -> RunStats:
+    """``patrol simulate --log PATH``: run the scenario, writing its log (with the Foxglove
+    scene unless ``scene`` is False) in LOG_CHUNK_SIZE chunks."""
+    log = LogWriter(path, scenario_json(sc), LOG_CHUNK_SIZE, scene=scene)
+    try:
+        return simulate(sc, log=log)
+    finally:
+        log.close()
 
 
 def simulate(

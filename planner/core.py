@@ -35,7 +35,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import msgspec
-import numpy as np
+from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
 from patrol.scenario import Scenario
 from patrol.wire import Assignment, Conflict, Mode, Pose, Target
@@ -90,7 +90,7 @@ class _Conflict:
 class PlannerCore:
     def __init__(self, uavs: Sequence[str], params: PlannerParams, seed: int) -> None:
         self.p = params
-        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.rng = Generator(PCG64(seed))
         self.weights: list[float] = list(params.weights)
         self.plans: dict[str, _Plan] = {}
         for uav in uavs:

@@ -52,50 +52,63 @@ def _run(tmp_path: Path, duration: float, scene_on: bool = True) -> Path:
     return path
 
 
-def test_scene_channel_schema_rate_and_content(tmp_path: Path) -> None:
-    path = _run(tmp_path, 20.0)
+def test_scene_channels_schema_rate_and_content(tmp_path: Path) -> None:
+    path = _run(tmp_path, 25.0)
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        (ch,) = [c for c in summary.channels.values() if c.topic == scene.SCENE_TOPIC]
-        sch = summary.schemas[ch.schema_id]
-        assert (ch.message_encoding, sch.encoding, sch.name) == (
-            "json",
-            "jsonschema",
-            "foxglove.SceneUpdate",
-        )
-        schema = json.loads(sch.data)
-        assert schema["type"] == "object"
+        chans = {c.topic: c for c in summary.channels.values()}
+        schema = None
+        for topic in (scene.SCENE_TOPIC, scene.REGION_TOPIC):
+            ch = chans[topic]
+            sch = summary.schemas[ch.schema_id]
+            assert (ch.message_encoding, sch.encoding, sch.name) == (
+                "json",
+                "jsonschema",
+                "foxglove.SceneUpdate",
+            )
+            schema = json.loads(sch.data)
+            assert schema["type"] == "object"
+        assert schema is not None
         poses: dict[int, dict[str, wire.Pose]] = {}
-        updates = []
+        updates, regions = [], []
         for _s, c, m in reader.iter_messages():
             if c.topic == scene.SCENE_TOPIC:
                 updates.append((m.log_time, json.loads(m.data)))
+            elif c.topic == scene.REGION_TOPIC:
+                regions.append((m.log_time, json.loads(m.data)))
             elif c.topic.endswith("/pose"):
                 p = wire.decode(c.topic, m.data)
                 assert isinstance(p, wire.Pose)
                 poses.setdefault(m.log_time, {})[p.uav] = p
     # 2 Hz of sim time: one update per 0.5 s (the last one needs a later message)
-    assert 38 <= len(updates) <= 40
+    assert 48 <= len(updates) <= 50
     times = [t for t, _ in updates]
     assert all(b - a == 500_000_000 for a, b in itertools.pairwise(times))
     for t, doc in updates:
         _validate(doc, schema)
         ids = [e["id"] for e in doc["entities"]]
-        assert ids == ["region", "uav/uav1", "uav/uav2"]
+        assert ids == ["uav/uav1", "uav/uav2"]
         for e in doc["entities"]:
             assert e["frame_id"] == scene.SCENE_FRAME
             assert e["timestamp"]["sec"] * 10**9 + e["timestamp"]["nsec"] == t
-        for e in doc["entities"][1:]:
             p = poses[t][e["id"].split("/")[1]]
             pos = e["spheres"][0]["pose"]["position"]
             # ENU display frame: X east = NED y, Y north = NED x
             assert abs(pos["x"] - p.y) < 1e-4 and abs(pos["y"] - p.x) < 1e-4
             radii = sorted(c["size"]["x"] / 2 for c in e["cylinders"][:2])
             assert radii == [0.5, 1.0]  # r_s and r_a of the paper scenario
-    region = updates[0][1]["entities"][0]
-    assert len(region["cylinders"]) == 8 and len(region["cubes"]) == 1  # sectors and the base
+    # the static region: with the first update, then every 10 s of sim time, so a player
+    # that shows the latest message of each topic after a seek has the whole picture
+    assert [t for t, _ in regions] == [times[0], times[20], times[40]]
+    for t, doc in regions:
+        _validate(doc, schema)
+        (region,) = doc["entities"]
+        assert region["id"] == "region" and region["frame_id"] == scene.SCENE_FRAME
+        assert region["timestamp"]["sec"] * 10**9 + region["timestamp"]["nsec"] == t
+        assert len(region["cylinders"]) == 8 and len(region["cubes"]) == 1  # sectors, base
+        assert [x["text"] for x in region["texts"]] == [f"sector {k}" for k in range(8)]
 
 
 def test_every_channel_opens_in_foxglove_without_conversion(tmp_path: Path) -> None:
@@ -114,4 +127,5 @@ def test_scene_can_be_switched_off(tmp_path: Path) -> None:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
-    assert scene.SCENE_TOPIC not in {c.topic for c in summary.channels.values()}
+    topics = {c.topic for c in summary.channels.values()}
+    assert scene.SCENE_TOPIC not in topics and scene.REGION_TOPIC not in topics
