@@ -1,0 +1,61 @@
+"""LogWriter's write path (patrol.mcaplog): the file is byte for byte what mcap's own
+``Writer.add_message`` writes, across chunk boundaries, flushes, channels registered
+mid-chunk, raw payloads and the scene channels."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+
+from patrol import mcaplog, wire
+from patrol import scenario as scen
+from patrol.simulate import simulate
+
+
+class _Collect:
+    """Stands in for the LogWriter during one simulation: keeps what would be written."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, msgspec.Struct]] = []
+
+    def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None:
+        self.calls.append((key, msg))
+
+
+def _write(path: Path, calls: list[tuple[str, msgspec.Struct]], chunk_size: int) -> None:
+    sc_json = scen.to_json(scen.paper())
+    with mcaplog.LogWriter(path, sc_json, chunk_size=chunk_size) as log:
+        for i, (key, msg) in enumerate(calls):
+            if i % 7 == 3:  # the recorder's path: raw payload, type from the key
+                log.write_raw(key, wire.encode(msg), int(msg.stamp * 1e9))  # type: ignore[attr-defined]
+            else:
+                log.write(key, msg)
+            if i == len(calls) // 3:  # a schemaless channel registered mid-chunk
+                log.write_raw("patrol/alive/uav1", b'{"alive":true}', int(msg.stamp * 1e9))  # type: ignore[attr-defined]
+            if i % 500 == 250:
+                log.flush()
+
+
+@pytest.mark.parametrize("chunk_size", [4 * 1024, 64 * 1024])
+def test_fast_write_path_is_byte_identical_to_mcap_add_message(
+    tmp_path: Path, chunk_size: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sink = _Collect()
+    simulate(scen.paper(), duration=30.0, log=sink)  # type: ignore[arg-type]
+    assert len(sink.calls) > 500
+    fast = tmp_path / "fast.mcap"
+    _write(fast, sink.calls, chunk_size)
+
+    def no_private_state(_w: Any) -> None:
+        return None  # as with an mcap version whose writer internals differ
+
+    monkeypatch.setattr(mcaplog, "_private_state", no_private_state)
+    public = tmp_path / "public.mcap"
+    _write(public, sink.calls, chunk_size)
+    data = fast.read_bytes()
+    assert data == public.read_bytes()
+    log = mcaplog.read(fast)
+    assert log.bad == 0 and len(log.records) == len(sink.calls)
