@@ -124,17 +124,16 @@ class OnboardCore:
             for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
                 del self.departed[pid]
                 self.peers.pop(pid, None)
-        known: list[tuple[str, float, float, float]] = []  # (id, x, y, separation)
         stale = []
         soon = math.inf  # smallest separation expected within the reaction time [m]
         min_sep = math.inf  # smallest present separation [m]
         me = (own.x, own.y, own.heading, own.speed)
         reaction_time = p.reaction_time
         peers = self.peers
-        for i, pid in enumerate(sorted(peers) if len(peers) > 1 else peers):
+        order = sorted(peers) if len(peers) > 1 else list(peers)
+        for i, pid in enumerate(order):
             peer = peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
-            known.append((pid, peer.x, peer.y, sep))
             if i == 0 or sep < min_sep:  # min() of the separations
                 min_sep = sep
             age = now - peer.stamp
@@ -167,7 +166,17 @@ class OnboardCore:
         speed = p.speed
         sector = self.target.sector if self.target is not None else None
         if self.mode == "emergency":
-            # Escape from every peer inside the avoidance band (eqs 19-20).
+            # Escape from every peer inside the avoidance band (eqs 19-20), else from the
+            # nearest; (id, x, y, separation) in id order, as in the loop above
+            known = [
+                (
+                    pid,
+                    peers[pid].x,
+                    peers[pid].y,
+                    math.hypot(peers[pid].x - own.x, peers[pid].y - own.y),
+                )
+                for pid in order
+            ]
             close = [(k[0], k[1], k[2]) for k in known if k[3] < p.r_a] or [
                 (k[0], k[1], k[2]) for k in known if k[3] == min_sep
             ]
