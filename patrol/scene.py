@@ -279,7 +279,7 @@ class SceneBuilder:
         self._region_due_ns = 0
         self.updates = 0
         self._static_json: str | None = None
-        self._uav_json: str | None = None  # _uav_template()
+        self._uav_fragments: tuple[str, ...] | None = None  # _uav_template()
 
     @staticmethod
     def wants(key: str) -> bool:
@@ -397,8 +397,9 @@ class SceneBuilder:
         self.updates += 1
         return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
 
-    def _uav_template(self) -> str:
-        """The UAV entity as one %-format string (``_uav_entity`` fills it), built once.
+    def _uav_template(self) -> tuple[str, ...]:
+        """The UAV entity's fixed JSON, as the 15 fragments between its 14 slots
+        (``_uav_entity`` joins them with the slot values), built once.
 
         Slots, in order: timestamp, uav id, position (x, y) for the arrow, the
         arrow's quaternion z and w, colour, position for the airframe, colour,
@@ -406,38 +407,44 @@ class SceneBuilder:
         nothing), the tracking line (or nothing), position for the label, label.
         """
         d = self.d_collision
+        slot = "\0"
 
         def disc(radius: float, rgba: str) -> str:
             w = 2.0 * radius
             return (
-                f'{{"pose":{{"position":{{%s,"z":0.005{_AT_END},"size":{{"x":{w},"y":{w},"z":0.01}},'
+                f'{{"pose":{{"position":{{{slot},"z":0.005{_AT_END},'
+                f'"size":{{"x":{w},"y":{w},"z":0.01}},'
                 f'"bottom_scale":1.0,"top_scale":1.0,"color":{rgba}}}'
             )
 
         r_a = disc(self.r_a, '{"r":1.0,"g":0.65,"b":0.1,"a":0.15}')  # avoidance zone r_a
         r_s = disc(self.r_s, '{"r":0.9,"g":0.1,"b":0.1,"a":0.35}')  # safe zone r_s, eq 18
-        return (
-            f'{{%s,"frame_id":"{SCENE_FRAME}","id":"uav/%s",'
+        template = (
+            f'{{{slot},"frame_id":"{SCENE_FRAME}","id":"uav/{slot}",'
             f'"lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],'
-            f'"arrows":[{{"pose":{{"position":{{%s,"z":0.1}},'
-            f'"orientation":{{"x":0.0,"y":0.0,"z":%.6f,"w":%.6f}}}},'
+            f'"arrows":[{{"pose":{{"position":{{{slot},"z":0.1}},'
+            f'"orientation":{{"x":0.0,"y":0.0,"z":{slot},"w":{slot}}}}},'
             f'"shaft_length":0.25,"shaft_diameter":0.04,"head_length":0.1,'
-            f'"head_diameter":0.1,"color":%s}}],"cubes":[],'
-            f'"spheres":[{{"pose":{{"position":{{%s,"z":0.1{_AT_END},'
-            f'"size":{{"x":{d},"y":{d},"z":0.1}},"color":%s}}],'
-            f'"cylinders":[{r_a},{r_s}%s],"lines":[%s],'
-            f'"triangles":[],"texts":[{{"pose":{{"position":{{%s,"z":0.4{_AT_END},'
+            f'"head_diameter":0.1,"color":{slot}}}],"cubes":[],'
+            f'"spheres":[{{"pose":{{"position":{{{slot},"z":0.1{_AT_END},'
+            f'"size":{{"x":{d},"y":{d},"z":0.1}},"color":{slot}}}],'
+            f'"cylinders":[{r_a},{r_s}{slot}],"lines":[{slot}],'
+            f'"triangles":[],"texts":[{{"pose":{{"position":{{{slot},"z":0.4{_AT_END},'
             f'"billboard":true,"font_size":14.0,"scale_invariant":true,'
-            f'"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},"text":%s}}],"models":[]}}'
+            f'"color":{{"r":1.0,"g":1.0,"b":1.0,"a":1.0}},"text":{slot}}}],"models":[]}}'
         )
+        fragments = tuple(template.split(slot))
+        assert len(fragments) == 15
+        return fragments
 
     def _uav_entity(
         self, ts: str, p: wire.Pose, st: wire.Status | None, tg: wire.Target | None
     ) -> str:
         """One UAV: airframe (colour = mode), heading arrow, r_a and r_s discs, its
         waypoint, a line to the point it tracks, and a label."""
-        if self._uav_json is None:
-            self._uav_json = self._uav_template()
+        f = self._uav_fragments
+        if f is None:
+            f = self._uav_fragments = self._uav_template()
         mode = st.mode if st is not None else (tg.mode if tg is not None else "hold")
         col, col_half = _MODE_JSON.get(mode) or _MODE_JSON["hold"]
         e, n = p.y, p.x  # ENU display: X east, Y north
@@ -465,19 +472,13 @@ class SceneBuilder:
         label = f"{p.uav} {mode}"
         if tg is not None and tg.sector is not None:
             label += f" -> sector {tg.sector}"
-        return self._uav_json % (
-            ts,
-            p.uav,
-            here,
-            math.sin(yaw / 2.0),
-            math.cos(yaw / 2.0),
-            col,
-            here,
-            col,
-            here,
-            here,
-            waypoint,
-            line,
-            here,
-            msgspec.json.encode(label).decode(),
-        )
+        # fragments and slots interleaved (_uav_template); one join, no format string to parse
+        return "".join(
+            (
+                f[0], ts, f[1], p.uav, f[2], here,
+                f[3], f"{math.sin(yaw / 2.0):.6f}", f[4], f"{math.cos(yaw / 2.0):.6f}",
+                f[5], col, f[6], here, f[7], col, f[8], here, f[9], here,
+                f[10], waypoint, f[11], line, f[12], here,
+                f[13], msgspec.json.encode(label).decode(), f[14],
+            )
+        )  # fmt: skip
