@@ -87,6 +87,9 @@ class _Conflict:
     undefined: bool = False  # eq 31 had no value at some step (paper mode)
 
 
+_NO_CONFLICTS: Mapping[str, _Conflict] = {}  # read only: _targets with no active conflict
+
+
 class PlannerCore:
     def __init__(self, uavs: Sequence[str], params: PlannerParams, seed: int) -> None:
         self.p = params
@@ -392,9 +395,11 @@ class PlannerCore:
         self, now: float, live: Sequence[str], pos: Mapping[str, Vec], poses: Mapping[str, Pose]
     ) -> list[msgspec.Struct]:
         out: list[msgspec.Struct] = []
-        follow = {c.follower: c for c in self.conflicts}
+        follow = {c.follower: c for c in self.conflicts} if self.conflicts else _NO_CONFLICTS
+        period = self.p.target_period
+        plans = self.plans
         for u in live:
-            plan = self.plans[u]
+            plan = plans[u]
             if plan.waypoint is None:
                 continue
             if plan.holding:
@@ -413,7 +418,7 @@ class PlannerCore:
                 and last.leader == leader
             )
             # unchanged targets are re-sent every target_period as a heartbeat
-            if not same or now - plan.last_sent_time >= self.p.target_period:
+            if not same or now - plan.last_sent_time >= period:
                 tgt = Target(
                     stamp=now,
                     uav=u,
