@@ -145,7 +145,6 @@ class LogWriter:
         self._scene: SceneBuilder | None = None
         self._scene_ch = self._region_ch = 0
         self._scene_latest: dict[str, bytes | msgspec.Struct] = {}
-        self._scene_now = -1  # [ns] latest log time the scene has seen
         if scene:
             self._scene = SceneBuilder(scenario_json)
             self._scene_latest = self._scene.latest
@@ -201,8 +200,9 @@ class LogWriter:
         entry = self._channels.get(key)
         if entry is None:
             entry = self._channel(key, type(msg))
-        if self._scene is not None:  # Foxglove scene hook: cheap unless an update is due (2 Hz)
-            if t_ns > self._scene_now:
+        sc = self._scene
+        if sc is not None:  # Foxglove scene hook: cheap unless an update is due (2 Hz)
+            if t_ns > sc.last_ns:
                 self._scene_advance(t_ns)
             if entry[1]:
                 self._scene_latest[key] = msg
@@ -215,8 +215,9 @@ class LogWriter:
         entry = self._channels.get(key)
         if entry is None:
             entry = self._channel(key, kind if kind is not None else wire.type_of_key(key))
-        if self._scene is not None:  # as in write; the scene decodes the payload if it needs it
-            if log_time_ns > self._scene_now:
+        sc = self._scene
+        if sc is not None:  # as in write; the scene decodes the payload if it needs it
+            if log_time_ns > sc.last_ns:
                 self._scene_advance(log_time_ns)
             if entry[1]:
                 self._scene_latest[key] = payload
@@ -227,7 +228,6 @@ class LogWriter:
         """Log time moved on to t_ns: write the scene update that is due, if any."""
         assert self._scene is not None
         due = self._scene.advance(t_ns)
-        self._scene_now = t_ns
         if due is not None:
             t, scene, region = due
             if region is not None:

@@ -274,7 +274,7 @@ class SceneBuilder:
         self.sectors = [(float(p[0]), float(p[1])) for p in doc.get("sectors") or []]
         self.grid = (doc.get("region") or {}).get("grid")
         self.latest: dict[str, bytes | msgspec.Struct] = {}  # key -> latest message (advance)
-        self._last_ns = -1
+        self.last_ns = -1  # [ns] the latest log time seen (advance)
         self._due_ns = 0
         self._region_due_ns = 0
         self.updates = 0
@@ -297,7 +297,7 @@ class SceneBuilder:
         time.
         """
         out = None
-        last = self._last_ns
+        last = self.last_ns
         if t_ns > last:
             if last >= self._due_ns and self.latest:
                 region = None
@@ -306,7 +306,7 @@ class SceneBuilder:
                     self._region_due_ns = last + self.region_period_ns
                 out = (last, self.build(last), region)
                 self._due_ns = last + self.period_ns
-            self._last_ns = t_ns
+            self.last_ns = t_ns
         return out
 
     # --- building -------------------------------------------------------------

@@ -118,10 +118,6 @@ class InProcess:
     def now(self) -> float:
         return self.k / self.sc.control_rate
 
-    def _log(self, key: str, msg: msgspec.Struct) -> None:
-        if self.log is not None:
-            self.log.write(key, msg)
-
     def _perceive(self, pose: Pose) -> Pose:
         n = self.perturb.pose_noise
         if n <= 0.0:

@@ -236,29 +236,26 @@ class PlannerCore:
 
     def _detect(self, u: str, v: str, pos: Mapping[str, Vec], now: float) -> _Conflict | None:
         a, b = (u, v) if u <= v else (v, u)  # sorted
-        plan_a, plan_b = self.plans[a], self.plans[b]
-        wa, wb = plan_a.waypoint, plan_b.waypoint
+        wa, wb = self.plans[a].waypoint, self.plans[b].waypoint
         if wa is None or wb is None:
             return None
         ra, rb = pos[a], pos[b]
         r_int: Vec | None
         p = self.p
         if p.mode == "paper":
-            r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)
-            if dc.phantom(ra, wa, self.p.r_a) is None or dc.phantom(rb, wb, self.p.r_a) is None:
+            r_int = dc.intersect(ra, wa, rb, wb, p.r_a)
+            if dc.phantom(ra, wa, p.r_a) is None or dc.phantom(rb, wb, p.r_a) is None:
                 self.undefined_geometry += 1  # eqs 23-26 divide by ||r_wp - r|| = 0
             if r_int is None:
                 return None
             kind = "intersection"
             leader, follower = dc.choose_leader((a, b), (ra, rb), r_int, tie_tol=0.0)
         else:
-            speeds = self.speeds  # self._speed, inlined (hot path: every pair, every step)
-            sa = 0.0 if plan_a.holding else speeds.get(a, 0.0)
-            sb = 0.0 if plan_b.holding else speeds.get(b, 0.0)
+            sa, sb = self._speed(a), self._speed(b)
             apr = dc.straight_cpa(ra, wa, sa, rb, wb, sb, p.r_a)
             if apr.sep >= p.r_a:
                 return None
-            r_int = dc.intersect(ra, wa, rb, wb, self.p.r_a)  # only once in conflict (hot path)
+            r_int = dc.intersect(ra, wa, rb, wb, p.r_a)  # only once in conflict (hot path)
             if r_int is None:
                 r_int = ((apr.p1[0] + apr.p2[0]) / 2.0, (apr.p1[1] + apr.p2[1]) / 2.0)
                 kind = "cpa"
