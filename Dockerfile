@@ -15,7 +15,8 @@ COPY patrol ./patrol
 COPY onboard ./onboard
 COPY planner ./planner
 COPY sim ./sim
-RUN pip install . && python -c "import zenoh, msgspec, numpy, mcap, onboard, planner, sim"
+COPY recorder ./recorder
+RUN pip install . && python -c "import zenoh, msgspec, numpy, mcap, onboard, planner, sim, recorder"
 
 WORKDIR /data
 # compose.yaml gives each service its command in exec form and `init: true`, so a

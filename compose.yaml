@@ -121,7 +121,7 @@ services:
     command:
       - python
       - -m
-      - patrol.recorder
+      - recorder
       - --scenario
       - paper
       - --duration

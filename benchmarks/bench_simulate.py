@@ -1,7 +1,7 @@
 """Benchmark: `patrol simulate --scenario paper --log ...` speed-up over real time.
 
 Runs the in-process simulation of the `paper` scenario (120 s at its 10 Hz
-control rate) as ``patrol simulate --log`` does (patrol.simulate.simulate_to_log:
+control rate) as ``patrol simulate --log`` does (patrol.inprocess.simulate_to_log:
 the log with the Foxglove scene), the same without the scene channel, and
 without a log, round robin so that drift on a shared machine hits all three
 alike. Prints each case's median wall and CPU time, its speed-up over real
@@ -21,8 +21,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from patrol import scenario
-from patrol.simulate import simulate, simulate_to_log
+from patrol.harness.inprocess import simulate, simulate_to_log
+from patrol.wire import scenario
 
 
 def main() -> None:

@@ -59,8 +59,8 @@ import math
 from dataclasses import dataclass
 
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
-from patrol.scenario import Scenario
 from patrol.wire import Command, Pose, Status, Target
+from patrol.wire.scenario import Scenario
 
 STATUS_PERIOD = 1.0  # [s] a status is re-sent at least this often
 # [rad] default escape bias (module docstring): 20 deg to the right of straight away

@@ -11,7 +11,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import Any
 
-from patrol import node, wire
+from patrol import wire
+from patrol.runtime import process
 
 
 class VehicleLink(ABC):
@@ -32,7 +33,7 @@ class VehicleLink(ABC):
 class SimLink(VehicleLink):
     """The sim process over Zenoh: a ring of one for the state (a late reader gets the newest)."""
 
-    def __init__(self, session: Any, uav: str, inbox: node.Inbox) -> None:
+    def __init__(self, session: Any, uav: str, inbox: process.Inbox) -> None:
         import zenoh
 
         self.uav = uav

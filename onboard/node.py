@@ -21,7 +21,8 @@ import os
 
 from onboard.core import OnboardCore, params_from
 from onboard.link import LINKS
-from patrol import node, wire, zenohcfg
+from patrol import wire
+from patrol.runtime import process, zenoh_config
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,39 +32,39 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("PATROL_UAV"),
         help="this vehicle's id in the scenario (default $PATROL_UAV)",
     )
-    node.scenario_args(p)
+    process.scenario_args(p)
     p.add_argument(
         "--link",
         choices=sorted(LINKS),
         default=os.environ.get("PATROL_LINK", "sim"),
         help="vehicle link (default $PATROL_LINK or sim)",
     )
-    zenohcfg.add_args(p)
+    zenoh_config.add_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    sc = node.load_or_exit("onboard", args)
+    sc = process.load_or_exit("onboard", args)
     if isinstance(sc, int):
         return sc
     ids = sc.vehicle_ids()
     if args.uav not in ids:
-        node.say("onboard", f"error: --uav {args.uav!r} is not a vehicle of the scenario {ids}")
+        process.say("onboard", f"error: --uav {args.uav!r} is not a vehicle of the scenario {ids}")
         return 2
     if args.link not in LINKS:
-        node.say("onboard", f"error: --link {args.link!r}: known links {sorted(LINKS)}")
+        process.say("onboard", f"error: --link {args.link!r}: known links {sorted(LINKS)}")
         return 2
     uav = args.uav
     name = f"onboard {uav}"
-    node.install_stop()
+    process.install_stop()
     import zenoh
 
-    inbox = node.Inbox(name, ids)
+    inbox = process.Inbox(name, ids)
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     now = 0.0
     steps = 0
-    session = node.open_or_exit(name, zenohcfg.config(args))
+    session = process.open_or_exit(name, zenoh_config.config(args))
     if isinstance(session, int):
         return session
     try:
@@ -81,14 +82,14 @@ def main(argv: list[str] | None = None) -> int:
             while True:
                 own = link.recv_state()
                 now = own.stamp
-                for s in node.drain(peers):
+                for s in process.drain(peers):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Pose) and msg.uav != uav:
                         core.on_peer(msg)
-                for _role, peer, is_alive in node.liveliness_events(alive):
+                for _role, peer, is_alive in process.liveliness_events(alive):
                     if not is_alive and peer != uav:
                         core.on_peer_left(peer, now)
-                for s in node.drain(targets):
+                for s in process.drain(targets):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Target):
                         core.on_target(msg, now)
@@ -101,12 +102,12 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             token.undeclare()
             link.close()
-    except node.Stopped:
+    except process.Stopped:
         return 0
     finally:
-        node.quiet_stop()
+        process.quiet_stop()
         session.close()
-        node.say(
+        process.say(
             name,
             f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
             f"dropped {inbox.dropped} bad messages",

@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
-from patrol.scenario import Scenario
 from patrol.wire import Assignment, Conflict, Mode, Pose, Target
+from patrol.wire.scenario import Scenario
 from planner import deconfliction as dc
-from planner import patrol
+from planner import roulette
 
 Vec = tuple[float, float]
 
@@ -179,7 +179,7 @@ class PlannerCore:
         others = [p.sector for v, p in self.plans.items() if v != u]
         w = float(self.rng.random())
         before = list(self.weights)
-        sel, after = patrol.draw(self.weights, w, plan.sector, others, self.excluded)
+        sel, after = roulette.draw(self.weights, w, plan.sector, others, self.excluded)
         self.weights = after
         plan.sector, plan.waypoint = sel, self.p.sectors[sel]
         return Assignment(

@@ -18,7 +18,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from patrol import node, wire, zenohcfg
+from patrol import wire
+from patrol.runtime import process, zenoh_config
 from patrol.wire import Pose
 from planner import operator_node
 from planner.core import PlannerCore, params_from
@@ -28,27 +29,27 @@ NAME = "planner"
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m planner", description=__doc__.splitlines()[0])
-    node.scenario_args(p)
-    zenohcfg.add_args(p)
+    process.scenario_args(p)
+    zenoh_config.add_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    sc = node.load_or_exit(NAME, args)
+    sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
-    node.install_stop()
+    process.install_stop()
     import zenoh
 
     ids = sc.vehicle_ids()
-    inbox = node.Inbox(NAME, ids)
+    inbox = process.Inbox(NAME, ids)
     core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
     live: set[str] = set()
     poses: dict[str, Pose] = {}
     now = 0.0
     steps = 0
-    session = node.open_or_exit(NAME, zenohcfg.config(args))
+    session = process.open_or_exit(NAME, zenoh_config.config(args))
     if isinstance(session, int):
         return session
     try:
@@ -84,19 +85,19 @@ def main(argv: list[str] | None = None) -> int:
                 if not isinstance(tick, wire.Clock):
                     continue
                 now = tick.stamp
-                for _role, uav, is_alive in node.liveliness_events(alive):
+                for _role, uav, is_alive in process.liveliness_events(alive):
                     if uav not in inbox.known:
                         inbox.reject(wire.alive_key("onboard", uav), "unknown UAV token")
                     elif is_alive and uav not in live:
                         live.add(uav)
                         core.add_uav(uav)
-                        node.say(NAME, f"{uav} joined at t={now:.2f} s")
+                        process.say(NAME, f"{uav} joined at t={now:.2f} s")
                     elif not is_alive and uav in live:
                         live.discard(uav)
                         poses.pop(uav, None)
                         publish(core.remove_uav(uav))
-                        node.say(NAME, f"{uav} left at t={now:.2f} s")
-                for s in node.drain(pose_sub):
+                        process.say(NAME, f"{uav} left at t={now:.2f} s")
+                for s in process.drain(pose_sub):
                     msg = inbox.decode(s)
                     if isinstance(msg, Pose) and msg.uav in live:
                         poses[msg.uav] = msg
@@ -105,12 +106,12 @@ def main(argv: list[str] | None = None) -> int:
                 steps += 1
         finally:
             token.undeclare()
-    except node.Stopped:
+    except process.Stopped:
         return 0
     finally:
-        node.quiet_stop()
+        process.quiet_stop()
         session.close()
-        node.say(
+        process.say(
             NAME,
             f"stopped at t={now:.2f} s after {steps} steps; {core.conflicts_started} conflicts; "
             f"dropped {inbox.dropped} bad messages",

@@ -54,8 +54,8 @@ from collections.abc import Sequence
 
 import msgspec
 
-from patrol import scenario as scen
-from patrol.operator_wire import (
+from patrol.wire import scenario as scen
+from patrol.wire.operator import (
     Exclude,
     GetStatus,
     Home,

@@ -23,7 +23,7 @@ from typing import Any
 import msgspec
 
 from patrol import wire
-from patrol.operator_wire import OperatorEvent, OperatorReply, RequestError, decode_request
+from patrol.wire.operator import OperatorEvent, OperatorReply, RequestError, decode_request
 from planner import operator
 from planner.core import PlannerCore
 

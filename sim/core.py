@@ -8,8 +8,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from patrol.scenario import Scenario
 from patrol.wire import Command, Pose
+from patrol.wire.scenario import Scenario
 from sim.unicycle import State, step, wrap
 
 

@@ -34,7 +34,8 @@ import time
 
 import msgspec
 
-from patrol import node, wire, zenohcfg
+from patrol import wire
+from patrol.runtime import process, zenoh_config
 from sim.core import SimCore
 
 NAME = "sim"
@@ -42,7 +43,7 @@ NAME = "sim"
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim", description=__doc__.splitlines()[0])
-    node.scenario_args(p)
+    process.scenario_args(p)
     p.add_argument(
         "--speedup", type=float, default=1.0, help="sim time per wall time (1 = real time)"
     )
@@ -67,23 +68,23 @@ def build_parser() -> argparse.ArgumentParser:
         default=60.0,
         help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
     )
-    zenohcfg.add_args(p)
+    zenoh_config.add_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
-        node.say(NAME, f"error: --speedup {args.speedup} is not in (0, 1e6]")
+        process.say(NAME, f"error: --speedup {args.speedup} is not in (0, 1e6]")
         return 2
-    sc = node.load_or_exit(NAME, args)
+    sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
-    node.install_stop()
+    process.install_stop()
     import zenoh
 
     ids = sc.vehicle_ids()
-    inbox = node.Inbox(NAME, ids)
+    inbox = process.Inbox(NAME, ids)
     core = SimCore(sc)
     dt = sc.dt
     n_steps = round(sc.duration / dt)
@@ -91,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     k = 0
     slips = 0
     failsafes = 0
-    session = node.open_or_exit(NAME, zenohcfg.config(args, listen_default=[zenohcfg.HUB]))
+    session = process.open_or_exit(
+        NAME, zenoh_config.config(args, listen_default=[zenoh_config.HUB])
+    )
     if isinstance(session, int):
         return session
     try:
@@ -103,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         clock_pub = session.declare_publisher(wire.CLOCK_KEY, express=True)
         if not _wait_for(session, args.wait, args.wait_timeout, state_pub):
             return 1
-        node.say(NAME, f"clock started: {len(ids)} vehicles, dt {dt} s, speedup {args.speedup}")
+        process.say(NAME, f"clock started: {len(ids)} vehicles, dt {dt} s, speedup {args.speedup}")
         commands: dict[str, wire.Command] = {}
         t0 = time.perf_counter()
         while k < n_steps:
@@ -118,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             elif -delay > period:
                 t0 += -delay  # re-base: sim time slows down, it never jumps
                 slips += 1
-            for s in node.drain(cmd_sub):
+            for s in process.drain(cmd_sub):
                 msg = inbox.decode(s)
                 if isinstance(msg, wire.Command):
                     commands[msg.uav] = msg
@@ -128,17 +131,17 @@ def main(argv: list[str] | None = None) -> int:
                         # the flight controller's failsafe: no fresh command -> hover
                         commands[u] = msgspec.structs.replace(c, speed=0.0)
                         failsafes += 1
-                        node.say(NAME, f"{u}: no command since t={c.stamp:.2f} s, hovering")
+                        process.say(NAME, f"{u}: no command since t={c.stamp:.2f} s, hovering")
             core.step(dt, commands)
             k += 1
         token.undeclare()
         return 0
-    except node.Stopped:
+    except process.Stopped:
         return 0
     finally:
-        node.quiet_stop()
+        process.quiet_stop()
         session.close()
-        node.say(
+        process.say(
             NAME,
             f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips; "
             f"{failsafes} command-timeout hovers; "
@@ -159,7 +162,7 @@ def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict
     )
 
     def ready() -> bool:
-        for role, name, alive in node.liveliness_events(sub):
+        for role, name, alive in process.liveliness_events(sub):
             (seen.add if alive else seen.discard)(f"{role}/{name}")
         if not want <= seen:
             return False
@@ -167,8 +170,8 @@ def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict
             return all(p.matching_status.matching for p in state_pub.values())
         return True
 
-    ok = node.wait_until(ready, timeout)
+    ok = process.wait_until(ready, timeout)
     sub.undeclare()
     if not ok:
-        node.say(NAME, f"error: gave up after {timeout} s waiting for {sorted(want - seen)}")
+        process.say(NAME, f"error: gave up after {timeout} s waiting for {sorted(want - seen)}")
     return ok

@@ -22,7 +22,8 @@ from typing import Any
 
 import zenoh
 
-from patrol import node, wire, zenohcfg
+from patrol import wire
+from patrol.runtime import process, zenoh_config
 
 DEADLINE = 60.0  # [s] wall: generous, for a loaded machine
 
@@ -38,7 +39,7 @@ def hub(port: int) -> str:
 
 
 def wait_for(pred: Callable[[], bool], what: str, timeout: float = DEADLINE) -> None:
-    if not node.wait_until(pred, timeout, poll=0.01):
+    if not process.wait_until(pred, timeout, poll=0.01):
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
@@ -100,7 +101,7 @@ class Bus:
         ns = argparse.Namespace(
             zenoh_config=None, zenoh_mode="peer", connect=[hub(port)], listen=None
         )
-        self.session = zenoh.open(zenohcfg.config(ns))
+        self.session = zenoh.open(zenoh_config.config(ns))
         fifo = zenoh.handlers.FifoChannel
         self._alive = self.session.liveliness().declare_subscriber(
             wire.ALL_ALIVE, fifo(1024), history=True
@@ -118,9 +119,9 @@ class Bus:
         self.targets: list[wire.Target] = []
 
     def poll(self) -> None:
-        for role, name, is_alive in node.liveliness_events(self._alive):
+        for role, name, is_alive in process.liveliness_events(self._alive):
             (self.alive.add if is_alive else self.alive.discard)(f"{role}/{name}")
-        for s in node.drain(self._states):
+        for s in process.drain(self._states):
             p = wire.decode(str(s.key_expr), s.payload.to_bytes())
             assert isinstance(p, wire.Pose)
             self.latest[p.uav] = p
@@ -128,13 +129,13 @@ class Bus:
             for v, q in self.latest.items():
                 if v != p.uav and q.stamp == p.stamp:
                     self.min_sep = min(self.min_sep, math.hypot(p.x - q.x, p.y - q.y))
-        for s in node.drain(self._status):
+        for s in process.drain(self._status):
             st = wire.decode(str(s.key_expr), s.payload.to_bytes())
             assert isinstance(st, wire.Status)
             self.statuses.append(st)
-        for s in node.drain(self._events):
+        for s in process.drain(self._events):
             self.events.append(wire.decode(str(s.key_expr), s.payload.to_bytes()))
-        for s in node.drain(self._targets):
+        for s in process.drain(self._targets):
             t = wire.decode(str(s.key_expr), s.payload.to_bytes())
             assert isinstance(t, wire.Target)
             self.targets.append(t)

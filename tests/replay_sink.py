@@ -14,7 +14,8 @@ import time
 
 import zenoh
 
-from patrol import wire, zenohcfg
+from patrol import wire
+from patrol.runtime import zenoh_config
 
 
 def main() -> int:
@@ -25,7 +26,7 @@ def main() -> int:
         connect=["tcp/127.0.0.1:1"],
         listen=[f"tcp/127.0.0.1:{port}"],
     )
-    cfg = zenohcfg.config(ns)
+    cfg = zenoh_config.config(ns)
     cfg.insert_json5("connect/endpoints", "[]")
     deadline = time.monotonic() + 120.0
     got = 0

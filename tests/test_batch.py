@@ -10,10 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from patrol import cli, encounters
-from patrol import scenario as scen
-from patrol.batch import CONFIGS, fly
-from patrol.simulate import InProcess, Perturb
+from patrol import cli
+from patrol.harness import encounters
+from patrol.harness.batch import CONFIGS, fly
+from patrol.harness.inprocess import InProcess, Perturb
+from patrol.wire import scenario as scen
 
 KEYS = {
     "runs",

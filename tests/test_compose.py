@@ -80,7 +80,7 @@ def test_python_services_are_clients_of_the_router_with_clean_shutdown() -> None
 
 
 def test_onboard_services_fly_distinct_scenario_vehicles() -> None:
-    from patrol import scenario
+    from patrol.wire import scenario
 
     services = compose()["services"]
     ids = []
@@ -107,9 +107,8 @@ def test_dockerfile_installs_every_package() -> None:
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
     assert re.search(r"^RUN pip install \.", text, re.M)
-    packages = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
-        "packages"
-    ]
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    packages = [p for p in find["find"]["include"] if "." not in p]
     copied = re.findall(r"^COPY (\S+) ", text, re.M)
     for pkg in packages:
         assert pkg in copied, f"Dockerfile does not COPY package {pkg}"
@@ -156,8 +155,9 @@ def expected_tokens(services: dict[str, Any]) -> set[str]:
 
 
 def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
-    from patrol import contract, mcaplog, wire
-    from patrol.recorder import read_complete
+    from patrol import wire
+    from patrol.log import contract, reader
+    from patrol.log.recover import read_complete
 
     services = compose()["services"]
     port = free_port()
@@ -226,7 +226,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
     )
     assert log_path.parent == tmp_path / "logs"
     assert contract.check(log_path) == [], logs()
-    log = mcaplog.read(log_path)
+    log = reader.read(log_path)
     for u in uavs:
         assert any(r.topic == wire.pose_key(u) for r in log.records), f"no {u} pose in the log"
     topics = {t for t, _, _ in read_complete(log_path)}

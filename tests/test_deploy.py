@@ -70,7 +70,7 @@ def test_onboard_requirements_are_pyproject_ranges() -> None:
 
 def test_env_file_configures_uav_link_and_router() -> None:
     from onboard.link import LINKS
-    from patrol import scenario
+    from patrol.wire import scenario
 
     env = env_file()
     sc = scenario.load(env["PATROL_SCENARIO"])

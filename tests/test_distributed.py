@@ -11,8 +11,9 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from patrol import contract, mcaplog, wire
-from patrol.recorder import read_complete
+from patrol import wire
+from patrol.log import contract, reader
+from patrol.log.recover import read_complete
 from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
 
 GRID = """
@@ -99,19 +100,19 @@ def _up(tmp: Path, port: int, scenario: str, log: Path, *extra: str) -> subproce
     )
 
 
-def _log_checks(path: Path) -> mcaplog.Log:
+def _log_checks(path: Path) -> reader.Log:
     """What every log must pass, in-process or distributed."""
     assert contract.check(path) == []
-    log = mcaplog.read(path)
+    log = reader.read(path)
     topics = {r.topic for r in log.records}
     for t in (wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY):
         assert t in topics
     for u in ("uav1", "uav2"):
         assert wire.pose_key(u) in topics
-    sc = mcaplog.read(path).scenario_json
+    sc = reader.read(path).scenario_json
     r_s = float(__import__("json").loads(sc)["r_s"])
     latest: dict[float, dict[str, wire.Pose]] = {}
-    for r in mcaplog.iter_topic(log, f"{wire.PREFIX}/uav/"):
+    for r in reader.iter_topic(log, f"{wire.PREFIX}/uav/"):
         if isinstance(r.msg, wire.Pose):
             latest.setdefault(r.msg.stamp, {})[r.msg.uav] = r.msg
     seps = [
@@ -332,7 +333,7 @@ def test_recorder_sigkill_leaves_a_readable_first_second(tmp_path: Path) -> None
         Proc(
             tmp_path,
             "recorder",
-            "patrol.recorder",
+            "recorder",
             *node_args(port, scenario, "--log", str(log_path)),
         ),
     ]
@@ -394,7 +395,7 @@ def test_patrol_up_exits_non_zero_when_a_process_dies(tmp_path: Path) -> None:
     assert "patrol up: process died: planner" in err
     # the others were stopped cleanly and the log was finalised
     assert "process died: recorder" not in err and "process died: sim" not in err
-    log = mcaplog.read(tmp_path / "up.mcap")  # finalised: the seeking reader opens it
+    log = reader.read(tmp_path / "up.mcap")  # finalised: the seeking reader opens it
     assert max(r.msg.stamp for r in log.records if r.topic == wire.CLOCK_KEY) >= 1.0
 
 
@@ -427,7 +428,7 @@ def test_patrol_up_runs_three_uavs(tmp_path: Path) -> None:
     up = _up(tmp_path, free_port(), scenario, log_path, "--speedup", "10")
     assert up.wait(DEADLINE * 2) == 0, (tmp_path / "up.stderr").read_text()
     assert contract.check(log_path) == []
-    log = mcaplog.read(log_path)
+    log = reader.read(log_path)
     assert {r.msg.uav for r in log.records if isinstance(r.msg, wire.Assignment)} == {
         "uav1",
         "uav2",

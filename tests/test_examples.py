@@ -7,8 +7,8 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from patrol import scenario
-from patrol.simulate import simulate
+from patrol.harness.inprocess import simulate
+from patrol.wire import scenario
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "scenarios").glob("*.toml"))
 

@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from patrol import mcaplog
+from patrol.log import reader
 from tests.golden import check, rerecord
 
 LOGS = check.golden_logs()
@@ -35,7 +35,7 @@ def test_cores_reproduce_the_golden_log(path: Path) -> None:
         pytest.fail(
             f"{exc}\n(if this change of behaviour is intended: python -m tests.golden.rerecord)"
         )
-    log = mcaplog.read(path)
+    log = reader.read(path)
     # every recorded output was compared
     planner_out = sum(1 for r in log.records if r.topic.startswith("patrol/planner/"))
     planner_out += sum(1 for r in log.records if r.topic.endswith("/target"))

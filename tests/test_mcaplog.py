@@ -1,4 +1,4 @@
-"""LogWriter's write path (patrol.mcaplog): the file is byte for byte what mcap's own
+"""LogWriter's write path (patrol.log.writer): the file is byte for byte what mcap's own
 ``Writer.add_message`` writes, across chunk boundaries, flushes, channels registered
 mid-chunk, raw payloads and the scene channels."""
 
@@ -10,9 +10,10 @@ from typing import Any
 import msgspec
 import pytest
 
-from patrol import mcaplog, wire
-from patrol import scenario as scen
-from patrol.simulate import simulate
+from patrol import wire
+from patrol.harness.inprocess import simulate
+from patrol.log import reader, writer
+from patrol.wire import scenario as scen
 
 
 class _Collect:
@@ -27,7 +28,7 @@ class _Collect:
 
 def _write(path: Path, calls: list[tuple[str, msgspec.Struct]], chunk_size: int) -> None:
     sc_json = scen.to_json(scen.paper())
-    with mcaplog.LogWriter(path, sc_json, chunk_size=chunk_size) as log:
+    with writer.LogWriter(path, sc_json, chunk_size=chunk_size) as log:
         for i, (key, msg) in enumerate(calls):
             if i % 7 == 3:  # the recorder's path: raw payload, type from the key
                 log.write_raw(key, wire.encode(msg), int(msg.stamp * 1e9))  # type: ignore[attr-defined]
@@ -52,10 +53,10 @@ def test_fast_write_path_is_byte_identical_to_mcap_add_message(
     def no_private_state(_w: Any) -> None:
         return None  # as with an mcap version whose writer internals differ
 
-    monkeypatch.setattr(mcaplog, "_private_state", no_private_state)
+    monkeypatch.setattr(writer, "_private_state", no_private_state)
     public = tmp_path / "public.mcap"
     _write(public, sink.calls, chunk_size)
     data = fast.read_bytes()
     assert data == public.read_bytes()
-    log = mcaplog.read(fast)
+    log = reader.read(fast)
     assert log.bad == 0 and len(log.records) == len(sink.calls)

@@ -10,8 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from patrol import scenario, wire
-from patrol.operator_wire import (
+from patrol import wire
+from patrol.harness.inprocess import InProcess
+from patrol.wire import Assignment, Pose, Target, scenario
+from patrol.wire.operator import (
     Exclude,
     GetStatus,
     Home,
@@ -25,9 +27,7 @@ from patrol.operator_wire import (
     SetWeights,
     decode_request,
 )
-from patrol.simulate import InProcess
-from patrol.wire import Assignment, Pose, Target
-from planner import operator, patrol
+from planner import operator, roulette
 from planner.core import PlannerCore, params_from
 from tests.strategies import unit_draw
 
@@ -334,17 +334,17 @@ def test_operator_event_is_in_the_log_contract() -> None:
 
 def test_patrol_functions_unchanged_without_exclusion() -> None:
     w = [0.1, 0.2, 0.3, 0.4]
-    assert patrol.update(w, 2) == patrol.update(w, 2, frozenset())
-    assert patrol.eligible_for(4, 1, [2]) == patrol.eligible_for(4, 1, [2], set())
-    assert patrol.eligible_for(2, 0, [1], set()) == [False, True]
+    assert roulette.update(w, 2) == roulette.update(w, 2, frozenset())
+    assert roulette.eligible_for(4, 1, [2]) == roulette.eligible_for(4, 1, [2], set())
+    assert roulette.eligible_for(2, 0, [1], set()) == [False, True]
 
 
 def test_excluded_sector_never_eligible_even_in_fallback() -> None:
     # visitable {0, 1}; own 0, other 1 -> fallback to the other's sector, never 2 or 3
-    assert patrol.eligible_for(4, 0, [1], {2, 3}) == [False, True, False, False]
-    assert patrol.eligible_for(3, 0, [None], {1, 2}) == [True, False, False]
-    assert patrol.update([0.0, 1.0, 0.0], 1, {2}) == [1.0, 0.0, 0.0]
-    assert patrol.update([1.0, 0.0], 0, {1}) == [1.0, 0.0]
+    assert roulette.eligible_for(4, 0, [1], {2, 3}) == [False, True, False, False]
+    assert roulette.eligible_for(3, 0, [None], {1, 2}) == [True, False, False]
+    assert roulette.update([0.0, 1.0, 0.0], 1, {2}) == [1.0, 0.0, 0.0]
+    assert roulette.update([1.0, 0.0], 0, {1}) == [1.0, 0.0]
 
 
 @settings(max_examples=80, deadline=None)

@@ -22,8 +22,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from patrol import contract, mcaplog, node, wire
-from patrol.operator_wire import OperatorEvent
+from patrol import wire
+from patrol.log import contract, reader
+from patrol.runtime import process
+from patrol.wire.operator import OperatorEvent
 from tests.procs import DEADLINE, Bus, free_port, hub, wait_for
 
 SPEEDUP = "10"
@@ -52,7 +54,7 @@ class System:
 
     def poll(self) -> None:
         self.bus.poll()
-        for s in node.drain(self.log_sub):
+        for s in process.drain(self.log_sub):
             ev = wire.decode(str(s.key_expr), s.payload.to_bytes())
             assert isinstance(ev, OperatorEvent)
             self.events.append(ev)
@@ -302,7 +304,7 @@ def test_every_request_and_reply_is_on_the_bus_and_in_the_log(system: System) ->
     # stop the system; the recorder has written every event
     system.up.terminate()
     system.up.wait(DEADLINE * 2)
-    log = mcaplog.read(system.log)
+    log = reader.read(system.log)
     logged = [r.msg for r in log.records if r.topic == wire.OPERATOR_LOG_KEY]
 
     def order(e: OperatorEvent) -> tuple[float, float]:

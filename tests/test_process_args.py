@@ -12,7 +12,7 @@ MODULES = [
     ["sim"],
     ["planner"],
     ["onboard", "--uav", "uav1"],
-    ["patrol.recorder", "--log", "{tmp}/x.mcap"],
+    ["recorder", "--log", "{tmp}/x.mcap"],
 ]
 
 
@@ -25,7 +25,7 @@ CASES = [
     (module, name)
     for module in MODULES
     for name in BAD
-    if name != "duration" or module[0] in ("sim", "patrol.recorder")
+    if name != "duration" or module[0] in ("sim", "recorder")
 ]
 
 

@@ -18,10 +18,11 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from patrol import cli, mcaplog, recover
-from patrol import scenario as scen
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
+from patrol import cli
+from patrol.harness.inprocess import simulate
+from patrol.log import reader, recover
+from patrol.log.writer import LogWriter
+from patrol.wire import scenario as scen
 
 Msg = tuple[str, int, bytes]
 
@@ -100,7 +101,7 @@ def test_truncated_at_many_offsets(original: Path, tmp_path: Path) -> None:
         if cut == size:
             assert s.complete and got == full
         if len(got):
-            log = mcaplog.read(out)  # the metadata and the schemas survived
+            log = reader.read(out)  # the metadata and the schemas survived
             assert log.bad == 0 and log.records
 
 
@@ -137,8 +138,9 @@ def test_cli_recover_and_bad_input(
 WRITER = textwrap.dedent(
     """
     import sys
-    from patrol import scenario as scen, wire
-    from patrol.mcaplog import LogWriter
+    from patrol.wire import scenario as scen
+    from patrol import wire
+    from patrol.log.writer import LogWriter
     from patrol.wire import Pose
     log = LogWriter(sys.argv[1], scen.to_json(scen.paper()), chunk_size=8 * 1024)
     i = 0
@@ -170,13 +172,13 @@ def test_sigkilled_writer(tmp_path: Path) -> None:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
-    with pytest.raises(mcaplog.LogError):  # the killed file is not readable as it is
-        mcaplog.read(path)
+    with pytest.raises(reader.LogError):  # the killed file is not readable as it is
+        reader.read(path)
     out = tmp_path / "recovered.mcap"
     s = recover.recover(path, out)
     assert not s.complete
     _check_valid(out)
-    log = mcaplog.read(out)
+    log = reader.read(out)
     poses = [r.msg for r in log.records if r.topic.endswith("/pose")]
     assert len(poses) >= durable  # everything flushed before the kill is back
     # ... and exactly the sequence that was written, with nothing invented

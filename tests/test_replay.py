@@ -14,10 +14,11 @@ from typing import Any
 
 import pytest
 
-from patrol import mcaplog, wire
-from patrol import scenario as scen
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
+from patrol import wire
+from patrol.harness.inprocess import simulate
+from patrol.log import reader
+from patrol.log.writer import LogWriter
+from patrol.wire import scenario as scen
 from tests.procs import free_port
 
 DEADLINE = 120.0
@@ -169,5 +170,5 @@ def test_bad_input(tmp_path: Path, short_log: Path) -> None:
         assert proc.returncode == 2, (args, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("patrol: error:"), (args, proc.stderr)
-    with pytest.raises(mcaplog.LogError):
-        mcaplog.read(text)
+    with pytest.raises(reader.LogError):
+        reader.read(text)

@@ -12,11 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from patrol import cli, mcaplog, report, wire
-from patrol import scenario as scen
-from patrol.mcaplog import LogError, LogWriter
-from patrol.simulate import simulate
+from patrol import cli, wire
+from patrol.analysis import report
+from patrol.harness.inprocess import simulate
+from patrol.log import reader
+from patrol.log.reader import LogError
+from patrol.log.writer import LogWriter
 from patrol.wire import Conflict, Pose, Status, Target
+from patrol.wire import scenario as scen
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -218,7 +221,7 @@ def test_bad_input_cli_one_line_exit_2_no_traceback(tmp_path: Path) -> None:
 
 
 def test_reading_keeps_contract_records_only(handmade: Path) -> None:
-    log = mcaplog.read(handmade)
+    log = reader.read(handmade)
     assert all(wire.type_of_key(r.topic) is not None for r in log.records)
 
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from patrol import scenario
 from patrol.cli import main
+from patrol.wire import scenario
 
 GOOD = """
 name = "small"

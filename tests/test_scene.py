@@ -10,10 +10,11 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from patrol import scenario as scen
-from patrol import scene, wire
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
+from patrol import wire
+from patrol.harness.inprocess import simulate
+from patrol.log import scene
+from patrol.log.writer import LogWriter
+from patrol.wire import scenario as scen
 
 
 def _validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:

@@ -8,18 +8,18 @@ from pathlib import Path
 
 import msgspec
 
-from patrol import contract, mcaplog, scenario
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
-from patrol.wire import Assignment, Conflict, Status
+from patrol.harness.inprocess import simulate
+from patrol.log import contract, reader
+from patrol.log.writer import LogWriter
+from patrol.wire import Assignment, Conflict, Status, scenario
 
 
-def run_to_log(tmp_path: Path, sc: scenario.Scenario, name: str = "run.mcap") -> mcaplog.Log:
+def run_to_log(tmp_path: Path, sc: scenario.Scenario, name: str = "run.mcap") -> reader.Log:
     path = tmp_path / name
     with LogWriter(path, scenario.to_json(sc)) as log:
         simulate(sc, log=log)
     assert contract.check(path) == []
-    return mcaplog.read(path)
+    return reader.read(path)
 
 
 def test_log_contract_and_patrol_coverage(tmp_path: Path) -> None:
@@ -84,7 +84,7 @@ def test_default_patrol_keeps_separation_over_several_seeds() -> None:
 
 
 def test_perturbations_reach_every_channel() -> None:
-    from patrol.simulate import InProcess, Perturb
+    from patrol.harness.inprocess import InProcess, Perturb
 
     sc = scenario.load("paper")
     # everything between processes lost: no planner input, no target, no peer pose
@@ -117,7 +117,7 @@ def test_emergency_layer_alone_does_not_chatter_head_on() -> None:
         ],
         duration=60.0,
     )
-    from patrol.simulate import InProcess
+    from patrol.harness.inprocess import InProcess
 
     def fly(mode: str) -> tuple[bool, int, float]:
         run = InProcess(sc, mode, after_script="hold")  # hover at the goal
@@ -147,6 +147,6 @@ def test_two_new_waypoints_in_one_step_give_one_conflict(tmp_path: Path) -> None
     path = tmp_path / "t0.mcap"
     with LogWriter(path, scenario.to_json(sc)) as writer:
         simulate(sc, log=writer)
-    log = mcaplog.read(path)
+    log = reader.read(path)
     events = [(r.msg.event, r.log_time) for r in log.records if isinstance(r.msg, Conflict)]
     assert events == [("start", 0.0)]

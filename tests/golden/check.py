@@ -30,8 +30,9 @@ import msgspec
 
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
-from patrol import mcaplog, wire
-from patrol import scenario as scen
+from patrol import wire
+from patrol.log import reader
+from patrol.wire import scenario as scen
 from planner.core import PlannerCore
 from planner.core import params_from as planner_params
 from sim.core import SimCore
@@ -63,7 +64,7 @@ class Counts:
     modes: set[str] = field(default_factory=set)
 
 
-def ticks_of(log: mcaplog.Log) -> list[Tick]:
+def ticks_of(log: reader.Log) -> list[Tick]:
     by_t: dict[float, Tick] = {}
     order: list[float] = []
     for r in log.records:
@@ -130,7 +131,7 @@ def same_status(got: wire.Status | None, want: wire.Status | None) -> str | None
 
 def replay(path: str | Path) -> Counts:
     """Replay one log through the cores; raises Mismatch at the first difference."""
-    log = mcaplog.read(path)
+    log = reader.read(path)
     sc = scen.from_json(log.scenario_json)
     mode = sc.mode
     ids = sc.vehicle_ids()

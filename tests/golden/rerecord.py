@@ -14,10 +14,10 @@ from pathlib import Path
 
 import msgspec
 
-from patrol import report
-from patrol import scenario as scen
-from patrol.mcaplog import LogWriter
-from patrol.simulate import simulate
+from patrol.analysis import report
+from patrol.harness.inprocess import simulate
+from patrol.log.writer import LogWriter
+from patrol.wire import scenario as scen
 from tests.golden import check
 
 HERE = Path(__file__).resolve().parent

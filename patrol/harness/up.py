@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from patrol import zenohcfg
+from patrol.runtime import zenoh_config
 
 STOP_WAIT = 10.0  # [s] wall, per process, after SIGTERM before SIGKILL
 
@@ -40,8 +40,8 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default="logs/up.mcap", help="MCAP log path (default logs/up.mcap)")
     p.add_argument(
         "--hub",
-        default=zenohcfg.HUB,
-        help=f"endpoint the sim listens on and the others connect to (default {zenohcfg.HUB})",
+        default=zenoh_config.HUB,
+        help=f"endpoint the sim listens on and the others connect to (default {zenoh_config.HUB})",
     )
     p.add_argument(
         "--start-timeout",
@@ -88,10 +88,10 @@ class Watch:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from patrol import node
-    from patrol.cli import UserError, _scenario
+    from patrol.errors import UserError
+    from patrol.runtime import process
 
-    sc = _scenario(args)
+    sc = process.scenario_from_args(args)
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
         raise UserError(f"--speedup: {args.speedup} is not in (0, 1e6]")
     if not args.hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
@@ -121,7 +121,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         ),
         (
             "recorder",
-            ["patrol.recorder", *common, "--duration", repr(duration), "--log", args.log],
+            ["recorder", *common, "--duration", repr(duration), "--log", args.log],
         ),
         ("planner", ["planner", *common]),
         *[(f"onboard {u}", ["onboard", "--uav", u, *common]) for u in ids],
@@ -154,8 +154,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 cmd, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent
             )
         try:
-            session = node.open_session("patrol up", zenohcfg.config(obs_args))
-        except node.SessionError as exc:
+            session = process.open_session("patrol up", zenoh_config.config(obs_args))
+        except process.SessionError as exc:
             raise UserError(str(exc)) from None
         failed = _watch(session, procs, watch, sc, tty, args.no_status)
     except KeyboardInterrupt:
@@ -197,9 +197,10 @@ def _watch(
     """Follow the run until the sim exits; the names of processes that died."""
     import zenoh
 
-    from patrol import node, wire
+    from patrol import wire
+    from patrol.runtime import process
 
-    inbox = node.Inbox("patrol up", sc.vehicle_ids())
+    inbox = process.Inbox("patrol up", sc.vehicle_ids())
     n = len(watch.ids)
     states = session.declare_subscriber(wire.state_key("*"), zenoh.handlers.RingChannel(64 * n))
     status = session.declare_subscriber(wire.ALL_STATUS, zenoh.handlers.FifoChannel(1 << 12))
@@ -209,17 +210,17 @@ def _watch(
     ]
     last_print = time.monotonic()
     while True:
-        for s in node.drain(states):
+        for s in process.drain(states):
             msg = inbox.decode(s)
             if isinstance(msg, wire.Pose):
                 watch.on_state(msg)
-        for s in node.drain(status):
+        for s in process.drain(status):
             msg = inbox.decode(s)
             if isinstance(msg, wire.Status):
                 watch.on_status(msg)
-        for _s in node.drain(events[0]):
+        for _s in process.drain(events[0]):
             watch.assignments += 1
-        for s in node.drain(events[1]):
+        for s in process.drain(events[1]):
             msg = inbox.decode(s)
             if isinstance(msg, wire.Conflict) and msg.event == "start":
                 watch.conflicts += 1
@@ -262,7 +263,7 @@ def _stop(procs: dict[str, subprocess.Popen[bytes]]) -> list[str]:
 def _summary(path: str, watch: Watch, sc: Any, failed: list[str], interrupted: bool) -> None:
     """The run's outcome, then the report of its log (the log is the authority: the live
     watcher may have joined the bus a moment after the first messages)."""
-    from patrol import report
+    from patrol.analysis import report
 
     print(
         f"patrol up: scenario {sc.name!r} seed {sc.seed}: reached t={watch.t:.1f} s "

@@ -2,7 +2,7 @@
 
 The operator (``patrol op ...``) sends one request per Zenoh query to the
 planner's queryable on ``patrol/operator/request`` (key expressions are built
-in patrol.wire). The payload is a JSON ``Request``: a tagged union whose tag
+in patrol.wire.keys). The payload is a JSON ``Request``: a tagged union whose tag
 field ``op`` names the request. The planner answers every query with exactly
 one ``OperatorReply`` and publishes an ``OperatorEvent`` (request + reply +
 who + when) on ``patrol/operator/log``, so a recorder of ``patrol/**`` logs it.
@@ -24,7 +24,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from patrol.wire import Mode, Point, Stamp, UavId
+from patrol.wire.messages import Mode, Point, Stamp, UavId
 
 OperatorName = Annotated[
     str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")

@@ -30,10 +30,12 @@ import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from patrol import mcaplog, wire, zenohcfg
-from patrol.cli import UserError
+from patrol import wire
+from patrol.errors import UserError
+from patrol.log import reader, writer
+from patrol.runtime import zenoh_config
 
-NS = mcaplog.NS
+NS = writer.NS
 
 
 class Item(NamedTuple):
@@ -49,9 +51,9 @@ def load_items(
     import zenoh
     from mcap.reader import make_reader
 
-    log = mcaplog.read(path)  # LogError: missing, not MCAP, not a patrol log
+    log = reader.read(path)  # LogError: missing, not MCAP, not a patrol log
     if not any(isinstance(r.msg, wire.Pose) for r in log.records):
-        raise mcaplog.LogError(f"{path}: no channels of the log contract; nothing to replay")
+        raise reader.LogError(f"{path}: no channels of the log contract; nothing to replay")
     exprs = []
     for p in patterns or []:
         try:
@@ -145,21 +147,21 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.wait < 0:
         raise UserError(f"--wait: {args.wait} is not >= 0")
     items = load_items(args.log, args.topics, not args.no_clock, args.speed)
-    from patrol import node
+    from patrol.runtime import process
 
-    node.install_stop()
+    process.install_stop()
     import zenoh
 
     t_wall = time.monotonic()
     n = 0
     try:
-        with zenoh.open(zenohcfg.config(args)) as session:
+        with zenoh.open(zenoh_config.config(args)) as session:
             try:
                 n = run(session, items, args.speed, args.loop, args.wait, print)
-            except node.Stopped:
-                node.quiet_stop()
-    except node.Stopped:
-        node.quiet_stop()
+            except process.Stopped:
+                process.quiet_stop()
+    except process.Stopped:
+        process.quiet_stop()
     span = (items[-1].log_time - items[0].log_time) / NS
     print(
         f"replayed {n} messages ({span:.1f} s of log per pass, {len(items)} per pass) "
@@ -182,5 +184,5 @@ def register(sub: Any) -> None:
         metavar="S",
         help="wait up to S s for a matching subscriber before starting (default 10; 0: none)",
     )
-    zenohcfg.add_args(p)
+    zenoh_config.add_args(p)
     p.set_defaults(func=cmd_replay)

@@ -30,10 +30,10 @@ from onboard.avoidance import trigger_separation
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
 from patrol import wire
-from patrol.mcaplog import LogWriter
-from patrol.scenario import Scenario
-from patrol.scenario import to_json as scenario_json
+from patrol.log.writer import LogWriter
 from patrol.wire import Pose, Target
+from patrol.wire.scenario import Scenario
+from patrol.wire.scenario import to_json as scenario_json
 from planner import deconfliction as dc
 from planner.core import PlannerCore
 from planner.core import params_from as planner_params

@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
+
+from patrol.errors import UserError
 
 Length = Annotated[float, msgspec.Meta(gt=0.0, le=1.0e4)]
 Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
@@ -24,7 +26,7 @@ AvoidMode = Literal["default", "paper", "emergency", "none"]
 AVOID_MODES: tuple[str, ...] = ("default", "paper", "emergency", "none")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UserError):
     """A scenario that cannot be used; str() is one line naming the problem."""
 
 
@@ -111,9 +113,8 @@ def sectors_of(region: Region) -> list[tuple[float, float]]:
     ]
 
 
-def validate(sc: Scenario) -> Scenario:
-    """Cross-field checks msgspec cannot express; raises ScenarioError naming the field."""
-    reg = sc.region
+def region_sectors(reg: Region) -> list[tuple[float, float]]:
+    """The visitable sectors of a region, after the checks msgspec cannot express."""
     if (reg.grid is None) == (reg.waypoints is None):
         raise ScenarioError("region: give exactly one of region.grid or region.waypoints")
     if reg.grid is not None:
@@ -123,6 +124,12 @@ def validate(sc: Scenario) -> Scenario:
     sectors = sectors_of(reg)
     if not sectors:
         raise ScenarioError("region: no visitable sectors")
+    return sectors
+
+
+def validate(sc: Scenario) -> Scenario:
+    """Cross-field checks msgspec cannot express; raises ScenarioError naming the field."""
+    sectors = region_sectors(sc.region)
     if len(sectors) < len(sc.vehicles):
         raise ScenarioError(
             f"region: {len(sectors)} visitable sectors for {len(sc.vehicles)} vehicles; "
@@ -187,6 +194,24 @@ def paper() -> Scenario:
 BUILTIN = {"paper": paper}
 
 
+_T = TypeVar("_T")
+
+
+def read_file(path: Path, kind: type[_T]) -> _T:
+    """A TOML (or, by suffix, JSON) file decoded into ``kind``; ScenarioError naming the file."""
+    try:
+        data = path.read_bytes()
+        if path.suffix == ".json":
+            return msgspec.json.decode(data, type=kind)
+        return msgspec.convert(tomllib.loads(data.decode()), type=kind)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+
+
 def load(name_or_path: str) -> Scenario:
     """A built-in scenario by name, or a .toml / .json file. Raises ScenarioError."""
     if name_or_path in BUILTIN:
@@ -195,20 +220,48 @@ def load(name_or_path: str) -> Scenario:
     if not path.exists():
         known = ", ".join(sorted(BUILTIN))
         raise ScenarioError(f"scenario {name_or_path!r}: no such file or built-in ({known})")
-    try:
-        data = path.read_bytes()
-        if path.suffix == ".json":
-            sc = msgspec.json.decode(data, type=Scenario)
-        else:
-            sc = msgspec.convert(tomllib.loads(data.decode()), type=Scenario)
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    sc = read_file(path, Scenario)
     try:
         return validate(sc)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+
+def override(
+    sc: Scenario,
+    seed: int | None = None,
+    duration: float | None = None,
+    mode: str | None = None,
+) -> Scenario:
+    """The scenario with command-line overrides (None keeps the scenario's value)."""
+    changes: dict[str, object] = {}
+    if seed is not None:
+        if not 0 <= seed <= 2**63 - 1:
+            raise ScenarioError(f"--seed: {seed} is not within [0, 2**63 - 1]")
+        changes["seed"] = seed
+    if duration is not None:
+        if not (math.isfinite(duration) and 0.0 < duration <= 1.0e7):
+            raise ScenarioError(f"--duration: {duration} is not within (0, 1e7] s")
+        changes["duration"] = duration
+    if mode is not None:
+        if mode not in AVOID_MODES:
+            raise ScenarioError(f"--mode: {mode!r} is not one of {', '.join(AVOID_MODES)}")
+        changes["mode"] = mode
+    return msgspec.structs.replace(sc, **changes) if changes else sc
+
+
+class RegionFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """``patrol op region FILE``: a scenario-style region and, optionally, its weights."""
+
+    region: Region
+    weights: list[float] | None = None
+
+
+def load_region(path: str) -> tuple[list[tuple[float, float]], list[float] | None]:
+    """The sectors and weights of a region file; ScenarioError naming the file and the problem."""
+    rf = read_file(Path(path), RegionFile)
+    try:
+        return region_sectors(rf.region), rf.weights
     except ScenarioError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
 

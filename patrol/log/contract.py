@@ -16,7 +16,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from patrol import mcaplog, wire
+from patrol import wire
+from patrol.log import reader
 from patrol.wire import Assignment
 
 SCENARIO_KEYS = ("r_a", "r_s", "d_collision", "sectors", "weights", "seed", "vehicles")
@@ -24,7 +25,7 @@ SCENARIO_KEYS = ("r_a", "r_s", "d_collision", "sectors", "weights", "seed", "veh
 
 def check(path: str | Path) -> list[str]:
     problems: list[str] = []
-    log = mcaplog.read(path)  # raises LogError for a missing / non-MCAP / non-patrol file
+    log = reader.read(path)  # raises LogError for a missing / non-MCAP / non-patrol file
     doc = json.loads(log.scenario_json)
     for key in SCENARIO_KEYS:
         if key not in doc:

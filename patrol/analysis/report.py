@@ -1,6 +1,6 @@
 """``patrol report LOG``: what happened in a run, computed from its MCAP log alone.
 
-Pure analysis of a :class:`patrol.mcaplog.Log` (no clock, no I/O) into a
+Pure analysis of a :class:`patrol.reader.Log` (no clock, no I/O) into a
 msgspec :class:`Report`; the CLI handler and :func:`print_report` are the
 shell. Works on logs of ``patrol simulate`` and of the distributed system.
 
@@ -40,8 +40,9 @@ from typing import Any
 
 import msgspec
 
-from patrol import mcaplog, wire
-from patrol.mcaplog import Log, LogError
+from patrol import wire
+from patrol.log import reader
+from patrol.log.reader import Log, LogError
 
 # --- the report ---------------------------------------------------------------
 
@@ -419,7 +420,7 @@ def analyse(log: Log, path: str | Path = "log") -> Report:
 
 def load(path: str | Path) -> Log:
     """Read a run log, raising LogError (one line) unless it has the contract's channels."""
-    log = mcaplog.read(path)
+    log = reader.read(path)
     require_contract(log, path)
     scenario_doc(log)
     return log
@@ -478,7 +479,7 @@ def print_report(path: str | Path, plots: str | Path | None = None) -> None:
     rep = analyse(log, path)
     print(format_report(rep))
     if plots is not None:
-        from patrol import plots as plotmod
+        from patrol.analysis import plots as plotmod
 
         for p in plotmod.write_all(log, plots):
             print(f"plot: {p}")
@@ -495,7 +496,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     else:
         print(format_report(rep))
     if args.plots:
-        from patrol import plots as plotmod
+        from patrol.analysis import plots as plotmod
 
         written = plotmod.write_all(log, args.plots)
         if not args.json:

@@ -4,7 +4,7 @@ Flies pairwise encounters (patrol.encounters: random draws or a JSON file,
 plus the deterministic edge cases) in four configurations -- ``none`` (no
 avoidance), ``emergency`` (eqs 18-22 only), ``paper`` (the paper as written)
 and ``default`` (this project's hardened logic) -- with the in-process
-simulator (patrol.simulate.InProcess), each UAV scripted to its goal and then
+simulator (patrol.inprocess.InProcess), each UAV scripted to its goal and then
 hovering there. It reports, per configuration, collision and loss-of-separation
 rates (with a Wilson 95 % upper bound), separation percentiles, extra path,
 emergencies, stuck runs and runs with undefined paper geometry.
@@ -35,8 +35,8 @@ from typing import Any
 
 import msgspec
 
-from patrol import encounters as enc_mod
-from patrol.encounters import Encounter, Leg, RunResult
+from patrol.harness import encounters as enc_mod
+from patrol.harness.encounters import Encounter, Leg, RunResult
 
 CONFIGS: tuple[str, ...] = ("none", "emergency", "paper", "default")
 CHUNK = 100  # runs per task sent to a worker
@@ -60,7 +60,7 @@ _FILE_DECODER = msgspec.json.Decoder(list[_FileEncounter])
 
 def load_encounters(path: str | Path) -> list[Encounter]:
     """Read an encounters file; raises patrol.cli.UserError with a one-line reason."""
-    from patrol.cli import UserError
+    from patrol.errors import UserError
 
     path = Path(path)
     try:
@@ -99,7 +99,7 @@ def load_encounters(path: str | Path) -> list[Encounter]:
 
 def fly(sc: Any, enc: Encounter, config: str, perturb: Any, seed: int) -> RunResult:
     """Fly one encounter under one configuration; ``sc`` gives the vehicles' parameters."""
-    from patrol.simulate import InProcess
+    from patrol.harness.inprocess import InProcess
 
     v1, v2 = sc.vehicles[0], sc.vehicles[1]
     vehicles = []
@@ -184,9 +184,9 @@ def _default_workers() -> int:
 
 def batch(args: argparse.Namespace) -> dict[str, Any]:
     """Run the harness for parsed arguments; returns the JSON document."""
-    from patrol import scenario as scen
-    from patrol.cli import UserError
-    from patrol.simulate import Perturb
+    from patrol.errors import UserError
+    from patrol.harness.inprocess import Perturb
+    from patrol.wire import scenario as scen
 
     if args.encounters < 0:
         raise UserError(f"--encounters: {args.encounters} is not >= 0")

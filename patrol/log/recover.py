@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import io
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -31,10 +32,13 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from patrol.errors import UserError
+from patrol.log.writer import NS
+
 MAGIC = b"\x89MCAP0\r\n"
 
 
-class RecoverError(ValueError):
+class RecoverError(UserError):
     """The input cannot be salvaged at all (missing, not MCAP); one line."""
 
 
@@ -274,3 +278,33 @@ def register(sub: Any) -> None:
     r.add_argument("input", help="cut MCAP log")
     r.add_argument("output", help="indexed MCAP file to write")
     r.set_defaults(func=cmd_recover)
+
+
+def read_complete(path: str | Path) -> Iterator[tuple[str, float, bytes]]:
+    """(topic, log_time [s], payload) of every complete message in a log, even a truncated one.
+
+    For a log whose writer was killed: reads records in file order and stops
+    at the first incomplete one.
+    """
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    channels: dict[int, str] = {}
+
+    def emit(rec: Any) -> Iterator[tuple[str, float, bytes]]:
+        if isinstance(rec, Channel):
+            channels[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            yield channels.get(rec.channel_id, ""), rec.log_time / NS, rec.data
+
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    for inner in breakup_chunk(rec):
+                        yield from emit(inner)
+                else:
+                    yield from emit(rec)
+        except Exception:  # a truncated tail ends the complete part
+            return

@@ -8,7 +8,7 @@ process:
   decodes it, steps OnboardCore and publishes its command on
   ``patrol/sim/{uav}/cmd``; the time until that command (matched by its
   stamp) is back here is one sample.
-- raw: a plain echo process (``python -m patrol.bench``) takes a payload of
+- raw: a plain echo process (``python -m patrol.harness.latency``) takes a payload of
   the same size from a ring channel and puts it back, with the same handler
   types and express publishers; the round trip is one sample.
 
@@ -27,7 +27,7 @@ import sys
 import time
 from typing import Any
 
-from patrol import zenohcfg
+from patrol.runtime import zenoh_config
 
 PING_KEY = "bench/ping"  # the raw round trip (outside patrol/**: not recorded)
 PONG_KEY = "bench/pong"
@@ -62,7 +62,7 @@ def _session(listen: list[str] | None, connect: list[str]) -> Any:
     import zenoh
 
     ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=connect, listen=listen)
-    return zenoh.open(zenohcfg.config(ns))
+    return zenoh.open(zenoh_config.config(ns))
 
 
 def percentile(xs: list[float], q: float) -> float:
@@ -98,8 +98,9 @@ def _recv(handler: Any) -> Any:
 def cmd_latency(args: argparse.Namespace) -> int:
     import zenoh
 
-    from patrol import node, wire
-    from patrol.cli import UserError
+    from patrol import wire
+    from patrol.errors import UserError
+    from patrol.runtime import process
 
     if args.count < 10 or args.warmup < 0 or not (0 < args.period <= 1.0):
         raise UserError("bench latency: need --count >= 10, --warmup >= 0, 0 < --period <= 1")
@@ -129,11 +130,13 @@ def cmd_latency(args: argparse.Namespace) -> int:
                 stderr=subprocess.DEVNULL,
             )
         )
-        children.append(subprocess.Popen([*base, "patrol.bench", hub], stdin=subprocess.DEVNULL))
+        children.append(
+            subprocess.Popen([*base, "patrol.harness.latency", hub], stdin=subprocess.DEVNULL)
+        )
         seen: set[str] = set()
 
         def ready() -> bool:
-            for s in node.drain(alive):
+            for s in process.drain(alive):
                 seen.add(str(s.key_expr))
             if any(c.poll() is not None for c in children):
                 raise UserError("bench latency: a child process exited during start-up")
@@ -143,7 +146,7 @@ def cmd_latency(args: argparse.Namespace) -> int:
                 and ping_pub.matching_status.matching
             )
 
-        if not node.wait_until(ready, 60.0):
+        if not process.wait_until(ready, 60.0):
             raise UserError("bench latency: the onboard or echo process did not come up in 60 s")
         reaction: list[int] = []
         raw: list[int] = []
@@ -211,9 +214,9 @@ def echo_main(argv: list[str]) -> int:
     """The plain echo process: ping -> pong, no decoding, same handler types as the onboard."""
     import zenoh
 
-    from patrol import node
+    from patrol.runtime import process
 
-    node.install_stop()
+    process.install_stop()
     session = _session(None, [argv[0]])
     try:
         sub = session.declare_subscriber(PING_KEY, zenoh.handlers.RingChannel(1))
@@ -224,10 +227,10 @@ def echo_main(argv: list[str]) -> int:
                 pub.put(sub.recv().payload.to_bytes())
         finally:
             token.undeclare()
-    except node.Stopped:
+    except process.Stopped:
         return 0
     finally:
-        node.quiet_stop()
+        process.quiet_stop()
         session.close()
 
 

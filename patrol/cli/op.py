@@ -13,14 +13,14 @@ import math
 import re
 import sys
 import time
-import tomllib
-from pathlib import Path
 from typing import Any
 
 import msgspec
 
-from patrol import zenohcfg
-from patrol.operator_wire import (
+from patrol.errors import UserError
+from patrol.runtime import zenoh_config
+from patrol.wire import scenario as scen
+from patrol.wire.operator import (
     DEFAULT_OPERATOR,
     Exclude,
     GetStatus,
@@ -42,13 +42,6 @@ EXIT_NO_PLANNER = 3
 _NAME = re.compile(r"^[A-Za-z0-9_.@-]{1,64}$")
 
 
-class RegionFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """``patrol op region FILE``: a TOML/JSON file with a scenario-style region and weights."""
-
-    region: Any  # patrol.scenario.Region, checked by scenario.sectors_of's validation
-    weights: list[float] | None = None
-
-
 def _operator(args: argparse.Namespace) -> str:
     name = args.operator
     if name is None:
@@ -57,31 +50,8 @@ def _operator(args: argparse.Namespace) -> str:
         except Exception:  # no user name in the environment
             name = DEFAULT_OPERATOR
     if not _NAME.match(name):
-        raise ValueError(f"--operator: {name!r} is not 1-64 of letters, digits, _ . @ -")
+        raise UserError(f"--operator: {name!r} is not 1-64 of letters, digits, _ . @ -")
     return str(name)
-
-
-def _region(path: str) -> tuple[list[tuple[float, float]], list[float] | None]:
-    from patrol import scenario as scen
-
-    p = Path(path)
-    try:
-        data = p.read_bytes()
-        doc = msgspec.json.decode(data) if p.suffix == ".json" else tomllib.loads(data.decode())
-        rf = msgspec.convert(doc, type=RegionFile)
-        region = msgspec.convert(rf.region, type=scen.Region)
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
-        raise scen.ScenarioError(f"{path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise scen.ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise scen.ScenarioError(f"{path}: cannot read: {exc}") from None
-    if (region.grid is None) == (region.waypoints is None):
-        raise scen.ScenarioError(f"{path}: give exactly one of region.grid or region.waypoints")
-    sectors = scen.sectors_of(region)
-    if not sectors:
-        raise scen.ScenarioError(f"{path}: region has no visitable sectors")
-    return sectors, rf.weights
 
 
 def build_request(args: argparse.Namespace) -> Request:
@@ -91,14 +61,14 @@ def build_request(args: argparse.Namespace) -> Request:
     if verb == "weights":
         for i, w in enumerate(args.weights):
             if not math.isfinite(w):
-                raise ValueError(f"weights[{i}]: {w} is not a finite number")
+                raise UserError(f"weights[{i}]: {w} is not a finite number")
         return SetWeights(weights=list(args.weights), operator=who, stamp=stamp)
     if verb == "exclude":
         return Exclude(sector=args.sector, operator=who, stamp=stamp)
     if verb == "include":
         return Include(sector=args.sector, operator=who, stamp=stamp)
     if verb == "region":
-        sectors, weights = _region(args.file)
+        sectors, weights = scen.load_region(args.file)
         return SetRegion(sectors=sectors, weights=weights, operator=who, stamp=stamp)
     if verb == "pause":
         return Pause(uav=args.uav, operator=who, stamp=stamp)
@@ -166,11 +136,11 @@ def format_state(st: PlannerState) -> str:
 
 def cmd_op(args: argparse.Namespace) -> int:
     if not args.timeout > 0:
-        raise ValueError(f"--timeout: {args.timeout} is not > 0")
+        raise UserError(f"--timeout: {args.timeout} is not > 0")
     request = build_request(args)
     import zenoh
 
-    with zenoh.open(zenohcfg.config(args)) as session:
+    with zenoh.open(zenoh_config.config(args)) as session:
         try:
             rep, replier = ask(session, request, args.timeout)
         except RequestError as exc:
@@ -209,7 +179,7 @@ def register(subparsers: Any) -> None:
     common.add_argument(
         "-v", "--verbose", action="store_true", help="print the resulting state too"
     )
-    zenohcfg.add_args(common)
+    zenoh_config.add_args(common)
     verbs = p.add_subparsers(dest="op_verb", required=True)
     s = verbs.add_parser("weights", parents=[common], help="set the sector weights (sum 1)")
     s.add_argument("weights", nargs="+", type=float, metavar="W", help="one per sector")

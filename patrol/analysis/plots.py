@@ -12,15 +12,15 @@ from pathlib import Path
 from typing import Any
 
 from patrol import wire
-from patrol.mcaplog import Log
-from patrol.report import Series, scenario_doc, series
+from patrol.analysis.report import Series, scenario_doc, series
+from patrol.log.reader import Log
 
 
 def _plt() -> Any:
     try:
         import matplotlib
     except ImportError:
-        from patrol.cli import UserError
+        from patrol.errors import UserError
 
         raise UserError(
             "--plots needs matplotlib, an optional dependency: pip install 'patrol[plots]' "

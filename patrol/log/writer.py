@@ -1,4 +1,4 @@
-"""The MCAP log: writing and reading the log contract.
+"""The MCAP log writer: the log contract, written.
 
 Channel topic = the Zenoh key expression; message encoding ``json``; schema
 encoding ``jsonschema`` generated from the msgspec types (object root, so
@@ -10,7 +10,7 @@ log_time and publish_time are the message's sim-time stamp [ns].
 By default the writer also emits a Foxglove 3D scene (``foxglove.SceneUpdate``,
 JSON: the UAVs on ``foxglove/scene`` at 2 Hz of sim time, the static region on
 ``foxglove/region`` every 10 s) built from the pose, target and status messages
-it writes (patrol.scene); ``read`` skips those channels.
+it writes (patrol.log.scene); patrol.log.reader skips those channels.
 """
 
 from __future__ import annotations
@@ -18,21 +18,19 @@ from __future__ import annotations
 import functools
 import json
 import struct
-from collections.abc import Iterator
 from itertools import chain
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, Any
 
 import msgspec
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from patrol import wire
-from patrol.scene import REGION_TOPIC, SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
-from patrol.scene import schema_bytes as scene_schema_bytes
+from patrol.log.scene import REGION_TOPIC, SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
+from patrol.log.scene import schema_bytes as scene_schema_bytes
 
 SCENARIO_METADATA = "patrol.scenario"
 PROFILE = ""
@@ -92,10 +90,6 @@ def _schema_data(kind: type[msgspec.Struct]) -> bytes:
     return json.dumps(wire.json_schema(kind)).encode()
 
 
-class LogError(ValueError):
-    """A log that cannot be used; str() is one line naming the file and the problem."""
-
-
 class LogWriter:
     """Writes wire messages to an MCAP file, registering schemas and channels on first use.
 
@@ -122,7 +116,7 @@ class LogWriter:
         chunk_size: int = 64 * 1024,
         scene: bool = True,
     ) -> None:
-        """``scene``: also write a Foxglove 3D scene (patrol.scene, 2 Hz of sim time)."""
+        """``scene``: also write a Foxglove 3D scene (patrol.log.scene, 2 Hz of sim time)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -309,56 +303,3 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class Record(NamedTuple):
-    topic: str
-    log_time: float  # [s]
-    msg: msgspec.Struct
-
-
-class Log(NamedTuple):
-    scenario_json: bytes
-    records: list[Record]
-    bad: int  # records that failed to decode
-
-
-def read(path: str | Path) -> Log:
-    """Read a whole log into memory, decoding every message of the contract.
-
-    Raises LogError for a missing file, a file that is not MCAP, or one with
-    no ``patrol.scenario`` metadata.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise LogError(f"{path}: no such file")
-    records: list[Record] = []
-    bad = 0
-    scenario: bytes | None = None
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            for md in reader.iter_metadata():
-                if md.name == SCENARIO_METADATA:
-                    scenario = md.metadata["json"].encode()
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                kind = wire.type_of_key(channel.topic)
-                if kind is None:
-                    continue
-                try:
-                    msg = wire.decoder(kind).decode(message.data)
-                except (msgspec.ValidationError, msgspec.DecodeError):
-                    bad += 1
-                    continue
-                records.append(Record(channel.topic, message.log_time / NS, msg))
-    except LogError:
-        raise
-    except Exception as exc:  # the mcap reader raises many types for a bad file
-        raise LogError(f"{path}: not a readable MCAP log: {type(exc).__name__}: {exc}") from None
-    if scenario is None:
-        raise LogError(f"{path}: no {SCENARIO_METADATA} metadata; not a patrol log")
-    return Log(scenario, records, bad)
-
-
-def iter_topic(log: Log, prefix: str) -> Iterator[Record]:
-    return (r for r in log.records if r.topic.startswith(prefix))

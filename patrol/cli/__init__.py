@@ -12,40 +12,15 @@ import sys
 import time
 from collections.abc import Sequence
 
-from patrol import scenario as scen
-
-
-class UserError(ValueError):
-    """A mistake of the user's: printed as one line, exit status 2.
-
-    A ValueError, so that it is caught as one even when this module also runs as
-    ``python -m patrol.cli`` (then ``__main__.UserError`` and ``patrol.cli.UserError``
-    are two classes).
-    """
-
-
-def _scenario(args: argparse.Namespace) -> scen.Scenario:
-    sc = scen.load(args.scenario)
-    changes: dict[str, object] = {}
-    if getattr(args, "seed", None) is not None:
-        changes["seed"] = args.seed
-    if getattr(args, "duration", None) is not None:
-        if args.duration <= 0:
-            raise UserError(f"--duration: {args.duration} is not > 0")
-        changes["duration"] = args.duration
-    if getattr(args, "mode", None) is not None:
-        changes["mode"] = args.mode
-    if changes:
-        import msgspec
-
-        sc = msgspec.structs.replace(sc, **changes)
-    return sc
+from patrol.errors import UserError
+from patrol.runtime import process
+from patrol.wire import scenario as scen
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from patrol.simulate import simulate, simulate_to_log
+    from patrol.harness.inprocess import simulate, simulate_to_log
 
-    sc = _scenario(args)
+    sc = process.scenario_from_args(args)
     t0 = time.perf_counter()
     st = simulate_to_log(sc, args.log) if args.log else simulate(sc)
     wall = time.perf_counter() - t0
@@ -82,13 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
 # Modules that add subcommands: each has ``register(subparsers)`` and imports its
 # heavy dependencies (zenoh, matplotlib) inside its handlers, not at import time.
 COMMAND_MODULES: tuple[str, ...] = (
-    "patrol.report",
-    "patrol.replay",
-    "patrol.recover",
-    "patrol.up",
-    "patrol.op",
-    "patrol.batch",
-    "patrol.bench",
+    "patrol.analysis.report",
+    "patrol.harness.replay",
+    "patrol.log.recover",
+    "patrol.harness.up",
+    "patrol.cli.op",
+    "patrol.harness.batch",
+    "patrol.harness.latency",
 )
 
 
@@ -97,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (UserError, scen.ScenarioError, ValueError, OSError) as exc:
+    except (UserError, OSError) as exc:  # a user's mistake or the file system's; bugs: tracebacks
         print(f"patrol: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

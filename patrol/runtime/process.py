@@ -29,6 +29,8 @@ from typing import Any
 import msgspec
 
 from patrol import wire
+from patrol.errors import UserError
+from patrol.wire import scenario as scen
 
 # A process prints the first MAX_REPORTS rejections one per line, then every EVERY-th.
 MAX_REPORTS = 100
@@ -189,15 +191,23 @@ def scenario_args(parser: Any, env: bool = True) -> None:
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
 
 
-def load_or_exit(name: str, args: Any) -> Any:
+def scenario_from_args(args: Any) -> scen.Scenario:
+    """``--scenario`` with the overrides a command line may give (--seed, --duration, --mode)."""
+    return scen.override(
+        scen.load(args.scenario),
+        seed=getattr(args, "seed", None),
+        duration=getattr(args, "duration", None),
+        mode=getattr(args, "mode", None),
+    )
+
+
+def load_or_exit(name: str, args: Any) -> scen.Scenario | int:
     """The scenario with the command-line overrides (seed, duration), or exit status 2.
 
     A wrong scenario file or override is one line on stderr, never a traceback.
     """
-    from patrol.cli import _scenario
-
     try:
-        return _scenario(args)
-    except ValueError as exc:  # ScenarioError and patrol.cli.UserError are ValueErrors
+        return scenario_from_args(args)
+    except UserError as exc:
         say(name, f"error: {exc}")
         return 2

@@ -1,6 +1,6 @@
 """The recorder process: everything on ``patrol/**`` and every liveliness change, into MCAP.
 
-``python -m patrol.recorder --scenario S --log PATH`` writes the log contract
+``python -m recorder --scenario S --log PATH`` writes the log contract
 of patrol.mcaplog (channel = key, JSON messages, jsonschema schemas, the
 resolved scenario as metadata); log_time is the message's sim-time stamp.
 Liveliness changes go on their own key (``patrol/alive/{role}/{name}``) as
@@ -17,54 +17,38 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Iterator
-from pathlib import Path
-from typing import Any
 
-import msgspec
-
-from patrol import node, wire, zenohcfg
-from patrol import scenario as scen
-from patrol.mcaplog import NS, LogWriter
+from patrol import wire
+from patrol.log.writer import LogWriter
+from patrol.runtime import process, zenoh_config
+from patrol.wire import scenario as scen
 
 NAME = "recorder"
 FLUSH_PERIOD = 1.0  # [s] wall
 POLL = 0.01  # [s] wall sleep when both channels are empty
 
 
-class Liveliness(msgspec.Struct, frozen=True, kw_only=True):
-    """A process token appearing (alive) or disappearing; stamp = last sim time heard [s]."""
-
-    stamp: float
-    key: str
-    role: str
-    name: str
-    alive: bool
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m patrol.recorder", description=__doc__.splitlines()[0]
-    )
-    node.scenario_args(p)
+    p = argparse.ArgumentParser(prog="python -m recorder", description=__doc__.splitlines()[0])
+    process.scenario_args(p)
     p.add_argument("--duration", type=float, help="as given to the sim (kept in the metadata)")
     p.add_argument("--log", required=True, help="MCAP file to write")
-    zenohcfg.add_args(p)
+    zenoh_config.add_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    sc = node.load_or_exit(NAME, args)
+    sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
-    node.install_stop()
+    process.install_stop()
     import zenoh
 
-    inbox = node.Inbox(NAME, sc.vehicle_ids())
+    inbox = process.Inbox(NAME, sc.vehicle_ids())
     log = LogWriter(args.log, scen.to_json(sc))
     last_stamp = 0.0
-    session = node.open_or_exit(NAME, zenohcfg.config(args))
+    session = process.open_or_exit(NAME, zenoh_config.config(args))
     if isinstance(session, int):
         log.close()  # an empty, valid log
         return session
@@ -78,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         def record() -> int:
             nonlocal last_stamp
             n = 0
-            for s in node.drain(data):
+            for s in process.drain(data):
                 n += 1
                 if s.kind != zenoh.SampleKind.PUT:
                     continue
@@ -88,10 +72,12 @@ def main(argv: list[str] | None = None) -> int:
                 if isinstance(msg, wire.Clock):
                     last_stamp = msg.stamp
                 log.write(str(s.key_expr), msg)
-            for role, name, is_alive in node.liveliness_events(alive):
+            for role, name, is_alive in process.liveliness_events(alive):
                 n += 1
                 key = wire.alive_key(role, name)
-                ev = Liveliness(stamp=last_stamp, key=key, role=role, name=name, alive=is_alive)
+                ev = wire.Liveliness(
+                    stamp=last_stamp, key=key, role=role, name=name, alive=is_alive
+                )
                 log.write(key, ev)
             return n
 
@@ -103,53 +89,23 @@ def main(argv: list[str] | None = None) -> int:
                 if time.monotonic() - flushed >= FLUSH_PERIOD:
                     log.flush()
                     flushed = time.monotonic()
-        except node.Stopped:
-            node.quiet_stop()
+        except process.Stopped:
+            process.quiet_stop()
             record()
         finally:
             token.undeclare()
-    except node.Stopped:
+    except process.Stopped:
         pass
     finally:
-        node.quiet_stop()
+        process.quiet_stop()
         session.close()
         log.close()
-        node.say(
+        process.say(
             NAME,
             f"stopped at t={last_stamp:.2f} s; wrote {log.count} messages to {args.log}; "
             f"dropped {inbox.dropped} bad messages",
         )
     return 0
-
-
-def read_complete(path: str | Path) -> Iterator[tuple[str, float, bytes]]:
-    """(topic, log_time [s], payload) of every complete message in a log, even a truncated one.
-
-    For a log whose writer was killed: reads records in file order and stops
-    at the first incomplete one.
-    """
-    from mcap.records import Channel, Chunk, Message
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
-    channels: dict[int, str] = {}
-
-    def emit(rec: Any) -> Iterator[tuple[str, float, bytes]]:
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
-        elif isinstance(rec, Message):
-            yield channels.get(rec.channel_id, ""), rec.log_time / NS, rec.data
-
-    with open(path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Chunk):
-                    for inner in breakup_chunk(rec):
-                        yield from emit(inner)
-                else:
-                    yield from emit(rec)
-        except Exception:  # a truncated tail ends the complete part
-            return
 
 
 if __name__ == "__main__":

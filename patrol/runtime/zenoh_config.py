@@ -8,7 +8,7 @@ loss of any one process (the sim included) does not cut the others apart.
 A process that starts before its hub or router retries for ever: each
 connect attempt times out after 1 s (``connect/timeout_ms``); a peer session
 opens anyway and keeps connecting in the background, a client session is
-re-opened in a loop by ``patrol.node.open_session`` (a Python loop, so
+re-opened in a loop by ``patrol.process.open_session`` (a Python loop, so
 SIGTERM still stops a process that is waiting).
 
 To join a router on another machine: ``--mode client --connect tcp/HOST:7447``,

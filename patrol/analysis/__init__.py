@@ -1,0 +1,1 @@
+"""Analysis of run logs: the report, its plots and the statistics they share."""

@@ -1,0 +1,1 @@
+"""Harnesses over the roles: in-process simulator, Monte Carlo batch, latency, up, replay."""

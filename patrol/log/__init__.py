@@ -1,0 +1,1 @@
+"""The MCAP log: writer, reader, Foxglove scene, contract check and recovery of a cut log."""

@@ -1,0 +1,1 @@
+"""Runtime helpers of the processes: Zenoh configuration and the process shell."""

@@ -1,0 +1,113 @@
+"""Wire format: the message types shared by every process.
+
+Every message is a msgspec Struct, JSON encoded. Positions are [m] in a local
+north-east-down frame (x north, y east; 2-D, the UAVs fly at one altitude),
+headings are [rad] from north towards east, stamps are sim time [s].
+
+Bounds on every float reject NaN and infinities at the edge (a NaN fails
+every comparison, so ``ge``/``le`` reject it). New fields get defaults so that
+old logs still decode.
+
+Key expressions are built in patrol.wire.keys, encoding in patrol.wire.codec.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+
+# |coordinate| bound [m]: far beyond any indoor testbed, small enough to reject garbage.
+Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
+Angle = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]  # [rad], not necessarily wrapped
+Speed = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e3)]  # [m/s]
+Stamp = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e9)]  # sim time [s]
+Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+UavId = Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+Point = tuple[Coord, Coord]
+
+Mode = Literal["transit", "yield", "emergency", "hold"]
+MODES: tuple[str, ...] = ("transit", "yield", "emergency", "hold")
+
+
+class Pose(msgspec.Struct, frozen=True, kw_only=True):
+    """A vehicle's state: published by the sim (vehicle link) and by each onboard process."""
+
+    stamp: Stamp
+    uav: UavId
+    x: Coord  # [m] north
+    y: Coord  # [m] east
+    heading: Angle  # [rad]
+    speed: Speed  # [m/s]
+
+
+class Command(msgspec.Struct, frozen=True, kw_only=True):
+    """Onboard -> vehicle: commanded heading and speed (eqs 1-3 inputs)."""
+
+    stamp: Stamp
+    uav: UavId
+    heading: Angle  # [rad]
+    speed: Speed  # [m/s]; 0 = hover (hold)
+
+
+class Status(msgspec.Struct, frozen=True, kw_only=True):
+    """Onboard -> everyone: the flight mode the UAV is in and what it tracks."""
+
+    stamp: Stamp
+    uav: UavId
+    mode: Mode
+    target: Point | None = None
+    sector: int | None = None
+    reason: str = ""  # why the mode was entered (e.g. "peer stale", "planner silent")
+
+
+class Target(msgspec.Struct, frozen=True, kw_only=True):
+    """Planner -> onboard: the point to fly to."""
+
+    stamp: Stamp
+    uav: UavId
+    target: Point
+    sector: int | None = None
+    mode: Mode = "transit"
+    leader: UavId | None = None
+
+
+class Assignment(msgspec.Struct, frozen=True, kw_only=True):
+    """Planner event: a roulette draw (eqs 5-7) gave `uav` the sector `sector`."""
+
+    stamp: Stamp
+    uav: UavId
+    sector: int  # index into the scenario's sector list
+    waypoint: Point
+    draw: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)]  # the uniform w of the roulette
+    weights_before: list[Weight]
+    weights_after: list[Weight]
+
+
+class Conflict(msgspec.Struct, frozen=True, kw_only=True):
+    """Planner event: a deconfliction (eqs 23-31) started or was released."""
+
+    stamp: Stamp
+    leader: UavId
+    follower: UavId
+    intersection: Point
+    event: Literal["start", "release"] = "start"
+    kind: str = "intersection"  # intersection | cpa | head-on
+    reason: str = ""
+
+
+class Clock(msgspec.Struct, frozen=True, kw_only=True):
+    """Sim -> everyone: the sim time and speed-up that all processes follow."""
+
+    stamp: Stamp
+    speedup: Annotated[float, msgspec.Meta(gt=0.0, le=1.0e6)] = 1.0
+
+
+class Liveliness(msgspec.Struct, frozen=True, kw_only=True):
+    """Recorder: a process token appeared (alive) or went away; stamp = last sim time heard [s]."""
+
+    stamp: float
+    key: str
+    role: str
+    name: str
+    alive: bool

@@ -1,0 +1,1 @@
+"""The recorder process: everything on the bus, into an MCAP log."""
