@@ -1,0 +1,117 @@
+"""The layers of the tree, enforced: every import points down (README, Development).
+
+    patrol.cli                                  top: the command, imported by nothing
+    patrol.harness                              in-process simulator, batch, latency, up, replay
+    patrol.analysis                             report, plots, statistics
+    onboard  planner  sim  recorder             the roles (processes: pure core + node shell)
+    patrol.runtime   patrol.log                 Zenoh config and process shell; the MCAP log
+    patrol.wire  patrol.errors                  bottom: messages, keys, codec, scenario
+
+A module may import its own layer group and the groups below it, as listed in
+ALLOWED. The pure cores, in addition, import no Zenoh, no runtime and no log.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OURS = ("patrol", "onboard", "planner", "sim", "recorder")
+
+BOTTOM = {"patrol.errors", "patrol.wire"}
+ROLES = {"onboard", "planner", "sim", "recorder"}
+ALLOWED: dict[str, set[str]] = {
+    "patrol.errors": set(),
+    "patrol.wire": {"patrol.errors"},
+    "patrol.runtime": BOTTOM,
+    "patrol.log": BOTTOM,
+    "onboard": BOTTOM | {"patrol.runtime"},
+    "planner": BOTTOM | {"patrol.runtime"},
+    "sim": BOTTOM | {"patrol.runtime"},
+    "recorder": BOTTOM | {"patrol.runtime", "patrol.log"},
+    "patrol.analysis": BOTTOM | {"patrol.log"},
+    "patrol.harness": BOTTOM | {"patrol.runtime", "patrol.log", "patrol.analysis"} | ROLES,
+    "patrol.cli": BOTTOM
+    | {"patrol.runtime", "patrol.log", "patrol.analysis", "patrol.harness"}
+    | ROLES,
+    "patrol": set(),  # patrol/__init__.py
+}
+# Pure cores: decisions only (no I/O, no network, no clock): STYLE.md's "pure core".
+CORES = [
+    "onboard/core.py",
+    "onboard/avoidance.py",
+    "planner/core.py",
+    "planner/deconfliction.py",
+    "planner/roulette.py",
+    "planner/operator.py",
+    "sim/core.py",
+    "sim/unicycle.py",
+]
+CORE_FORBIDDEN = ("zenoh", "patrol.runtime", "patrol.log", "time", "socket", "threading")
+
+
+def group_of(module: str) -> str:
+    parts = module.split(".")
+    if parts[0] == "patrol" and len(parts) > 1:
+        return f"patrol.{parts[1]}"
+    return parts[0]
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports_of(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every import of the file, including those inside functions."""
+    tree = ast.parse(path.read_text(), str(path))
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.append((node.lineno, node.module))
+            # `from patrol import wire` imports the module patrol.wire
+            out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
+    return out
+
+
+def sources() -> list[Path]:
+    return sorted(p for pkg in OURS for p in (ROOT / pkg).rglob("*.py"))
+
+
+def test_every_import_points_down() -> None:
+    wrong = []
+    for path in sources():
+        own = group_of(module_name(path))
+        assert own in ALLOWED, f"{path}: package {own} has no layer in ALLOWED"
+        for line, mod in imports_of(path):
+            if mod.split(".")[0] not in OURS:
+                continue
+            target = group_of(mod)
+            if target == "patrol" or target == own:
+                continue
+            if target not in ALLOWED[own] and target in ALLOWED:
+                wrong.append(f"{path.relative_to(ROOT)}:{line}: {own} imports {mod}")
+    assert not wrong, "imports pointing up or sideways:\n" + "\n".join(wrong)
+
+
+def test_pure_cores_do_no_io() -> None:
+    wrong = []
+    for rel in CORES:
+        for line, mod in imports_of(ROOT / rel):
+            if any(mod == f or mod.startswith(f + ".") for f in CORE_FORBIDDEN):
+                wrong.append(f"{rel}:{line}: imports {mod}")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_rule_can_fail(tmp_path: Path) -> None:
+    """The walker sees an import inside a function (how the lazy imports are written)."""
+    p = tmp_path / "m.py"
+    p.write_text("def f():\n    from patrol.cli import main\n    import zenoh\n")
+    mods = [m for _, m in imports_of(p)]
+    assert "patrol.cli" in mods and "zenoh" in mods and "patrol.cli.main" in mods
