@@ -59,6 +59,7 @@ import math
 from dataclasses import dataclass
 
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
+from patrol.geometry import QUIET_MARGIN, Vec, first_within
 from patrol.wire import Command, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
@@ -130,22 +131,19 @@ class OnboardCore:
         me = (own.x, own.y, own.heading, own.speed)
         reaction_time = p.reaction_time
         peers = self.peers
-        order = sorted(peers) if len(peers) > 1 else list(peers)
-        for i, pid in enumerate(order):
+        order = sorted(peers)
+        for pid in order:
             peer = peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
-            if i == 0 or sep < min_sep:  # min() of the separations
-                min_sep = sep
+            min_sep = min(min_sep, sep)
             age = now - peer.stamp
             if age > p.peer_timeout:
                 stale.append(pid)
             if reaction_time > 0.0:
-                horizon = reaction_time + (age if age > 0.0 else 0.0)
+                horizon = reaction_time + max(age, 0.0)
                 them = (peer.x, peer.y, peer.heading, peer.speed)
-                ahead = trigger_separation(me, them, horizon)
-                if ahead < soon:
-                    soon = ahead
-        trigger = soon if soon < min_sep else min_sep
+                soon = min(soon, trigger_separation(me, them, horizon))
+        trigger = min(soon, min_sep)
 
         # --- emergency, eq 18 with the r_s / r_a hysteresis band (Fig 5b) ----
         if p.emergency_enabled:
@@ -192,36 +190,26 @@ class OnboardCore:
             else:
                 assert self.target is not None
                 target_pt = (float(self.target.target[0]), float(self.target.target[1]))
-                dx, dy = target_pt[0] - own.x, target_pt[1] - own.y
-                if math.hypot(dx, dy) > p.arrive_tolerance:
-                    self.heading = math.atan2(dy, dx)
-                else:
-                    self.heading = own.heading  # at the point: keep going, planner reassigns
+                self.heading = track_heading(
+                    own.x, own.y, own.heading, target_pt, p.arrive_tolerance
+                )
         if self.mode == "hold":
             self.heading = own.heading
             target_pt = None
 
         cmd = Command(stamp=now, uav=self.uav, heading=self.heading, speed=speed)
-        # _maybe_status's test, before building the Status (the hot path sends none)
-        last = self.last_status
-        mode_now = self.mode
-        if not (
-            last is None
-            or last.mode != mode_now
-            or last.sector != sector
-            or (mode_now == "transit" and last.target != target_pt)
-            or now - self.last_status_time >= STATUS_PERIOD
-        ):
+        if not self._status_due(now, sector, target_pt):
             return cmd, None
         status = Status(
             stamp=now,
             uav=self.uav,
-            mode=mode_now,  # type: ignore[arg-type]
+            mode=self.mode,  # type: ignore[arg-type]
             target=target_pt,
             sector=sector,
             reason=self.reason,
         )
-        return cmd, self._maybe_status(now, status)
+        self.last_status, self.last_status_time = status, now
+        return cmd, status
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:
         t = self.target
@@ -237,18 +225,77 @@ class OnboardCore:
             return "yield", f"yielding to {t.leader}"
         return "transit", ""
 
-    def _maybe_status(self, now: float, status: Status) -> Status | None:
+    def _status_due(self, now: float, sector: int | None, target: Vec | None) -> bool:
+        """A status goes out when the mode, sector or transit target changed, or once a period."""
         last = self.last_status
-        changed = (
+        return (
             last is None
-            or last.mode != status.mode
-            or last.sector != status.sector
-            or (status.mode == "transit" and last.target != status.target)
+            or last.mode != self.mode
+            or last.sector != sector
+            or (self.mode == "transit" and last.target != target)
+            or now - self.last_status_time >= STATUS_PERIOD
         )
-        if changed or now - self.last_status_time >= STATUS_PERIOD:
-            self.last_status, self.last_status_time = status, now
-            return status
-        return None
+
+    # --- quiet stretches (the batch harness's fast-forward) -----------------
+    def steady_control(self, x: float, y: float, heading: float) -> tuple[float, float]:
+        """(heading [rad], speed [m/s]) that ``step`` commands from the pose (x, y [m],
+        heading) in a quiet stretch (``quiet_until``), without its bookkeeping."""
+        if self.mode == "hold":
+            return heading, 0.0
+        assert self.target is not None
+        target = (float(self.target.target[0]), float(self.target.target[1]))
+        return track_heading(x, y, heading, target, self.p.arrive_tolerance), self.p.speed
+
+    def quiet_until(self, now: float, own: Pose) -> float:
+        """Sim time [s] before which ``step`` provably commands ``steady_control``.
+
+        Assumes every UAV keeps its present velocity (the harness checks that each
+        core says so). Quiet means: hovering on the planner's hold, or in transit on
+        the line to the target at speed V (not turning, not yet within the arrive
+        tolerance, where ``track_heading`` changes rule); and eq 18 cannot fire: the
+        first time any known peer could come within r_s, less the look-ahead the
+        trigger uses (``trigger_separation``). Returns ``now`` when not quiet.
+        Conservative: an earlier time is always safe.
+        """
+        p = self.p
+        t = self.target
+        if t is None or self.mode != t.mode:
+            return now
+        if self.mode == "hold":
+            if own.speed != 0.0 or self.reason != "planner hold":
+                return now
+            until = math.inf
+        elif self.mode == "transit" and own.speed == p.speed:
+            tx, ty = float(t.target[0]), float(t.target[1])
+            dist = math.hypot(tx - own.x, ty - own.y)
+            if dist <= p.arrive_tolerance:
+                return now
+            heading = math.atan2(ty - own.y, tx - own.x)
+            if abs(math.remainder(heading - own.heading, math.tau)) > 1e-9:
+                return now  # still turning (turn-rate limit)
+            until = now + (dist - p.arrive_tolerance - QUIET_MARGIN) / own.speed
+        else:
+            return now
+        if not p.emergency_enabled:
+            return until
+        vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
+        for peer in self.peers.values():
+            age = max(0.0, now - peer.stamp)
+            lookahead = p.reaction_time + age if p.reaction_time > 0.0 else 0.0
+            d = (peer.x - own.x, peer.y - own.y)
+            w = (peer.speed * math.cos(peer.heading) - vx, peer.speed * math.sin(peer.heading) - vy)
+            # r_s plus a margin: a pass that grazes r_s must not be called quiet by rounding
+            until = min(until, now + first_within(d, w, p.r_s + QUIET_MARGIN) - lookahead)
+        return until
+
+
+def track_heading(x: float, y: float, heading: float, target: Vec, tolerance: float) -> float:
+    """Transit guidance from (x, y) [m]: head straight at the target; within the tolerance
+    keep the heading (the planner reassigns at its waypoint tolerance, which is larger)."""
+    dx, dy = target[0] - x, target[1] - y
+    if math.hypot(dx, dy) > tolerance:
+        return math.atan2(dy, dx)
+    return heading
 
 
 def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
+from patrol.geometry import QUIET_MARGIN, first_within
 from patrol.wire import Assignment, Conflict, Mode, Pose, Target
 from patrol.wire.scenario import Scenario
 from planner import deconfliction as dc
@@ -48,7 +49,6 @@ Vec = tuple[float, float]
 @dataclass(frozen=True, slots=True)
 class PlannerParams:
     r_a: float  # [m]
-    r_s: float  # [m]
     sectors: tuple[Vec, ...]  # visitable waypoints [m], in weight order
     weights: tuple[float, ...]  # initial weights (eq 4 or the operator's)
     mode: str = "default"  # default | paper | none
@@ -84,7 +84,6 @@ class _Conflict:
     r_l0: Vec  # leader position at the start [m]
     r_f0: Vec  # follower position at the start [m]
     wp_l: Vec  # leader waypoint at the start [m]
-    undefined: bool = False  # eq 31 had no value at some step (paper mode)
 
 
 _NO_CONFLICTS: Mapping[str, _Conflict] = {}  # read only: _targets with no active conflict
@@ -365,7 +364,6 @@ class PlannerCore:
             tp = dc.tangent_point(r_l, wl, r_f, self.p.r_a, clamp=False, keep_right=False)
             if tp is None:  # eq 31 undefined inside r_a: fly on to the waypoint
                 self.undefined_geometry += 1
-                c.undefined = True
                 wf = self.plans[c.follower].waypoint
                 assert wf is not None
                 return wf
@@ -428,6 +426,80 @@ class PlannerCore:
                 out.append(tgt)
         return out
 
+    # --- quiet stretches (the batch harness's fast-forward) -----------------
+    def quiet_until(self, now: float, poses: Mapping[str, Pose]) -> float:
+        """Sim time [s] before which ``step`` provably decides nothing new (heartbeats aside).
+
+        Assumes every UAV keeps its present velocity: a mover flies straight at its
+        waypoint at its speed, a holding UAV hovers (the onboard cores say so for
+        themselves). The stretch ends at the first event of this core's rules:
+
+        - an arrival (``_arrived``): within the waypoint tolerance, or, in default
+          mode, within r_a + tolerance of a hovering peer that occupies the waypoint;
+        - default mode's conflict monitor (``_monitor``, ``_detect``): a pair of
+          movers whose straight-flight CPA is >= r_a now stays so until an arrival
+          (the CPA horizon ends at the first arrival plus r_a / V, a fixed time, so
+          later checks see a sub-interval); a mover and a hovering UAV are checked
+          over a rolling horizon of r_a / V, which first fires r_a / V before the
+          mover comes within r_a of it; a release cool-down that ends lets a pair
+          be detected again.
+
+        Returns ``now`` when not quiet (an active conflict, a UAV without a
+        waypoint or pose). Conservative: an earlier time is always safe.
+        """
+        if self.conflicts:
+            return now
+        p = self.p
+        live = sorted(u for u in self.plans if u in poses)
+        until = math.inf
+        movers: list[tuple[str, Vec, Vec, Vec, float]] = []  # id, position, waypoint, velocity, V
+        hovering: list[tuple[str, Vec]] = []
+        for u in live:
+            plan = self.plans[u]
+            pose = poses[u]
+            r = (pose.x, pose.y)
+            if plan.waypoint is None:
+                return now
+            speed = self._speed(u)
+            if pose.speed != speed:
+                return now  # not (yet) flying as this core assumes
+            if plan.holding:
+                hovering.append((u, r))
+                continue
+            dist = math.hypot(plan.waypoint[0] - r[0], plan.waypoint[1] - r[1])
+            if speed <= 0.0 or dist <= p.waypoint_tolerance:
+                return now
+            v = dc.velocity_to(r, plan.waypoint, speed)
+            movers.append((u, r, plan.waypoint, v, speed))
+            until = min(
+                until, now + (dist - p.waypoint_tolerance - QUIET_MARGIN) / speed
+            )  # arrival
+        if p.mode != "default":
+            return until
+        for _, r, wp, v, _ in movers:  # occupied waypoint (_arrived)
+            for _h, rv in hovering:
+                if math.hypot(rv[0] - wp[0], rv[1] - wp[1]) >= p.r_a:
+                    continue
+                d = (rv[0] - r[0], rv[1] - r[1])
+                t = first_within(d, (-v[0], -v[1]), p.r_a + p.waypoint_tolerance + QUIET_MARGIN)
+                until = min(until, now + t)
+        for i, (_a, ra, wa, va, sa) in enumerate(movers):
+            for _b, rb, wb, _vb, sb in movers[i + 1 :]:
+                if dc.straight_cpa(ra, wa, sa, rb, wb, sb, p.r_a).sep < p.r_a + QUIET_MARGIN:
+                    return now
+            for _b, rb in hovering:
+                d = (rb[0] - ra[0], rb[1] - ra[1])
+                t = first_within(d, (-va[0], -va[1]), p.r_a + QUIET_MARGIN)
+                until = min(until, now + t - p.r_a / sa)
+        for i, (_a, ra) in enumerate(hovering):
+            for _b, rb in hovering[i + 1 :]:
+                if math.hypot(rb[0] - ra[0], rb[1] - ra[1]) < p.r_a + QUIET_MARGIN:
+                    return now
+        for t_release in self.released_at.values():
+            if now - t_release < p.release_cooldown:
+                until = min(until, t_release + p.release_cooldown)
+        return until
+
     # --- operator hook (planner.operator) -------------------------------------
     def redirect(self, u: str, now: float, draw: bool = True) -> list[msgspec.Struct]:
         """u's plan was changed out of turn: treat it as step() treats a new waypoint, now.
@@ -474,7 +546,6 @@ def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> Planne
     """
     return PlannerParams(
         r_a=sc.r_a,
-        r_s=sc.r_s,
         sectors=tuple(sc.sectors()),
         weights=tuple(sc.initial_weights()),
         mode=mode if mode in ("default", "paper") else "none",

@@ -51,8 +51,6 @@ class OperatorPort:
             wire.OPERATOR_REQUEST_KEY, zenoh.handlers.FifoChannel(queue)
         )
         self._log = session.declare_publisher(wire.OPERATOR_LOG_KEY)
-        self.handled = 0
-        self.rejected = 0
 
     def drain(self, core: PlannerCore, now: float) -> list[msgspec.Struct]:
         """Answer every pending query at sim time `now` [s]; the messages to publish."""
@@ -90,15 +88,9 @@ class OperatorPort:
                 request=request,
                 reply=rep,
             )
-        self.handled += 1
-        self.rejected += not rep.accepted
         self._log.put(wire.encode(event))  # logged before the operator hears the answer
         query.reply(wire.OPERATOR_REQUEST_KEY, wire.encode(rep))
         return out
-
-    def close(self) -> None:
-        self._queryable.undeclare()
-        self._log.undeclare()
 
 
 def declare(session: Any) -> OperatorPort:

@@ -31,10 +31,13 @@ class SimCore:
 
     def step(self, dt: float, commands: Mapping[str, Command]) -> None:
         """Advance every vehicle by dt [s] under its latest command (eqs 1-3)."""
-        states, odometer = self.states, self.odometer
-        for u, s in states.items():
+        for u in self.states:
             cmd = commands.get(u)
-            if cmd is None:
-                continue
-            ns = states[u] = step(s, cmd.heading, cmd.speed, dt, self.turn_rate[u])
-            odometer[u] += math.hypot(ns.x - s.x, ns.y - s.y)
+            if cmd is not None:
+                self.advance(u, cmd.heading, cmd.speed, dt)
+
+    def advance(self, u: str, heading: float, speed: float, dt: float) -> None:
+        """Advance vehicle u by dt [s] under a commanded heading [rad] and speed [m/s]."""
+        s = self.states[u]
+        ns = self.states[u] = step(s, heading, speed, dt, self.turn_rate[u])
+        self.odometer[u] += math.hypot(ns.x - s.x, ns.y - s.y)

@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -15,6 +16,7 @@ from patrol.harness import encounters
 from patrol.harness.batch import CONFIGS, fly
 from patrol.harness.inprocess import InProcess, Perturb
 from patrol.wire import scenario as scen
+from planner.core import PlannerCore
 
 KEYS = {
     "runs",
@@ -133,6 +135,33 @@ def test_early_stop_is_exact() -> None:
             assert fast.min_sep == slow.min_sep, (config, e)
             assert fast.emergencies == slow.emergencies and fast.undefined == slow.undefined
             assert fast.extra_path == pytest.approx(slow.extra_path, abs=1e-12)
+
+
+def test_fast_forward_skips_most_quiet_ticks() -> None:
+    """The cores' quiet_until lets the harness skip: a crossing flown with early stop
+    runs the planner on a small share of its ticks (else the exactness test above
+    would pass with a fast-forward that never skips)."""
+    sc = scen.load("paper")
+    items, _ = encounters.generate(20, 5, sc.r_a, (0.5, 0.5))
+    original = PlannerCore.step
+    for config in CONFIGS:
+        real = total = 0
+        for e in items:
+            steps = 0
+
+            def counting(self: PlannerCore, now: float, poses: Any) -> Any:
+                nonlocal steps
+                steps += 1
+                return original(self, now, poses)
+
+            PlannerCore.step = counting  # type: ignore[method-assign]
+            try:
+                r = fly(sc, e, config, Perturb(), 0)
+            finally:
+                PlannerCore.step = original  # type: ignore[method-assign]
+            real += steps
+            total += r.ticks
+        assert real < 0.5 * total, (config, real, total)
 
 
 def test_encounters_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -5,7 +5,7 @@
     patrol.analysis                             report, plots, statistics
     onboard  planner  sim  recorder             the roles (processes: pure core + node shell)
     patrol.runtime   patrol.log                 Zenoh config and process shell; the MCAP log
-    patrol.wire  patrol.errors                  bottom: messages, keys, codec, scenario
+    patrol.wire  patrol.geometry  patrol.errors  bottom: messages, keys, codec, scenario; geometry
 
 A module may import its own layer group and the groups below it, as listed in
 ALLOWED. The pure cores, in addition, import no Zenoh, no runtime and no log.
@@ -19,10 +19,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 OURS = ("patrol", "onboard", "planner", "sim", "recorder")
 
-BOTTOM = {"patrol.errors", "patrol.wire"}
+BOTTOM = {"patrol.errors", "patrol.wire", "patrol.geometry"}
 ROLES = {"onboard", "planner", "sim", "recorder"}
 ALLOWED: dict[str, set[str]] = {
     "patrol.errors": set(),
+    "patrol.geometry": set(),
     "patrol.wire": {"patrol.errors"},
     "patrol.runtime": BOTTOM,
     "patrol.log": BOTTOM,

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -26,7 +26,6 @@ from typing import Any, TypeVar
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
-from onboard.avoidance import trigger_separation
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
 from patrol import wire
@@ -34,11 +33,10 @@ from patrol.log.writer import LogWriter
 from patrol.wire import Pose, Target
 from patrol.wire.scenario import Scenario
 from patrol.wire.scenario import to_json as scenario_json
-from planner import deconfliction as dc
 from planner.core import PlannerCore
 from planner.core import params_from as planner_params
 from sim.core import SimCore
-from sim.unicycle import step, wrap
+from sim.unicycle import State
 
 _M = TypeVar("_M", bound=msgspec.Struct)
 
@@ -141,6 +139,15 @@ class InProcess:
             return q.popleft()
         return []
 
+    def _separation(self, poses: Mapping[str, Pose | State], now: float) -> None:
+        """The true separation (the safety metric) over every pair, into the stats."""
+        st = self.stats
+        for a, b in self._pairs:
+            pa, pb = poses[a], poses[b]
+            d = math.hypot(pa.x - pb.x, pa.y - pb.y)
+            if d < st.min_sep:
+                st.min_sep, st.min_sep_time = d, now
+
     def tick(self) -> None:
         now = self.k / self.sc.control_rate
         sim = self.sim
@@ -148,13 +155,8 @@ class InProcess:
         ids = self.ids
         log = self.log
         keys = self._keys
-        # true separation (the safety metric), over every pair
+        self._separation(poses, now)
         st = self.stats
-        for a, b in self._pairs:
-            pa, pb = poses[a], poses[b]
-            d = math.hypot(pa.x - pb.x, pa.y - pb.y)
-            if d < st.min_sep:
-                st.min_sep, st.min_sep_time = d, now
         if log is not None:
             for u in ids:
                 log.write(keys[u][0], poses[u])
@@ -227,162 +229,46 @@ class InProcess:
         return False
 
     def fast_forward(self, n_max: int) -> bool:
-        """Skip ticks in which provably nothing but straight flight happens; True if it did.
+        """Skip ticks in which provably nothing but steady flight happens; True if it did.
 
-        Quiet means: no log, no perturbation, no active conflict, no UAV in
-        emergency or yield, every UAV either hovers at its reached waypoint or
-        flies straight at it (heading already on the line). The skipped ticks
-        are then stepped with the same unicycle arithmetic as ``tick`` (so
-        positions are bit-identical), stopping before the first tick at which
-        a core could decide anything, which is then ticked for real:
-
-        - an arrival: a mover within the waypoint tolerance (the planner's
-          event), or within r_a + tolerance of a hovering UAV that sits within
-          r_a of its waypoint (default mode's occupied-waypoint rule);
-        - emergency (eq 18): a separation <= r_s, tested as the onboard core
-          tests it (onboard.avoidance.trigger_separation, with its look-ahead);
-        - default mode's per-step conflict monitor: the skip is taken only if
-          the straight-line CPA of each pair is >= r_a over a horizon that
-          covers every check of the skipped ticks (for two movers the
-          planner's horizon has a fixed end, so later checks see a
-          sub-interval; for a mover and a hovering UAV the union of the
-          rolling horizons is checked).
-
-        Each skipped tick's separation and path length go into the stats.
+        The cores say how long they stay quiet (``PlannerCore.quiet_until``,
+        ``OnboardCore.quiet_until``: each from its own rules, assuming every UAV
+        keeps its velocity, which each of them checks for itself). The ticks before
+        the earliest of those times, less one tick of margin, are stepped without
+        the planner (each onboard core is first handed the peer poses of this tick,
+        as ``tick`` would): each vehicle takes its onboard core's ``steady_control`` (the
+        control its step would give) and the sim core integrates it, so positions
+        are bit-identical to ticking through. Only runs with no log and no
+        perturbation skip (a log wants every message; perturbations draw random
+        numbers every tick). Each skipped tick's separation goes into the stats.
         """
-        pl = self.planner
-        if self.log is not None or self.perturb.active or pl.conflicts:
+        if self.log is not None or self._perturbed:
             return False
-        dt = self.dt
-        r_a = self.sc.r_a
-        tol = pl.p.waypoint_tolerance
-        movers: list[tuple[str, Vec, float, float | None]] = []  # id, waypoint, V, turn rate
-        static: list[tuple[str, float, float]] = []
-        states = self.sim.states
-        for u in self.ids:
-            ob = self.onboard[u]
-            plan = pl.plans.get(u)
-            s = states[u]
-            if plan is None or plan.waypoint is None or pl.p.target_period >= ob.p.target_timeout:
+        sim, dt, rate = self.sim, self.dt, self.sc.control_rate
+        now = self.k / rate
+        poses = sim.poses(now)
+        until = self.planner.quiet_until(now, poses)
+        for u, ob in self.onboard.items():
+            if until <= now:
                 return False
-            if plan.holding:
-                if ob.mode != "hold" or s.v != 0.0:
-                    return False
-                static.append((u, s.x, s.y))
-                continue
-            tgt = ob.target
-            if ob.mode != "transit" or tgt is None or tgt.mode != "transit":
-                return False
-            wp = plan.waypoint
-            if tgt.target[0] != wp[0] or tgt.target[1] != wp[1] or s.v != ob.p.speed:
-                return False
-            if abs(wrap(math.atan2(wp[1] - s.y, wp[0] - s.x) - s.psi)) > 1e-9:
-                return False  # still turning (turn-rate limit)
-            movers.append((u, wp, ob.p.speed, self.sim.turn_rate[u]))
-        if not movers:
+            for v in self._peers[u]:  # what tick `now` would hand it first (idempotent)
+                ob.on_peer(poses[v])
+            until = min(until, ob.quiet_until(now, poses[u]))
+        n = min(n_max - self.k, math.floor((until - now) / dt) - 1)  # one tick of margin
+        if n <= 0:
             return False
-        default = pl.p.mode == "default"
-        n_left = n_max - self.k
-        if default:
-            tracks: list[tuple[str, float, float, Vec | None, float]] = [
-                (u, states[u].x, states[u].y, wp, v) for u, wp, v, _ in movers
-            ]
-            tracks += [(u, x, y, None, 0.0) for u, x, y in static]
-            for i, a in enumerate(tracks):
-                for b in tracks[i + 1 :]:
-                    if not self._quiet_pair(a, b, n_left * dt):
-                        return False
-        emergency = any(ob.p.emergency_enabled for ob in self.onboard.values())
-        lookahead = max(ob.p.reaction_time for ob in self.onboard.values())
-        r_s = self.sc.r_s
-        stop_at = max(tol, max(ob.p.arrive_tolerance for ob in self.onboard.values()))
-        occupied = [
-            (u, h)
-            for u, wp, _v, _tr in movers
-            for h in static
-            if default and math.hypot(wp[0] - h[1], wp[1] - h[2]) < r_a
-        ]
-        ids = self.ids
-        st = self.stats
-        path = st.path
-        n = 0
-        while n < n_left:
-            # tick k + n would sample these positions: is it quiet?
-            for u, wp, _v, _tr in movers:
+        states = sim.states
+        for i in range(n):
+            self._separation(states, (self.k + i) / rate)
+            for u, ob in self.onboard.items():
                 s = states[u]
-                if math.hypot(s.x - wp[0], s.y - wp[1]) <= stop_at:
-                    break
-            else:
-                for u, h in occupied:
-                    s = states[u]
-                    if math.hypot(s.x - h[1], s.y - h[2]) <= r_a + tol:
-                        break
-                else:
-                    sep = math.inf
-                    for i, ua in enumerate(ids):
-                        sa = states[ua]
-                        for ub in ids[i + 1 :]:
-                            sb = states[ub]
-                            d = math.hypot(sa.x - sb.x, sa.y - sb.y)
-                            sep = min(sep, d)
-                    # eq 18 as each onboard core tests it (with its reaction-time look-ahead)
-                    trigger = sep
-                    if emergency and lookahead:
-                        for ua in ids:
-                            sa = states[ua]
-                            me = (sa.x, sa.y, sa.psi, sa.v)
-                            for ub in ids:
-                                if ub != ua:
-                                    sb = states[ub]
-                                    them = (sb.x, sb.y, sb.psi, sb.v)
-                                    trigger = min(trigger, trigger_separation(me, them, lookahead))
-                    if not (emergency and trigger <= r_s):
-                        if sep < st.min_sep:
-                            st.min_sep, st.min_sep_time = sep, (self.k + n) / self.sc.control_rate
-                        for u, wp, v, tr in movers:  # the onboard heading, then eqs 1-3
-                            s = states[u]
-                            psi = math.atan2(wp[1] - s.y, wp[0] - s.x)
-                            ns = states[u] = step(s, psi, v, dt, tr)
-                            path[u] += math.hypot(ns.x - s.x, ns.y - s.y)
-                        n += 1
-                        continue
-            break
-        if n == 0:
-            return False
+                sim.advance(u, *ob.steady_control(s.x, s.y, s.psi), dt)
         self.k += n
+        st = self.stats
         st.ticks = self.k
-        st.t_end = self.k / self.sc.control_rate
+        st.t_end = self.k / rate
         st.stopped_early = True
         return True
-
-    def _quiet_pair(
-        self,
-        a: tuple[str, float, float, Vec | None, float],
-        b: tuple[str, float, float, Vec | None, float],
-        span: float,
-    ) -> bool:
-        """Default mode: the planner's conflict monitor cannot fire for this pair in ``span`` [s].
-
-        ``a``, ``b``: (id, x, y, waypoint or None if hovering, speed).
-        """
-        pl = self.planner
-        r_a = self.sc.r_a
-        if a[3] is not None and b[3] is not None:
-            sa, sb = pl.speeds.get(a[0], 0.0), pl.speeds.get(b[0], 0.0)
-            apr = dc.straight_cpa((a[1], a[2]), a[3], sa, (b[1], b[2]), b[3], sb, r_a)
-            return apr.sep >= r_a + 1e-9
-        if a[3] is None and b[3] is None:
-            return math.hypot(a[1] - b[1], a[2] - b[2]) >= r_a + 1e-9
-        m, h = (a, b) if a[3] is not None else (b, a)
-        assert m[3] is not None
-        sm = pl.speeds.get(m[0], 0.0)
-        if sm <= 0.0:
-            return False
-        vm = dc.velocity_to((m[1], m[2]), m[3], sm)
-        dist = math.hypot(m[3][0] - m[1], m[3][1] - m[2])
-        horizon = min(span, dist / sm) + r_a / sm  # the skip ends before m arrives
-        apr = dc.closest_approach((m[1], m[2]), vm, (h[1], h[2]), (0.0, 0.0), horizon)
-        return apr.sep >= r_a + 1e-9
 
     def finish(self) -> RunStats:
         st = self.stats

@@ -277,7 +277,6 @@ class SceneBuilder:
         self.last_ns = -1  # [ns] the latest log time seen (advance)
         self._due_ns = 0
         self._region_due_ns = 0
-        self.updates = 0
         self._static_json: str | None = None
         self._uav_fragments: tuple[str, ...] | None = None  # _uav_template()
 
@@ -394,7 +393,6 @@ class SceneBuilder:
             self._uav_entity(ts, poses[uav], statuses.get(uav), targets.get(uav))
             for uav in sorted(poses)
         ]
-        self.updates += 1
         return ('{"deletions":[],"entities":[' + ",".join(parts) + "]}").encode()
 
     def _uav_template(self) -> tuple[str, ...]:

@@ -80,7 +80,6 @@ class Inbox:
         self.name = name
         self.known = frozenset(known)
         self.dropped = 0
-        self.received = 0
 
     def reject(self, key: str, reason: str) -> None:
         self.dropped += 1
@@ -91,7 +90,6 @@ class Inbox:
     def decode(self, sample: Any) -> msgspec.Struct | None:
         """The message carried by a Zenoh sample, or None (rejected and counted)."""
         key = str(sample.key_expr)
-        self.received += 1
         try:
             msg = wire.decode(key, sample.payload.to_bytes())
         except wire.DecodeError as exc:

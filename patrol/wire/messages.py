@@ -92,7 +92,7 @@ class Conflict(msgspec.Struct, frozen=True, kw_only=True):
     follower: UavId
     intersection: Point
     event: Literal["start", "release"] = "start"
-    kind: str = "intersection"  # intersection | cpa | head-on
+    kind: str = "intersection"  # intersection | cpa (planner.deconfliction)
     reason: str = ""
 
 

@@ -91,17 +91,6 @@ class GetStatus(_Request, frozen=True, kw_only=True, tag="status"):
 
 
 Request = SetWeights | Exclude | Include | SetRegion | Pause | Resume | Home | GetStatus
-REQUEST_TYPES: tuple[type[_Request], ...] = (
-    SetWeights,
-    Exclude,
-    Include,
-    SetRegion,
-    Pause,
-    Resume,
-    Home,
-    GetStatus,
-)
-OPS: tuple[str, ...] = tuple(str(t.__struct_config__.tag) for t in REQUEST_TYPES)
 
 UavMode = Literal["patrol", "paused", "homing", "home", "scripted", "holding"]
 

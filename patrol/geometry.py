@@ -1,0 +1,29 @@
+"""Plane geometry the cores share: positions [m] in the local NED frame, velocities [m/s].
+
+Pure functions of tuples; no I/O. The onboard and planner cores, and the
+harness that fast-forwards them, ask the same questions of the same code.
+"""
+
+from __future__ import annotations
+
+import math
+
+Vec = tuple[float, float]
+# [m] the margin of every distance a core's quiet_until tests: a pass that grazes a
+# threshold must not be called quiet by a rounding error
+QUIET_MARGIN = 1e-6
+
+
+def first_within(d: Vec, w: Vec, radius: float) -> float:
+    """First time t >= 0 [s] at which |d + w t| <= radius (0 if already; inf if never)."""
+    c = d[0] * d[0] + d[1] * d[1] - radius * radius
+    if c <= 0.0:
+        return 0.0
+    a = w[0] * w[0] + w[1] * w[1]
+    b = d[0] * w[0] + d[1] * w[1]
+    if a <= 0.0 or b >= 0.0:
+        return math.inf  # not closing
+    disc = b * b - a * c
+    if disc < 0.0:
+        return math.inf  # passes wide
+    return (-b - math.sqrt(disc)) / a
