@@ -59,8 +59,7 @@ def trigger_separation(
 
     ``own`` and ``peer`` are (x, y, heading, speed) poses; both are assumed to
     keep their velocity. ``horizon`` = 0 gives the present separation (the
-    paper's test). The onboard core and the batch harness's fast-forward both
-    call this, so they decide alike to the last bit.
+    paper's test).
     """
     dx, dy = peer[0] - own[0], peer[1] - own[1]
     if horizon <= 0.0:
@@ -68,12 +67,5 @@ def trigger_separation(
     wx = peer[3] * math.cos(peer[2]) - own[3] * math.cos(own[2])
     wy = peer[3] * math.sin(peer[2]) - own[3] * math.sin(own[2])
     ww = wx * wx + wy * wy
-    # t = max(0.0, min(horizon, t_cpa)) as conditionals (same value; cheaper than the builtins)
-    t = 0.0
-    if ww >= 1e-12:
-        t = -(dx * wx + dy * wy) / ww
-        if not t < horizon:
-            t = horizon
-        if not t > 0.0:
-            t = 0.0
+    t = 0.0 if ww < 1e-12 else max(0.0, min(horizon, -(dx * wx + dy * wy) / ww))
     return math.hypot(dx + wx * t, dy + wy * t)

@@ -135,9 +135,6 @@ def velocity_to(r: Vec, wp: Vec, speed: float) -> Vec:
     return (speed * d[0] / n, speed * d[1] / n)
 
 
-_new_tuple = tuple.__new__
-
-
 def closest_approach(r1: Vec, v1: Vec, r2: Vec, v2: Vec, horizon: float) -> Approach:
     """CPA of two constant-velocity motions over t in [0, horizon] [s]."""
     dr = _sub(r2, r1)
@@ -158,17 +155,19 @@ def straight_cpa(
     extension, eqs 23-26, in time): after that the arriving UAV has a new
     waypoint and the planner checks again.
 
-    Hot path (default mode checks every pair every step): this is
+    Hot path (default mode checks every pair every step; ~10 % of ``patrol
+    simulate --log``, benchmarks/bench_simulate.py): this is
     ``closest_approach(r1, velocity_to(r1, wp1, s1), r2, velocity_to(r2, wp2, s2), horizon)``
-    written out operation for operation, so the result is bit-identical.
+    with horizon = min(t1, t2) + r_a / max(s1, s2, eps), written out operation for
+    operation; tests/test_deconfliction.py checks it is bit-identical on random inputs.
     """
     d1x, d1y = wp1[0] - r1[0], wp1[1] - r1[1]
     d2x, d2y = wp2[0] - r2[0], wp2[1] - r2[1]
     n1, n2 = math.hypot(d1x, d1y), math.hypot(d2x, d2y)
     t1 = n1 / s1 if s1 > 0 else 0.0
     t2 = n2 / s2 if s2 > 0 else 0.0
-    # max(s1, s2, _EPS), min(t1, t2) and the clamp of t below as conditionals: the builtins
-    # cost more than the arithmetic here, and these pick the same value (first wins on ties)
+    # max(s1, s2, _EPS), min(t1, t2) and the clamp of t below as conditionals (the builtins
+    # cost more than the arithmetic here); they pick the same values
     vmax = s2 if s2 > s1 else s1
     if vmax < _EPS:
         vmax = _EPS
@@ -189,8 +188,7 @@ def straight_cpa(
             t = 0.0
     p1 = (r1[0] + v1x * t, r1[1] + v1y * t)
     p2 = (r2[0] + v2x * t, r2[1] + v2y * t)
-    # Approach(...) through tuple.__new__: the NamedTuple's own __new__ is a Python-level call
-    return _new_tuple(Approach, (t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2))
+    return Approach(t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2)
 
 
 def choose_leader(

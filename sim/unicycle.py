@@ -22,9 +22,6 @@ class State(NamedTuple):
     v: float  # [m/s]
 
 
-_new_tuple = tuple.__new__
-
-
 def wrap(angle: float) -> float:
     """Angle wrapped to (-pi, pi]."""
     a = math.fmod(angle + math.pi, 2.0 * math.pi)
@@ -42,4 +39,4 @@ def step(s: State, psi_cmd: float, v_cmd: float, dt: float, turn_rate: float | N
         lim = turn_rate * dt
         psi = wrap(s.psi + max(-lim, min(lim, err)))  # u = clamp(err / dt, +-turn_rate)
     x, y = s.x + v_cmd * math.cos(psi) * dt, s.y + v_cmd * math.sin(psi) * dt
-    return _new_tuple(State, (x, y, psi, v_cmd))  # State(...) without its Python-level __new__
+    return State(x, y, psi, v_cmd)

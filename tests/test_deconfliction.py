@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from planner import deconfliction as dc
+from tests import strategies
 from tests.strategies import point, radius
 
 
@@ -136,3 +138,22 @@ def test_safe_heading_keeps_out_of_the_leader_circle(r_f: tuple, r_l: tuple, aim
     rel = (r_l[0] - r_f[0], r_l[1] - r_f[1])
     apr = dc.closest_approach((0.0, 0.0), vr, rel, (0.0, 0.0), 10.0)
     assert apr.sep >= 1.0 - 1e-6
+
+
+speed = st.one_of(st.just(0.0), st.floats(min_value=0.01, max_value=5.0))
+
+
+@given(strategies.point, strategies.point, speed, strategies.point, strategies.point, speed)
+@settings(max_examples=1000)
+def test_straight_cpa_is_the_readable_cpa_bit_for_bit(
+    r1: tuple, wp1: tuple, s1: float, r2: tuple, wp2: tuple, s2: float
+) -> None:
+    """straight_cpa is written out for speed; it must equal the readable composition."""
+    r_a = 1.0
+    t1 = math.hypot(wp1[0] - r1[0], wp1[1] - r1[1]) / s1 if s1 > 0 else 0.0
+    t2 = math.hypot(wp2[0] - r2[0], wp2[1] - r2[1]) / s2 if s2 > 0 else 0.0
+    horizon = min(t1, t2) + r_a / max(s1, s2, 1e-9)
+    readable = dc.closest_approach(
+        r1, dc.velocity_to(r1, wp1, s1), r2, dc.velocity_to(r2, wp2, s2), horizon
+    )
+    assert dc.straight_cpa(r1, wp1, s1, r2, wp2, s2, r_a) == readable

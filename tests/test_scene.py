@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from patrol import wire
@@ -130,3 +133,76 @@ def test_scene_can_be_switched_off(tmp_path: Path) -> None:
     assert summary is not None
     topics = {c.topic for c in summary.channels.values()}
     assert scene.SCENE_TOPIC not in topics and scene.REGION_TOPIC not in topics
+
+
+# --- the UAV entity's template against the readable dicts it stands for --------------
+
+
+def readable_uav_entity(
+    b: scene.SceneBuilder, t_ns: int, p: wire.Pose, s: wire.Status | None, tg: wire.Target | None
+) -> dict[str, Any]:
+    """The UAV entity as plain dicts: what SceneBuilder._uav_entity's template must encode."""
+    mode = s.mode if s is not None else (tg.mode if tg is not None else "hold")
+    r, g, bl, _a = scene.MODE_COLOURS.get(mode) or scene.MODE_COLOURS["hold"]
+    col, half = {"r": r, "g": g, "b": bl, "a": 1.0}, {"r": r, "g": g, "b": bl, "a": 0.5}
+    yaw = math.pi / 2.0 - p.heading
+
+    def disc(radius: float, rgba: dict[str, float]) -> dict[str, Any]:
+        size = {"x": 2.0 * radius, "y": 2.0 * radius, "z": 0.01}
+        return {"pose": scene._pose(p.x, p.y, 0.005), "size": size, "bottom_scale": 1.0,
+                "top_scale": 1.0, "color": rgba}  # fmt: skip
+
+    cylinders = [
+        disc(b.r_a, {"r": 1.0, "g": 0.65, "b": 0.1, "a": 0.15}),
+        disc(b.r_s, {"r": 0.9, "g": 0.1, "b": 0.1, "a": 0.35}),
+    ]
+    if tg is not None and tg.mode != "yield":
+        cylinders.append({"pose": scene._pose(tg.target[0], tg.target[1], 0.03),
+                          "size": {"x": 0.3, "y": 0.3, "z": 0.04}, "bottom_scale": 1.0,
+                          "top_scale": 1.0, "color": half})  # fmt: skip
+    track = s.target if s is not None and s.target is not None else None
+    if track is None and tg is not None:
+        track = tg.target
+    lines = []
+    if track is not None:
+        pts = [scene._enu(p.x, p.y, 0.1), scene._enu(track[0], track[1], 0.1)]
+        lines.append({"type": 0, "pose": scene._pose(0.0, 0.0), "thickness": 0.02,
+                      "scale_invariant": False, "points": pts, "color": half, "colors": [],
+                      "indices": []})  # fmt: skip
+    label = f"{p.uav} {mode}"
+    if tg is not None and tg.sector is not None:
+        label += f" -> sector {tg.sector}"
+    q = {"x": 0.0, "y": 0.0, "z": round(math.sin(yaw / 2.0), 6), "w": round(math.cos(yaw / 2.0), 6)}
+    arrow = {"pose": {"position": scene._enu(p.x, p.y, 0.1), "orientation": q},
+             "shaft_length": 0.25, "shaft_diameter": 0.04, "head_length": 0.1,
+             "head_diameter": 0.1, "color": col}  # fmt: skip
+    airframe = {"pose": scene._pose(p.x, p.y, 0.1),
+                "size": {"x": b.d_collision, "y": b.d_collision, "z": 0.1},
+                "color": col}  # fmt: skip
+    return scene._entity(f"uav/{p.uav}", t_ns, arrows=[arrow], spheres=[airframe],
+                         cylinders=cylinders, lines=lines,
+                         texts=[scene._text(p.x, p.y, 0.4, label)])  # fmt: skip
+
+
+coord = st.floats(min_value=-100.0, max_value=100.0)
+maybe_point = st.one_of(st.none(), st.tuples(coord, coord))
+mode = st.sampled_from(wire.MODES)
+
+
+@given(
+    pose=st.builds(wire.Pose, stamp=st.just(1.0), uav=st.sampled_from(["uav1", "a-b_7"]),
+                   x=coord, y=coord, heading=st.floats(-7.0, 7.0), speed=st.just(0.5)),
+    status=st.one_of(st.none(), st.builds(wire.Status, stamp=st.just(1.0), uav=st.just("u"),
+                                          mode=mode, target=maybe_point)),
+    target=st.one_of(st.none(), st.builds(wire.Target, stamp=st.just(1.0), uav=st.just("u"),
+                                          target=st.tuples(coord, coord), mode=mode,
+                                          sector=st.one_of(st.none(), st.integers(0, 99)))),
+    t_ns=st.integers(0, 10**15),
+)  # fmt: skip
+@settings(max_examples=300)
+def test_uav_entity_template_is_the_readable_json(
+    pose: wire.Pose, status: wire.Status | None, target: wire.Target | None, t_ns: int
+) -> None:
+    b = scene.SceneBuilder(scen.to_json(scen.load("paper")))
+    fast = b._uav_entity(scene._timestamp(t_ns), pose, status, target)
+    assert json.loads(fast) == readable_uav_entity(b, t_ns, pose, status, target)

@@ -364,9 +364,10 @@ class SceneBuilder:
     def build(self, t_ns: int) -> bytes:
         """The SCENE_TOPIC payload for the current state, stamped t_ns.
 
-        The UAV entities are formatted from a fixed template (several times
-        cheaper than building and encoding dicts, which matters on the
-        simulator's hot path).
+        The UAV entities are formatted from a fixed template: building and
+        encoding the dicts instead made ``patrol simulate --log`` ~35 % slower
+        (benchmarks/bench_simulate.py). tests/test_scene.py checks on random
+        inputs that the template gives the same JSON as the readable dicts.
         """
         poses: dict[str, wire.Pose] = {}
         targets: dict[str, wire.Target] = {}
