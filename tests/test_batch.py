@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from patrol import cli
+from patrol.analysis import stats
 from patrol.harness import encounters
 from patrol.harness.batch import CONFIGS, fly
 from patrol.harness.inprocess import InProcess, Perturb
@@ -94,8 +95,8 @@ def test_unprotected_configuration_collides_and_paper_shows_its_weaknesses(doc: 
 
 
 def test_wilson_upper_bound() -> None:
-    assert encounters.wilson_upper(0, 10_000) == pytest.approx(3.84e-4, rel=0.01)
-    assert encounters.wilson_upper(5, 10) == pytest.approx(0.763, abs=1e-3)
+    assert stats.wilson_upper(0, 10_000) == pytest.approx(3.84e-4, rel=0.01)
+    assert stats.wilson_upper(5, 10) == pytest.approx(0.763, abs=1e-3)
 
 
 def test_draws_are_stratified_and_rejections_counted() -> None:

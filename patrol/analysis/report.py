@@ -41,6 +41,7 @@ from typing import Any
 import msgspec
 
 from patrol import wire
+from patrol.analysis.stats import percentile
 from patrol.log import reader
 from patrol.log.reader import Log, LogError
 
@@ -224,17 +225,6 @@ def _time_below(times: Sequence[float], values: Sequence[float], limit: float) -
         if values[i] < limit:
             total += times[i + 1] - times[i]
     return total
-
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """The q-th percentile (0-100) with linear interpolation between order statistics."""
-    xs = sorted(values)
-    if not xs:
-        raise ValueError("percentile of no values")
-    pos = (len(xs) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(xs) - 1)
-    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
 
 
 def _visits(s: Series, tolerance: float) -> tuple[dict[str, int], list[tuple[float, int, str]]]:

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from patrol.analysis.stats import percentile, wilson_upper
+
 Vec = tuple[float, float]
 
 HEAD_ON_BAND = (150.0, 180.0)  # [deg]
@@ -192,17 +194,6 @@ class RunResult:
     ticks: int  # control periods simulated (real ticks plus skipped ones)
 
 
-def wilson_upper(k: int, n: int, z: float = 1.959963984540054) -> float:
-    """Upper bound of the Wilson score interval for k successes in n trials (95 % for z=1.96)."""
-    if n == 0:
-        return 1.0
-    p = k / n
-    z2 = z * z
-    centre = p + z2 / (2 * n)
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return min(1.0, (centre + half) / (1 + z2 / n))
-
-
 def summarize(results: Sequence[RunResult], r_s: float, d_collision: float) -> dict[str, float]:
     """The per-configuration figures of ``patrol batch --json``.
 
@@ -216,7 +207,7 @@ def summarize(results: Sequence[RunResult], r_s: float, d_collision: float) -> d
     done = [r.extra_path for r in results if not r.stuck]
 
     def pct(q: float) -> float:
-        return float(np.percentile(seps, q)) if n else math.nan
+        return percentile(seps, q) if n else math.nan
 
     return {
         "runs": n,

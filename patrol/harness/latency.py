@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import subprocess
 import sys
 import time
 from typing import Any
 
+from patrol.analysis.stats import percentile
 from patrol.runtime import zenoh_config
 
 PING_KEY = "bench/ping"  # the raw round trip (outside patrol/**: not recorded)
@@ -63,13 +63,6 @@ def _session(listen: list[str] | None, connect: list[str]) -> Any:
 
     ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=connect, listen=listen)
     return zenoh.open(zenoh_config.config(ns))
-
-
-def percentile(xs: list[float], q: float) -> float:
-    """Nearest-rank percentile (q in [0, 100]) of a non-empty list."""
-    s = sorted(xs)
-    k = max(0, min(len(s) - 1, math.ceil(q / 100.0 * len(s)) - 1))
-    return s[k]
 
 
 def _stats(xs_ns: list[int]) -> dict[str, float]:
