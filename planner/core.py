@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
@@ -528,6 +528,77 @@ class PlannerCore:
             plan.last_sent, plan.last_sent_time = tgt, now
             out.append(tgt)
         return out
+
+    # --- operator requests (planner.operator validates; these change the plan) --
+    def set_weights(self, weights: Sequence[float]) -> None:
+        """New sector weights (already checked: one per sector, >= 0, summing to 1, eq 8)."""
+        self.weights = [float(w) for w in weights]
+
+    def exclude(self, s: int, now: float) -> tuple[list[str], list[msgspec.Struct]]:
+        """Sector s is never drawn again: its weight is spread as a draw's is (eqs 5-6, over
+        the other visitable sectors), and UAVs flying to it draw anew. (reassigned, messages)"""
+        self.weights = roulette.update(self.weights, s, self.excluded)
+        self.excluded.add(s)
+        out: list[msgspec.Struct] = []
+        moved = []
+        for u in sorted(self.plans):
+            plan = self.plans[u]
+            if plan.sector != s:
+                continue
+            if plan.operator == "pause" or plan.holding:
+                plan.sector = None  # keeps holding; draws afresh when resumed
+                continue
+            moved.append(u)
+            out.extend(self.redirect(u, now))
+        return moved, out
+
+    def include(self, s: int) -> None:
+        """An excluded sector is visitable again, with weight 0: as if just visited (eq 6)."""
+        self.excluded.discard(s)
+        self.weights[s] = 0.0
+
+    def set_region(
+        self, sectors: Sequence[Vec], weights: Sequence[float], now: float
+    ) -> tuple[list[str], list[msgspec.Struct]]:
+        """A new sector list and weights; every patrolling UAV draws from it. (reassigned, out)"""
+        self.p = replace(self.p, sectors=tuple(sectors), weights=tuple(weights))
+        self.weights = list(weights)
+        self.excluded.clear()
+        out: list[msgspec.Struct] = []
+        moved = []
+        for u in sorted(self.plans):
+            plan = self.plans[u]
+            if plan.sector is None:
+                continue  # scripted, homing, paused: no sector of the old list to drop
+            plan.sector = None
+            if plan.holding:
+                continue
+            plan.waypoint = None
+            moved.append(u)
+            out.extend(self.redirect(u, now))
+        return moved, out
+
+    def pause(self, u: str, at: Vec, now: float) -> list[msgspec.Struct]:
+        """u hovers at `at` [m] and gives its sector up (the others may draw it)."""
+        plan = self.plans[u]
+        plan.operator, plan.holding = "pause", True
+        plan.sector, plan.waypoint = None, (float(at[0]), float(at[1]))
+        return self.redirect(u, now, draw=False)
+
+    def resume(self, u: str, now: float) -> list[msgspec.Struct]:
+        """u patrols again from a fresh draw (or its script)."""
+        plan = self.plans[u]
+        plan.operator, plan.holding, plan.sector = "", False, None
+        return self.redirect(u, now)
+
+    def home(self, u: str, home: Vec, now: float) -> list[msgspec.Struct]:
+        """u flies to `home` [m] and hovers there (at once if it is there already)."""
+        plan = self.plans[u]
+        pos = self.positions.get(u)
+        plan.operator = "home"
+        plan.holding = pos is not None and math.dist(pos, home) <= self.p.waypoint_tolerance
+        plan.sector, plan.waypoint = None, home
+        return self.redirect(u, now, draw=False)
 
     # --- queries ------------------------------------------------------------
     def roles(self) -> dict[str, str]:

@@ -48,8 +48,6 @@ Target sent.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections.abc import Sequence
 
 import msgspec
@@ -171,7 +169,7 @@ def _apply(core: PlannerCore, req: Request, now: float) -> tuple[str, Out]:
     if isinstance(req, GetStatus):
         return "status", []
     if isinstance(req, SetWeights):
-        core.weights = _weights(req.weights, len(core.p.sectors), core.excluded)
+        core.set_weights(_weights(req.weights, len(core.p.sectors), core.excluded))
         return f"weights set for {len(core.weights)} sectors", []
     if isinstance(req, Exclude):
         return _exclude(core, req.sector, now)
@@ -179,8 +177,7 @@ def _apply(core: PlannerCore, req: Request, now: float) -> tuple[str, Out]:
         _sector(core, req.sector)
         if req.sector not in core.excluded:
             raise Rejected(f"sector {req.sector} is not excluded")
-        core.excluded.discard(req.sector)
-        core.weights[req.sector] = 0.0  # as if just visited (eq 6)
+        core.include(req.sector)
         return f"sector {req.sector} included with weight 0", []
     if isinstance(req, SetRegion):
         return _set_region(core, req, now)
@@ -205,22 +202,7 @@ def _exclude(core: PlannerCore, s: int, now: float) -> tuple[str, Out]:
             f"excluding sector {s} leaves {len(rest)} visitable sectors for {len(fleet)} UAVs"
         )
     w_s = core.weights[s]
-    share = w_s / len(rest)  # eq 5 over the remaining visitable sectors
-    for i in rest:
-        core.weights[i] += share
-    core.weights[s] = 0.0  # eq 6
-    core.excluded.add(s)
-    out: Out = []
-    moved = []
-    for u in sorted(core.plans):
-        plan = core.plans[u]
-        if plan.sector != s:
-            continue
-        if plan.operator == "pause" or plan.holding:
-            plan.sector = None  # keeps holding; draws afresh when resumed
-            continue
-        moved.append(u)
-        out.extend(core.redirect(u, now))
+    moved, out = core.exclude(s, now)
     what = f"sector {s} excluded; its weight {w_s:.4g} spread over {len(rest)} sectors"
     if moved:
         what += "; reassigned " + ", ".join(moved)
@@ -239,21 +221,7 @@ def _set_region(core: PlannerCore, req: SetRegion, now: float) -> tuple[str, Out
         seen[p] = i
     n = len(sectors)
     weights = [1.0 / n] * n if req.weights is None else _weights(req.weights, n, set())  # eq 4
-    core.p = dataclasses.replace(core.p, sectors=tuple(sectors), weights=tuple(weights))
-    core.weights = list(weights)
-    core.excluded.clear()
-    out: Out = []
-    moved = []
-    for u in sorted(core.plans):
-        plan = core.plans[u]
-        if plan.sector is None:
-            continue  # scripted, homing, paused: no sector of the old list to drop
-        plan.sector = None
-        if plan.holding:
-            continue
-        plan.waypoint = None
-        moved.append(u)
-        out.extend(core.redirect(u, now))
+    moved, out = core.set_region(sectors, weights, now)
     what = f"region set: {n} sectors"
     if moved:
         what += "; reassigned " + ", ".join(moved)
@@ -268,11 +236,7 @@ def _pause(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     pos = core.positions.get(u)
     if pos is None:
         raise Rejected(f"{u} has no known position yet; cannot hold it in place")
-    plan.operator = "pause"
-    plan.holding = True
-    plan.sector = None  # give the sector up: the others may draw it
-    plan.waypoint = (float(pos[0]), float(pos[1]))
-    out = core.redirect(u, now, draw=False)
+    out = core.pause(u, pos, now)
     return f"{u} paused at ({pos[0]:.2f}, {pos[1]:.2f})", out
 
 
@@ -281,10 +245,7 @@ def _resume(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     plan = core.plans[u]
     if plan.operator not in ("pause", "home"):
         raise Rejected(f"{u} is neither paused nor sent home")
-    plan.operator = ""
-    plan.holding = False
-    plan.sector = None
-    out = core.redirect(u, now)
+    out = core.resume(u, now)
     where = f"sector {plan.sector}" if plan.sector is not None else "its script"
     return f"{u} resumed; next {where}", out
 
@@ -294,13 +255,6 @@ def _home(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     start = core.p.starts.get(u)
     if start is None:
         raise Rejected(f"{u} has no start position in the scenario")
-    plan = core.plans[u]
     home = (float(start[0]), float(start[1]))
-    pos = core.positions.get(u)
-    at_home = pos is not None and math.dist(pos, home) <= core.p.waypoint_tolerance
-    plan.operator = "home"
-    plan.holding = at_home
-    plan.sector = None
-    plan.waypoint = home
-    out = core.redirect(u, now, draw=False)
+    out = core.home(u, home, now)
     return f"{u} sent home to ({home[0]:.2f}, {home[1]:.2f})", out
