@@ -69,13 +69,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def publish(msgs: list[Any]) -> None:
             for m in msgs:
-                if isinstance(m, wire.Target):
-                    key = wire.target_key(m.uav)
-                elif isinstance(m, wire.Assignment):
-                    key = wire.ASSIGNMENT_KEY
-                else:
-                    key = wire.CONFLICT_KEY
-                pubs[key].put(wire.encode(m))
+                pubs[wire.planner_key(m)].put(wire.encode(m))
 
         port = operator_node.declare(session)  # operator requests (patrol op), docs/operator.md
         token = session.liveliness().declare_token(wire.alive_key("planner", "planner"))

@@ -104,10 +104,8 @@ class InProcess:
         self._perturbed = self.perturb.active
         self.commands: dict[str, wire.Command] = {}
         self.last_poses: dict[str, Pose] = {}
-        # key expressions per UAV, built once: (pose, target, status)
-        self._keys = {
-            u: (wire.pose_key(u), wire.target_key(u), wire.status_key(u)) for u in self.ids
-        }
+        # key expressions per UAV, built once: (pose, status)
+        self._keys = {u: (wire.pose_key(u), wire.status_key(u)) for u in self.ids}
         # the fixed team, built once: every pair (id order), and each UAV's peers
         self._pairs = [(a, b) for i, a in enumerate(self.ids) for b in self.ids[i + 1 :]]
         self._peers = {u: [v for v in self.ids if v != u] for u in self.ids}
@@ -173,14 +171,10 @@ class InProcess:
         onboard = self.onboard
         targets: list[Target] = []
         for m in out:
+            if log is not None:
+                log.write(wire.planner_key(m), m)
             if isinstance(m, Target):
-                if log is not None:
-                    log.write(keys[m.uav][1], m)
                 targets.append(m)
-            elif log is not None:
-                log.write(
-                    wire.ASSIGNMENT_KEY if isinstance(m, wire.Assignment) else wire.CONFLICT_KEY, m
-                )
         if perturbed:
             targets = self._deliver("targets", targets)
         for t in targets:
@@ -200,7 +194,7 @@ class InProcess:
             cmd, status = ob.step(now, poses[u])
             commands[u] = cmd
             if status is not None and log is not None:
-                log.write(keys[u][2], status)
+                log.write(keys[u][1], status)
         sim.step(self.dt, commands)  # and its odometer: the stats' path
         self.k += 1
         st.ticks = self.k

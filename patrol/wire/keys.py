@@ -88,3 +88,14 @@ def type_of_key(key: str) -> type[msgspec.Struct] | None:
     if len(parts) == 4 and parts[0] == PREFIX:
         return _PER_UAV.get((parts[1], parts[3]))
     return None
+
+
+def planner_key(msg: msgspec.Struct) -> str:
+    """The key a planner output (Target, Assignment, Conflict) is published on."""
+    if isinstance(msg, Target):
+        return target_key(msg.uav)
+    if isinstance(msg, Assignment):
+        return ASSIGNMENT_KEY
+    if isinstance(msg, Conflict):
+        return CONFLICT_KEY
+    raise TypeError(f"{type(msg).__name__} is not a planner output")
