@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from patrol import wire
-from patrol.analysis.report import Series, scenario_doc, series
+from patrol.analysis.report import Series, series
 from patrol.log.reader import Log
+from patrol.wire.scenario import LogScenario
 
 
 def _plt() -> Any:
@@ -33,21 +34,21 @@ def _plt() -> Any:
     return plt
 
 
-def _grid(ax: Any, doc: dict[str, Any]) -> None:
+def _grid(ax: Any, sc: LogScenario) -> None:
     """Grid lines, the base (excluded cells) and the sector waypoints with their indices."""
-    grid = (doc.get("region") or {}).get("grid")
+    grid = sc.region.grid
     if grid:
-        rows, cols, cell = int(grid["rows"]), int(grid["cols"]), float(grid["cell"])
-        ox, oy = (float(v) for v in grid.get("origin", (0.0, 0.0)))
+        rows, cols, cell = grid.rows, grid.cols, grid.cell
+        ox, oy = grid.origin
         for r in range(rows + 1):
             ax.plot([oy, oy + cols * cell], [ox + r * cell] * 2, color="0.8", lw=0.8, zorder=0)
         for c in range(cols + 1):
             ax.plot([oy + c * cell] * 2, [ox, ox + rows * cell], color="0.8", lw=0.8, zorder=0)
-        for i, (r, c) in enumerate(grid.get("exclude", [])):
+        for i, (r, c) in enumerate(grid.exclude):
             ax.add_patch(
                 _rect(oy + c * cell, ox + r * cell, cell, label="base" if i == 0 else None)
             )
-    sectors = doc.get("sectors") or []
+    sectors = sc.sectors()
     if sectors:
         ax.scatter(
             [p[1] for p in sectors],
@@ -71,9 +72,8 @@ def _rect(x: float, y: float, size: float, label: str | None) -> Any:
 def plot_paths(log: Log, s: Series, path: Path) -> None:
     """Fig 5a: each UAV's path over the grid, with base, waypoints and conflict points."""
     plt = _plt()
-    doc = scenario_doc(log)
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
-    _grid(ax, doc)
+    _grid(ax, log.scenario)
     for u in s.uavs:
         pts = [p for p in s.positions[u] if p is not None]
         if not pts:
@@ -107,13 +107,16 @@ def plot_paths(log: Log, s: Series, path: Path) -> None:
 def plot_separation(log: Log, s: Series, path: Path) -> None:
     """Fig 5b: minimum pair separation over time with the r_s and r_a lines."""
     plt = _plt()
-    doc = scenario_doc(log)
+    sc = log.scenario
     fig, ax = plt.subplots(figsize=(8, 4))
     pts = [(t, d) for t, d in zip(s.times, s.separation, strict=True) if math.isfinite(d)]
     ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1.2, label="separation")
-    for name, style in (("r_a", "--"), ("r_s", ":"), ("d_collision", "-.")):
-        if name in doc:
-            ax.axhline(float(doc[name]), ls=style, color="k", lw=1, label=f"{name} = {doc[name]} m")
+    for name, value, style in (
+        ("r_a", sc.r_a, "--"),
+        ("r_s", sc.r_s, ":"),
+        ("d_collision", sc.d_collision, "-."),
+    ):
+        ax.axhline(value, ls=style, color="k", lw=1, label=f"{name} = {value} m")
     for r in log.records:
         if isinstance(r.msg, wire.Status) and r.msg.mode == "emergency":
             ax.axvline(r.msg.stamp, color="tab:red", alpha=0.15, lw=1)
@@ -130,10 +133,9 @@ def plot_separation(log: Log, s: Series, path: Path) -> None:
 def plot_waypoint_distance(log: Log, s: Series, path: Path) -> None:
     """Fig 6: each UAV's distance to its current waypoint, with the tolerance."""
     plt = _plt()
-    doc = scenario_doc(log)
     n = max(1, len(s.uavs))
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.6 * n), sharex=True, squeeze=False)
-    tol = float(doc.get("waypoint_tolerance", 0.1))
+    tol = log.scenario.waypoint_tolerance
     for ax, u in zip(axes[:, 0], s.uavs, strict=False):
         changes = s.waypoint_changes.get(u, [])
         ts, ds = [], []
@@ -162,8 +164,7 @@ def plot_waypoint_distance(log: Log, s: Series, path: Path) -> None:
 def plot_weights(log: Log, s: Series, path: Path) -> None:
     """The sector weights (eqs 4-8) after every draw, as steps."""
     plt = _plt()
-    doc = scenario_doc(log)
-    init = [float(w) for w in doc.get("weights") or []]
+    init = log.scenario.initial_weights()
     assigns = [r.msg for r in log.records if isinstance(r.msg, wire.Assignment)]
     t0 = s.times[0] if s.times else 0.0
     t_end = s.times[-1] if s.times else t0

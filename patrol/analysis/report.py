@@ -31,7 +31,6 @@ Definitions (times are sim time [s], distances [m]):
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
@@ -128,17 +127,6 @@ class Series(msgspec.Struct, kw_only=True):
     waypoint_changes: dict[str, list[tuple[float, Vec, int | None]]]  # (t, waypoint, sector)
 
 
-def scenario_doc(log: Log) -> dict[str, Any]:
-    """The resolved scenario of the log's metadata, as plain JSON data."""
-    try:
-        doc = json.loads(log.scenario_json)
-    except ValueError as exc:
-        raise LogError(f"patrol.scenario metadata is not JSON: {exc}") from None
-    if not isinstance(doc, dict):
-        raise LogError("patrol.scenario metadata is not a JSON object")
-    return doc
-
-
 def _pose_topics(log: Log) -> tuple[str, str]:
     """(topic kind, pattern) of the positions used for separation."""
     if any(
@@ -159,8 +147,7 @@ def require_contract(log: Log, path: str | Path = "log") -> None:
 
 
 def series(log: Log) -> Series:
-    doc = scenario_doc(log)
-    declared = [str(v["id"]) for v in doc.get("vehicles", []) if isinstance(v, dict) and "id" in v]
+    declared = log.scenario.vehicle_ids()
     kind, pattern = _pose_topics(log)
     suffix = "/" + kind
     seen: list[str] = []
@@ -262,13 +249,10 @@ def _arrival(
 def analyse(log: Log, path: str | Path = "log") -> Report:
     """The report of one log (pure: the log in, the report out)."""
     require_contract(log, path)
-    doc = scenario_doc(log)
+    sc = log.scenario
     s = series(log)
-    r_s = float(doc.get("r_s", 0.5))
-    r_a = float(doc.get("r_a", 1.0))
-    d_col = float(doc.get("d_collision", 0.3))
-    tolerance = float(doc.get("waypoint_tolerance", 0.1))
-    sectors = doc.get("sectors") or []
+    r_s, r_a, d_col, tolerance = sc.r_s, sc.r_a, sc.d_collision, sc.waypoint_tolerance
+    sectors = sc.sectors()
     t_start = min((r.log_time for r in log.records), default=0.0)
     t_end = max((r.log_time for r in log.records), default=0.0)
 
@@ -373,9 +357,9 @@ def analyse(log: Log, path: str | Path = "log") -> Report:
         )
     return Report(
         log=str(path),
-        scenario=str(doc.get("name", "")),
-        mode=str(doc.get("mode", "")),
-        seed=int(doc.get("seed", 0)),
+        scenario=sc.name,
+        mode=sc.mode,
+        seed=sc.seed,
         uavs=uavs,
         start=t_start,
         end=t_end,
@@ -412,7 +396,6 @@ def load(path: str | Path) -> Log:
     """Read a run log, raising LogError (one line) unless it has the contract's channels."""
     log = reader.read(path)
     require_contract(log, path)
-    scenario_doc(log)
     return log
 
 

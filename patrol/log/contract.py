@@ -50,8 +50,7 @@ def check(path: str | Path) -> list[str]:
             problems.append(f"{ch.topic}: schema encoding {schema.encoding!r}, not jsonschema")
         elif json.loads(schema.data).get("type") != "object":
             problems.append(f"{ch.topic}: schema root is not an object")
-    for veh in doc.get("vehicles", []):
-        uav = veh["id"]
+    for uav in log.scenario.vehicle_ids():
         for key in (wire.pose_key(uav), wire.status_key(uav), wire.target_key(uav)):
             if key not in topics:
                 problems.append(f"no channel {key}")

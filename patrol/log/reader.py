@@ -16,6 +16,8 @@ from mcap.reader import make_reader
 from patrol import wire
 from patrol.errors import UserError
 from patrol.log.writer import NS, SCENARIO_METADATA
+from patrol.wire import scenario as scen
+from patrol.wire.scenario import LogScenario
 
 
 class LogError(UserError):
@@ -32,6 +34,7 @@ class Log(NamedTuple):
     scenario_json: bytes
     records: list[Record]
     bad: int  # records that failed to decode
+    scenario: LogScenario  # scenario_json, decoded
 
 
 def read(path: str | Path) -> Log:
@@ -68,7 +71,11 @@ def read(path: str | Path) -> Log:
         raise LogError(f"{path}: not a readable MCAP log: {type(exc).__name__}: {exc}") from None
     if scenario is None:
         raise LogError(f"{path}: no {SCENARIO_METADATA} metadata; not a patrol log")
-    return Log(scenario, records, bad)
+    try:
+        resolved = scen.from_json(scenario)
+    except scen.ScenarioError as exc:
+        raise LogError(f"{path}: {exc}") from None
+    return Log(scenario, records, bad, resolved)
 
 
 def iter_topic(log: Log, prefix: str) -> Iterator[Record]:

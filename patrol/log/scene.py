@@ -39,6 +39,7 @@ from typing import Any
 import msgspec
 
 from patrol import wire
+from patrol.wire import scenario as scen
 
 SCENE_TOPIC = "foxglove/scene"  # outside patrol/**: never replayed onto the bus
 SCENE_SCHEMA = "foxglove.SceneUpdate"
@@ -260,19 +261,12 @@ class SceneBuilder:
     def __init__(
         self, scenario_json: bytes, period: float = PERIOD, region_period: float = REGION_PERIOD
     ) -> None:
-        try:
-            doc = json.loads(scenario_json)
-        except ValueError:
-            doc = {}
-        if not isinstance(doc, dict):
-            doc = {}
+        sc = scen.from_json(scenario_json)
         self.period_ns = int(period * NS)
         self.region_period_ns = int(region_period * NS)
-        self.r_a = float(doc.get("r_a", 1.0))
-        self.r_s = float(doc.get("r_s", 0.5))
-        self.d_collision = float(doc.get("d_collision", 0.3))
-        self.sectors = [(float(p[0]), float(p[1])) for p in doc.get("sectors") or []]
-        self.grid = (doc.get("region") or {}).get("grid")
+        self.r_a, self.r_s, self.d_collision = sc.r_a, sc.r_s, sc.d_collision
+        self.sectors = sc.sectors()
+        self.grid = sc.region.grid
         self.latest: dict[str, bytes | msgspec.Struct] = {}  # key -> latest message (advance)
         self.last_ns = -1  # [ns] the latest log time seen (advance)
         self._due_ns = 0
@@ -314,8 +308,8 @@ class SceneBuilder:
         cubes: list[dict[str, Any]] = []
         g = self.grid
         if g:
-            rows, cols, cell = int(g["rows"]), int(g["cols"]), float(g["cell"])
-            ox, oy = (float(v) for v in g.get("origin", (0.0, 0.0)))
+            rows, cols, cell = g.rows, g.cols, g.cell
+            ox, oy = g.origin
             pts: list[dict[str, float]] = []
             for r in range(rows + 1):
                 pts += [_enu(ox + r * cell, oy), _enu(ox + r * cell, oy + cols * cell)]
@@ -333,7 +327,7 @@ class SceneBuilder:
                     "indices": [],
                 }
             )
-            for r, c in g.get("exclude", []):
+            for r, c in g.exclude:
                 cubes.append(
                     {
                         "pose": _pose(ox + (r + 0.5) * cell, oy + (c + 0.5) * cell, 0.05),

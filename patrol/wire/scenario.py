@@ -274,10 +274,19 @@ def to_json(sc: Scenario) -> bytes:
     return msgspec.json.encode(doc)
 
 
-def from_json(data: bytes | str) -> Scenario:
-    """Inverse of to_json (the derived ``sectors`` become an explicit waypoint list)."""
-    doc = msgspec.json.decode(data)
-    sectors = doc.pop("sectors", None)
-    if sectors is not None:
-        doc["region"] = {"waypoints": sectors}
-    return validate(msgspec.convert(doc, type=Scenario))
+class LogScenario(Scenario, forbid_unknown_fields=True, kw_only=True):
+    """The scenario as a log's ``patrol.scenario`` metadata holds it (``to_json``): the
+    scenario with its initial weights filled in and its resolved sectors (the visitable
+    waypoints, in weight order: what ``sectors()`` gives) under the key ``sectors``."""
+
+    resolved_sectors: list[Point] = msgspec.field(default_factory=list, name="sectors")
+
+
+def from_json(data: bytes | str) -> LogScenario:
+    """Inverse of to_json; ScenarioError (one line) if it is not a valid scenario."""
+    try:
+        sc = msgspec.json.decode(data, type=LogScenario)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ScenarioError(f"patrol.scenario metadata: {exc}") from None
+    validate(sc)
+    return sc
