@@ -1,10 +1,10 @@
-"""``patrol batch``: the Monte Carlo safety harness (issue 2, section 7).
+"""``patrol batch``: the Monte Carlo safety harness.
 
-Flies pairwise encounters (patrol.encounters: random draws or a JSON file,
+Flies pairwise encounters (patrol.harness.encounters: random draws or a JSON file,
 plus the deterministic edge cases) in four configurations -- ``none`` (no
 avoidance), ``emergency`` (eqs 18-22 only), ``paper`` (the paper as written)
 and ``default`` (this project's hardened logic) -- with the in-process
-simulator (patrol.inprocess.InProcess), each UAV scripted to its goal and then
+simulator (patrol.harness.inprocess.InProcess), each UAV scripted to its goal and then
 hovering there. It reports, per configuration, collision and loss-of-separation
 rates (with a Wilson 95 % upper bound), separation percentiles, extra path,
 emergencies, stuck runs and runs with undefined paper geometry.
@@ -24,19 +24,22 @@ vehicle (speeds, turn rates from the scenario).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgspec
 
+from patrol.errors import UserError
 from patrol.harness import encounters as enc_mod
-from patrol.harness.encounters import Encounter, Leg, RunResult
+from patrol.harness.encounters import Encounter, Leg, RunResult, Summary
+from patrol.harness.inprocess import InProcess, Perturb
+from patrol.wire import scenario as scen
+from patrol.wire.scenario import Scenario
 
 CONFIGS: tuple[str, ...] = ("none", "emergency", "paper", "default")
 CHUNK = 100  # runs per task sent to a worker
@@ -59,9 +62,7 @@ _FILE_DECODER = msgspec.json.Decoder(list[_FileEncounter])
 
 
 def load_encounters(path: str | Path) -> list[Encounter]:
-    """Read an encounters file; raises patrol.cli.UserError with a one-line reason."""
-    from patrol.errors import UserError
-
+    """Read an encounters file; raises UserError with a one-line reason."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -97,9 +98,8 @@ def load_encounters(path: str | Path) -> list[Encounter]:
 # --- flying one encounter --------------------------------------------------------
 
 
-def fly(sc: Any, enc: Encounter, config: str, perturb: Any, seed: int) -> RunResult:
+def fly(sc: Scenario, enc: Encounter, config: str, perturb: Perturb, seed: int) -> RunResult:
     """Fly one encounter under one configuration; ``sc`` gives the vehicles' parameters."""
-    from patrol.harness.inprocess import InProcess
 
     v1, v2 = sc.vehicles[0], sc.vehicles[1]
     vehicles = []
@@ -135,15 +135,25 @@ def fly(sc: Any, enc: Encounter, config: str, perturb: Any, seed: int) -> RunRes
     )
 
 
-def _work(task: tuple[Any, str, list[tuple[int, Encounter]], Any, int]) -> list[Any]:
+class _Task(NamedTuple):
+    """A chunk of encounters for one worker: (index, encounter) pairs in one configuration."""
+
+    sc: Scenario
+    config: str
+    items: list[tuple[int, Encounter]]
+    perturb: Perturb
+    seed: int
+
+
+def _work(task: _Task) -> list[tuple[str, int, RunResult]]:
     sc, config, items, perturb, seed = task
     return [(config, i, fly(sc, e, config, perturb, seed * 1_000_003 + i)) for i, e in items]
 
 
 def run_all(
-    sc: Any,
+    sc: Scenario,
     items: Sequence[Encounter],
-    perturb: Any,
+    perturb: Perturb,
     seed: int,
     workers: int,
     configs: Sequence[str] = CONFIGS,
@@ -153,9 +163,9 @@ def run_all(
     for start in range(0, len(items), CHUNK):
         chunk = [(i, items[i]) for i in range(start, min(len(items), start + CHUNK))]
         for config in configs:
-            tasks.append((sc, config, chunk, perturb, seed))
+            tasks.append(_Task(sc, config, chunk, perturb, seed))
     out: dict[str, dict[int, RunResult]] = {c: {} for c in configs}
-    results: Iterable[list[Any]]
+    results: Iterable[list[tuple[str, int, RunResult]]]
     if workers <= 1 or len(tasks) <= 1:
         results = map(_work, tasks)
         for batch in results:
@@ -172,6 +182,58 @@ def run_all(
     return {c: [out[c][i] for i in range(len(items))] for c in configs}
 
 
+# --- the result --------------------------------------------------------------------
+
+
+class EdgeRun(msgspec.Struct, kw_only=True):
+    """One deterministic edge case flown in one configuration."""
+
+    min_sep: float  # [m]
+    collision: bool
+    los: bool
+    stuck: bool
+    emergencies: int
+    undefined_geometry: int
+    extra_path: float
+
+
+class EdgeCase(msgspec.Struct, kw_only=True):
+    note: str
+    skipped: bool
+    configs: dict[str, EdgeRun] | msgspec.UnsetType = msgspec.UNSET  # absent when skipped
+
+
+class Settings(msgspec.Struct, kw_only=True):
+    scenario: str
+    source: str  # random | file
+    encounters: int
+    seed: int
+    r_a: float
+    r_s: float
+    d_collision: float
+    pose_noise: float
+    latency: float
+    drop: float
+    early_stop: bool
+    workers: int
+    wall_s: float
+
+
+class BatchReport(msgspec.Struct, kw_only=True):
+    """``patrol batch --json``: one Summary per configuration, the edge cases, the settings."""
+
+    none: Summary
+    emergency: Summary
+    paper: Summary
+    default: Summary
+    rejected_draws: int  # random draws that started within r_a, drawn again
+    edge_cases: dict[str, EdgeCase]
+    settings: Settings
+
+    def summary(self, config: str) -> Summary:
+        return getattr(self, config)
+
+
 # --- the command -----------------------------------------------------------------
 
 
@@ -182,12 +244,8 @@ def _default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def batch(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the harness for parsed arguments; returns the JSON document."""
-    from patrol.errors import UserError
-    from patrol.harness.inprocess import Perturb
-    from patrol.wire import scenario as scen
-
+def batch(args: argparse.Namespace) -> BatchReport:
+    """Run the harness for parsed arguments."""
     if args.encounters < 0:
         raise UserError(f"--encounters: {args.encounters} is not >= 0")
     if args.workers is not None and args.workers < 1:
@@ -217,66 +275,64 @@ def batch(args: argparse.Namespace) -> dict[str, Any]:
     res = run_all(sc, list(items) + flown_edges, perturb, args.seed, workers)
     wall = time.perf_counter() - t0
     n = len(items)
-    doc: dict[str, Any] = {}
-    for config in CONFIGS:
-        doc[config] = enc_mod.summarize(res[config][:n], sc.r_s, sc.d_collision)
-    doc["rejected_draws"] = rejected
-    cases: dict[str, Any] = {}
+    cases: dict[str, EdgeCase] = {}
     k = n
     for e in edges:
-        entry: dict[str, Any] = {"note": e.note, "skipped": e.skip}
+        case = EdgeCase(note=e.note, skipped=e.skip)
         if not e.skip:
-            per: dict[str, Any] = {}
-            for config in CONFIGS:
-                r = res[config][k]
-                per[config] = {
-                    "min_sep": r.min_sep,
-                    "collision": r.min_sep < sc.d_collision,
-                    "los": r.min_sep < sc.r_s,
-                    "stuck": r.stuck,
-                    "emergencies": r.emergencies,
-                    "undefined_geometry": r.undefined,
-                    "extra_path": r.extra_path,
-                }
-            entry["configs"] = per
+            case.configs = {
+                config: EdgeRun(
+                    min_sep=(r := res[config][k]).min_sep,
+                    collision=r.min_sep < sc.d_collision,
+                    los=r.min_sep < sc.r_s,
+                    stuck=r.stuck,
+                    emergencies=r.emergencies,
+                    undefined_geometry=r.undefined,
+                    extra_path=r.extra_path,
+                )
+                for config in CONFIGS
+            }
             k += 1
-        cases[e.name] = entry
-    doc["edge_cases"] = cases
-    doc["settings"] = {
-        "scenario": sc.name,
-        "source": source,
-        "encounters": n,
-        "seed": args.seed,
-        "r_a": sc.r_a,
-        "r_s": sc.r_s,
-        "d_collision": sc.d_collision,
-        "pose_noise": perturb.pose_noise,
-        "latency": perturb.latency,
-        "drop": perturb.drop,
-        "early_stop": not perturb.active,
-        "workers": workers,
-        "wall_s": round(wall, 3),
-    }
-    return doc
+        cases[e.name] = case
+    summaries = {c: enc_mod.summarize(res[c][:n], sc.r_s, sc.d_collision) for c in CONFIGS}
+    return BatchReport(
+        **summaries,
+        rejected_draws=rejected,
+        edge_cases=cases,
+        settings=Settings(
+            scenario=sc.name,
+            source=source,
+            encounters=n,
+            seed=args.seed,
+            r_a=sc.r_a,
+            r_s=sc.r_s,
+            d_collision=sc.d_collision,
+            pose_noise=perturb.pose_noise,
+            latency=perturb.latency,
+            drop=perturb.drop,
+            early_stop=not perturb.active,
+            workers=workers,
+            wall_s=round(wall, 3),
+        ),
+    )
 
 
 def _fmt(x: float, nd: int = 3) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+    return "-" if math.isnan(x) else f"{x:.{nd}f}"
 
 
-def render(doc: dict[str, Any]) -> str:
+def render(rep: BatchReport) -> str:
     """The human-readable tables."""
-    s = doc["settings"]
+    s = rep.settings
     lines = [
-        f"{s['encounters']} {s['source']} encounters, scenario {s['scenario']!r}, seed {s['seed']}"
-        f" (r_a {s['r_a']} m, r_s {s['r_s']} m, collision {s['d_collision']} m); "
-        f"rejected draws {doc['rejected_draws']}; {s['wall_s']:.1f} s wall on "
-        f"{s['workers']} worker(s)",
+        f"{s.encounters} {s.source} encounters, scenario {s.scenario!r}, seed {s.seed}"
+        f" (r_a {s.r_a} m, r_s {s.r_s} m, collision {s.d_collision} m); "
+        f"rejected draws {rep.rejected_draws}; {s.wall_s:.1f} s wall on "
+        f"{s.workers} worker(s)",
     ]
-    if s["pose_noise"] or s["latency"] or s["drop"]:
+    if s.pose_noise or s.latency or s.drop:
         lines.append(
-            f"perturbations: pose noise {s['pose_noise']} m, latency {s['latency']} s, "
-            f"drop {s['drop']}"
+            f"perturbations: pose noise {s.pose_noise} m, latency {s.latency} s, drop {s.drop}"
         )
     hdr = (
         f"{'config':<10}{'runs':>7}{'coll':>7}{'LOS':>7}{'LOS<=95%':>10}{'p1':>7}{'p5':>7}"
@@ -284,55 +340,45 @@ def render(doc: dict[str, Any]) -> str:
     )
     lines += ["", hdr, "-" * len(hdr)]
     for c in CONFIGS:
-        d = doc[c]
+        d = rep.summary(c)
         lines.append(
-            f"{c:<10}{d['runs']:>7}{d['collisions']:>7}{d['los']:>7}"
-            f"{d['los_rate_upper95']:>10.2e}{_fmt(d['min_sep_p1'], 2):>7}"
-            f"{_fmt(d['min_sep_p5'], 2):>7}{_fmt(d['min_sep_p50'], 2):>7}"
-            f"{_fmt(100 * d['extra_path_mean'], 1) + '%':>8}{d['emergency_per_run']:>7.2f}"
-            f"{d['stuck']:>7}{d['undefined_geometry']:>7}"
+            f"{c:<10}{d.runs:>7}{d.collisions:>7}{d.los:>7}"
+            f"{d.los_rate_upper95:>10.2e}{_fmt(d.min_sep_p1, 2):>7}"
+            f"{_fmt(d.min_sep_p5, 2):>7}{_fmt(d.min_sep_p50, 2):>7}"
+            f"{_fmt(100 * d.extra_path_mean, 1) + '%':>8}{d.emergency_per_run:>7.2f}"
+            f"{d.stuck:>7}{d.undefined_geometry:>7}"
         )
     lines += ["", "edge cases: min separation [m], flags C collision, L loss of separation, "
               "S stuck, U undefined geometry, E emergencies"]  # fmt: skip
     hdr2 = f"{'case':<24}" + "".join(f"{c:>16}" for c in CONFIGS)
     lines += [hdr2, "-" * len(hdr2)]
-    for name, e in doc["edge_cases"].items():
-        if e["skipped"]:
-            lines.append(f"{name:<24}{e['note']}")
+    for name, e in rep.edge_cases.items():
+        if isinstance(e.configs, msgspec.UnsetType):
+            lines.append(f"{name:<24}{e.note}")
             continue
         row = f"{name:<24}"
         for c in CONFIGS:
-            r = e["configs"][c]
+            r = e.configs[c]
             flags = (
-                ("C" if r["collision"] else "")
-                + ("L" if r["los"] else "")
-                + ("S" if r["stuck"] else "")
-                + ("U" if r["undefined_geometry"] else "")
-                + ("E" if r["emergencies"] else "")
+                ("C" if r.collision else "")
+                + ("L" if r.los else "")
+                + ("S" if r.stuck else "")
+                + ("U" if r.undefined_geometry else "")
+                + ("E" if r.emergencies else "")
             )
-            row += f"{r['min_sep']:>9.3f} {flags:<6}"
+            row += f"{r.min_sep:>9.3f} {flags:<6}"
         lines.append(row)
     return "\n".join(lines)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    doc = batch(args)
+    rep = batch(args)
     if args.json:
-        sys.stdout.write(json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
+        # msgspec writes NaN and infinities (no runs, every run stuck) as null: JSON has none
+        sys.stdout.write(msgspec.json.format(msgspec.json.encode(rep), indent=1).decode() + "\n")
     else:
-        print(render(doc))
+        print(render(rep))
     return 0
-
-
-def _clean(x: Any) -> Any:
-    """NaN and infinities (no runs, every run stuck) become null: JSON has no NaN."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_clean(v) for v in x]
-    return x
 
 
 def register(sub: Any) -> None:

@@ -29,6 +29,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 
 from patrol.analysis.stats import percentile, wilson_upper
@@ -194,7 +195,29 @@ class RunResult:
     ticks: int  # control periods simulated (real ticks plus skipped ones)
 
 
-def summarize(results: Sequence[RunResult], r_s: float, d_collision: float) -> dict[str, float]:
+class Summary(msgspec.Struct, kw_only=True):
+    """The per-configuration figures of ``patrol batch --json`` (rates over the runs)."""
+
+    runs: int
+    collisions: int
+    collision_rate: float
+    los: int  # loss of separation: min separation < r_s
+    los_rate: float
+    los_rate_upper95: float  # Wilson score upper bound
+    min_sep_min: float  # [m]
+    min_sep_p1: float
+    min_sep_p5: float
+    min_sep_p50: float
+    extra_path_mean: float  # over the runs that got every UAV to its goal
+    emergency_per_run: float
+    stuck: int
+    stuck_rate: float
+    undefined_geometry: int  # runs with undefined paper geometry
+    conflicts_per_run: float
+    ticks_mean: float
+
+
+def summarize(results: Sequence[RunResult], r_s: float, d_collision: float) -> Summary:
     """The per-configuration figures of ``patrol batch --json``.
 
     extra_path_mean is over the runs that got both UAVs to their goals (a
@@ -209,22 +232,22 @@ def summarize(results: Sequence[RunResult], r_s: float, d_collision: float) -> d
     def pct(q: float) -> float:
         return percentile(seps, q) if n else math.nan
 
-    return {
-        "runs": n,
-        "collisions": col,
-        "collision_rate": col / n if n else 0.0,
-        "los": los,
-        "los_rate": los / n if n else 0.0,
-        "los_rate_upper95": wilson_upper(los, n),
-        "min_sep_min": float(seps.min()) if n else math.nan,
-        "min_sep_p1": pct(1),
-        "min_sep_p5": pct(5),
-        "min_sep_p50": pct(50),
-        "extra_path_mean": float(np.mean(done)) if done else math.nan,
-        "emergency_per_run": sum(r.emergencies for r in results) / n if n else 0.0,
-        "stuck": sum(r.stuck for r in results),
-        "stuck_rate": sum(r.stuck for r in results) / n if n else 0.0,
-        "undefined_geometry": sum(1 for r in results if r.undefined > 0),
-        "conflicts_per_run": sum(r.conflicts for r in results) / n if n else 0.0,
-        "ticks_mean": sum(r.ticks for r in results) / n if n else 0.0,
-    }
+    return Summary(
+        runs=n,
+        collisions=col,
+        collision_rate=col / n if n else 0.0,
+        los=los,
+        los_rate=los / n if n else 0.0,
+        los_rate_upper95=wilson_upper(los, n),
+        min_sep_min=float(seps.min()) if n else math.nan,
+        min_sep_p1=pct(1),
+        min_sep_p5=pct(5),
+        min_sep_p50=pct(50),
+        extra_path_mean=float(np.mean(done)) if done else math.nan,
+        emergency_per_run=sum(r.emergencies for r in results) / n if n else 0.0,
+        stuck=sum(r.stuck for r in results),
+        stuck_rate=sum(r.stuck for r in results) / n if n else 0.0,
+        undefined_geometry=sum(1 for r in results if r.undefined > 0),
+        conflicts_per_run=sum(r.conflicts for r in results) / n if n else 0.0,
+        ticks_mean=sum(r.ticks for r in results) / n if n else 0.0,
+    )
