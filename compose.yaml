@@ -5,8 +5,9 @@
 #
 # - Explicit endpoints, no multicast: the router listens on tcp/0.0.0.0:7447 with
 #   multicast scouting off; every service is `--mode client --connect tcp/router:7447`.
-# - Clients wait for the router: patrol.zenohcfg sets connect/timeout_ms = -1 (retry for
-#   ever), so the start order does not matter; depends_on only orders the first start.
+# - Clients wait for the router: each connect attempt times out after 1 s and the process
+#   tries again every second until the router answers (patrol.runtime.process.open_session),
+#   so the start order does not matter; depends_on only orders the first start.
 # - SIGTERM: commands are in exec form and `init: true` puts tini in front as PID 1, which
 #   forwards the signal to the Python process; stop_grace_period bounds the clean shutdown.
 # - The router's port 7447 is published so a companion computer can join (docs/deploy.md).

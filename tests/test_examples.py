@@ -10,7 +10,7 @@ import pytest
 from patrol.harness.inprocess import simulate
 from patrol.wire import scenario
 
-EXAMPLES = sorted((Path(__file__).parent.parent / "scenarios").glob("*.toml"))
+EXAMPLES = sorted(scenario.EXAMPLES.glob("*.toml"))
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
@@ -23,3 +23,10 @@ def test_example_scenario_flies_without_collision(path: Path) -> None:
 
 def test_there_is_a_three_uav_example() -> None:
     assert any(len(scenario.load(str(p)).vehicles) >= 3 for p in EXAMPLES)
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_examples_load_by_name(path: Path) -> None:
+    """`--scenario fig5` works from an installed wheel, with no checkout at hand."""
+    assert scenario.load(path.stem) == scenario.load(str(path))
+    assert path.stem in scenario.names()

@@ -132,7 +132,7 @@ def generate(
 
 
 def edge_cases(r_a: float, v: tuple[float, float]) -> list[Encounter]:
-    """The deterministic cases the paper leaves open (issue 2, section 3), scaled by r_a."""
+    """The deterministic cases the paper leaves open, scaled by r_a."""
     d = 4.0 * r_a  # start distance from the crossing point
     g = 4.0 * r_a  # goal distance beyond it
     cases: list[Encounter] = []

@@ -212,13 +212,24 @@ def read_file(path: Path, kind: type[_T]) -> _T:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
 
 
+# The example scenarios shipped with the package (patrol/scenarios/NAME.toml), by name.
+EXAMPLES = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def names() -> list[str]:
+    """Every scenario name ``load`` knows: the built-ins and the shipped examples."""
+    return sorted({*BUILTIN, *(p.stem for p in EXAMPLES.glob("*.toml"))})
+
+
 def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a .toml / .json file. Raises ScenarioError."""
+    """A built-in or shipped scenario by name, or a .toml / .json file. Raises ScenarioError."""
     if name_or_path in BUILTIN:
         return validate(BUILTIN[name_or_path]())
     path = Path(name_or_path)
+    if not path.exists() and (EXAMPLES / f"{name_or_path}.toml").is_file():
+        path = EXAMPLES / f"{name_or_path}.toml"
     if not path.exists():
-        known = ", ".join(sorted(BUILTIN))
+        known = ", ".join(names())
         raise ScenarioError(f"scenario {name_or_path!r}: no such file or built-in ({known})")
     sc = read_file(path, Scenario)
     try:
