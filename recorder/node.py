@@ -1,7 +1,7 @@
 """The recorder process: everything on ``patrol/**`` and every liveliness change, into MCAP.
 
 ``python -m recorder --scenario S --log PATH`` writes the log contract
-of patrol.mcaplog (channel = key, JSON messages, jsonschema schemas, the
+of patrol.log.writer (channel = key, JSON messages, jsonschema schemas, the
 resolved scenario as metadata); log_time is the message's sim-time stamp.
 Liveliness changes go on their own key (``patrol/alive/{role}/{name}``) as
 ``Liveliness`` messages stamped with the latest sim time heard on the clock.

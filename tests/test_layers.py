@@ -116,3 +116,30 @@ def test_the_rule_can_fail(tmp_path: Path) -> None:
     p.write_text("def f():\n    from patrol.cli import main\n    import zenoh\n")
     mods = [m for _, m in imports_of(p)]
     assert "patrol.cli" in mods and "zenoh" in mods and "patrol.cli.main" in mods
+
+
+def test_no_import_cycles() -> None:
+    """No two modules import each other, directly or round a loop (lazy imports count)."""
+    files = {module_name(p): p for p in sources()}
+    graph: dict[str, set[str]] = {}
+    for mod, path in files.items():
+        graph[mod] = {m for _, m in imports_of(path) if m in files and m != mod}
+    state: dict[str, int] = {}  # 1 on the DFS stack, 2 done
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                cycles.append([*stack[stack.index(n) :], n])
+            elif n not in state:
+                visit(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)

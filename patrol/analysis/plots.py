@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from patrol import wire
-from patrol.analysis.report import Series, series
+from patrol.analysis.series import Series, series
 from patrol.log.reader import Log
 from patrol.wire.scenario import LogScenario
 

@@ -1,6 +1,6 @@
 """Pairwise encounters for the Monte Carlo safety harness: generation and statistics.
 
-Pure: no I/O, no clock, no global RNG (the caller passes a seed). ``patrol.batch``
+Pure: no I/O, no clock, no global RNG (the caller passes a seed). ``patrol.harness.batch``
 flies what this module draws and summarises what it measures.
 
 Geometry of a random encounter (lengths [m], NED, times [s])

@@ -1,7 +1,7 @@
 """What every distributed process shares: stopping on signals, decoding at the edge, draining.
 
 The processes (``python -m sim``, ``-m onboard``, ``-m planner``,
-``-m patrol.recorder``) are thin shells over the pure cores. Each one:
+``-m recorder``) are thin shells over the pure cores. Each one:
 
 - turns SIGTERM and SIGINT into a ``Stopped`` exception (``install_stop``),
   which also interrupts a blocking ``recv()`` on a Zenoh channel, so the
@@ -141,7 +141,7 @@ class SessionError(RuntimeError):
 def open_session(name: str, cfg: Any) -> Any:
     """zenoh.open, retrying while the router or hub cannot be reached.
 
-    zenohcfg gives every session a finite connect timeout (1 s): a peer opens
+    zenoh_config gives every session a finite connect timeout (1 s): a peer opens
     anyway and keeps connecting in the background; a client cannot open
     without its router, so zenoh.open raises and we try again. The retry loop
     runs in Python, so SIGTERM / Ctrl-C stop a process that is still waiting
