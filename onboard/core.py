@@ -243,8 +243,9 @@ class OnboardCore:
         if self.mode == "hold":
             return heading, 0.0
         assert self.target is not None
-        target = (float(self.target.target[0]), float(self.target.target[1]))
-        return track_heading(x, y, heading, target, self.p.arrive_tolerance), self.p.speed
+        return track_heading(
+            x, y, heading, self.target.target, self.p.arrive_tolerance
+        ), self.p.speed
 
     def quiet_until(self, now: float, own: Pose) -> float:
         """Sim time [s] before which ``step`` provably commands ``steady_control``.

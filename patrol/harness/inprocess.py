@@ -251,12 +251,13 @@ class InProcess:
         n = min(n_max - self.k, math.floor((until - now) / dt) - 1)  # one tick of margin
         if n <= 0:
             return False
-        states = sim.states
+        states, advance, separation = sim.states, sim.advance, self._separation
+        controls = [(u, ob.steady_control) for u, ob in self.onboard.items()]
         for i in range(n):
-            self._separation(states, (self.k + i) / rate)
-            for u, ob in self.onboard.items():
+            separation(states, (self.k + i) / rate)
+            for u, control in controls:
                 s = states[u]
-                sim.advance(u, *ob.steady_control(s.x, s.y, s.psi), dt)
+                advance(u, *control(s.x, s.y, s.psi), dt)
         self.k += n
         st = self.stats
         st.ticks = self.k
