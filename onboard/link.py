@@ -2,8 +2,12 @@
 
 ``VehicleLink`` is the interface; ``SimLink`` talks to the sim process over
 Zenoh (state on ``patrol/sim/{uav}/state``, commands on
-``patrol/sim/{uav}/cmd``). A flight-controller link (MAVLink, a serial
-autopilot) implements the same three methods and is added to ``LINKS``.
+``patrol/sim/{uav}/cmd``); ``onboard.mavlink_link.MavlinkLink`` flies a flight
+controller over MAVLink (``--link mavlink``). Each is a name in ``LINKS``.
+
+``fault`` is None while the link commands the vehicle, else why it does not
+(the onboard publishes it as a hold status); ``request`` takes an operator's
+life-cycle request (``takeoff``, ``land``) where the vehicle has one.
 """
 
 from __future__ import annotations
@@ -23,11 +27,17 @@ class VehicleLink(ABC):
         """Block until the next vehicle state (latest wins); [m, rad, NED], stamp = sim time [s]."""
 
     @abstractmethod
-    def send(self, cmd: wire.Command) -> None:
-        """Hand a heading/speed command to the vehicle."""
+    def send(self, cmd: wire.Command, mode: str = "transit") -> None:
+        """Hand a heading/speed command to the vehicle; `mode` is the onboard core's mode."""
 
     @abstractmethod
     def close(self) -> None: ...
+
+    fault: str | None = None
+
+    def request(self, action: str) -> tuple[bool, str]:
+        """An operator's life-cycle request: (accepted, reason)."""
+        return False, "this vehicle link has no take-off or landing"
 
 
 class SimLink(VehicleLink):
@@ -47,7 +57,7 @@ class SimLink(VehicleLink):
             if isinstance(msg, wire.Pose):
                 return msg
 
-    def send(self, cmd: wire.Command) -> None:
+    def send(self, cmd: wire.Command, mode: str = "transit") -> None:
         self._pub.put(wire.encode(cmd))
 
     def close(self) -> None:
@@ -55,4 +65,4 @@ class SimLink(VehicleLink):
         self._pub.undeclare()
 
 
-LINKS: dict[str, type[VehicleLink]] = {"sim": SimLink}
+LINKS: tuple[str, ...] = ("sim", "mavlink")

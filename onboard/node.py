@@ -8,6 +8,13 @@ core at t, sends the command to the link, then publishes its own pose
 (``patrol/uav/{id}/pose``, at the control rate) and its status when it
 changed (or once a second).
 
+With ``--link mavlink`` the vehicle is a flight controller (onboard/mavlink_link.py):
+while the link does not command it (``link.fault``: no autopilot heartbeat, no
+fresh pose, disarmed, not in GUIDED, ...) the pose is still published for the
+peers, and the status is ``hold`` with the link's reason. Take-off and landing
+requests (``patrol op takeoff|land UAV``) are answered on
+``patrol/uav/{id}/vehicle`` between two steps (onboard/vehicle_ops.py).
+
 Emergency avoidance runs here from peer poses alone: with no planner the UAV
 still escapes (eqs 18-22). Staleness bounds are the core's (scenario
 ``peer_timeout``: a peer pose older than that makes the UAV hold;
@@ -17,11 +24,18 @@ still escapes (eqs 18-22). Staleness bounds are the core's (scenario
 from __future__ import annotations
 
 import argparse
+import math
 import os
+from typing import Any
 
+import msgspec
+
+from onboard import mavlink_link
 from onboard.core import OnboardCore, params_from
-from onboard.link import LINKS
+from onboard.link import LINKS, SimLink, VehicleLink
+from onboard.vehicle_ops import VehiclePort
 from patrol import wire
+from patrol.errors import UserError
 from patrol.runtime import process, zenoh_config
 
 
@@ -39,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("PATROL_LINK", "sim"),
         help="vehicle link (default $PATROL_LINK or sim)",
     )
+    mavlink_link.add_args(p)
     zenoh_config.add_args(p)
     return p
 
@@ -57,6 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     uav = args.uav
     name = f"onboard {uav}"
+    if args.link == "mavlink":
+        problem = _mavlink_problem(args)
+        if problem is not None:
+            process.say(name, f"error: {problem}")
+            return 2
     process.install_stop()
     import zenoh
 
@@ -76,11 +96,19 @@ def main(argv: list[str] | None = None) -> int:
         )
         pose_pub = session.declare_publisher(wire.pose_key(uav), express=True)
         status_pub = session.declare_publisher(wire.status_key(uav))
-        link = LINKS[args.link](session, uav, inbox)  # type: ignore[call-arg]
+        try:
+            link = _open_link(args, sc, session, uav, inbox)
+        except (OSError, ImportError) as exc:  # no such serial port, UDP port taken, no pyserial
+            process.say(name, f"error: cannot open the vehicle link {args.device!r}: {exc}")
+            return 2
+        port = VehiclePort(session, uav)
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
+        last_fault: str | None = None
+        fault_status_at = -math.inf
         try:
             while True:
                 own = link.recv_state()
+                port.drain(link)
                 now = own.stamp
                 for s in process.drain(peers):
                     msg = inbox.decode(s)
@@ -94,13 +122,28 @@ def main(argv: list[str] | None = None) -> int:
                     if isinstance(msg, wire.Target):
                         core.on_target(msg, now)
                 cmd, status = core.step(now, own)
-                link.send(cmd)
+                link.send(cmd, core.mode)
+                fault = link.fault
+                if fault is not None:
+                    # not commanding: say why instead of the core's mode (the vehicle is
+                    # left to its autopilot, whose guided timeout stops it)
+                    if fault != last_fault or now - fault_status_at >= 1.0:
+                        status = wire.Status(
+                            stamp=now, uav=uav, mode="hold", reason=f"vehicle link: {fault}"
+                        )
+                        fault_status_at = now
+                    else:
+                        status = None
+                elif last_fault is not None and status is None and core.last_status is not None:
+                    status = msgspec.structs.replace(core.last_status, stamp=now)
+                last_fault = fault
                 pose_pub.put(wire.encode(own))
                 if status is not None:
                     status_pub.put(wire.encode(status))
                 steps += 1
         finally:
             token.undeclare()
+            port.close()
             link.close()
     except process.Stopped:
         return 0
@@ -112,3 +155,48 @@ def main(argv: list[str] | None = None) -> int:
             f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
             f"dropped {inbox.dropped} bad messages",
         )
+
+
+def _mavlink_problem(args: argparse.Namespace) -> str | None:
+    """A one-line reason why the MAVLink options cannot work, or None."""
+    try:
+        import pymavlink  # noqa: F401
+    except ImportError:
+        return "--link mavlink needs pymavlink: pip install 'patrol[mavlink]'"
+    if args.origin is not None:
+        try:
+            mavlink_link.parse_origin(args.origin)
+        except UserError as exc:
+            return str(exc)
+    if not (math.isfinite(args.altitude) and 0.2 <= args.altitude <= 100.0):
+        return f"--altitude: {args.altitude} is not in [0.2, 100] m"
+    if not (math.isfinite(args.pose_timeout) and 0.0 < args.pose_timeout <= 10.0):
+        return f"--pose-timeout: {args.pose_timeout} is not in (0, 10] s"
+    if args.baud <= 0:
+        return f"--baud: {args.baud} is not > 0"
+    return None
+
+
+def _open_link(
+    args: argparse.Namespace, sc: Any, session: Any, uav: str, inbox: Any
+) -> VehicleLink:
+    if args.link == "sim":
+        return SimLink(session, uav, inbox)
+    veh = next(v for v in sc.vehicles if v.id == uav)
+    origin = (
+        mavlink_link.parse_origin(args.origin)
+        if args.origin is not None
+        else (float(veh.start[0]), float(veh.start[1]))
+    )
+    frame = mavlink_link.Frame(origin[0], origin[1], args.altitude)
+    return mavlink_link.MavlinkLink(
+        session,
+        uav,
+        inbox,
+        device=args.device,
+        baud=args.baud,
+        frame=frame,
+        control_rate=sc.control_rate,
+        takeoff=args.takeoff,
+        pose_timeout=args.pose_timeout,
+    )

@@ -24,6 +24,9 @@ Falling behind
 Before the clock starts the sim waits (``--wait ROLE/NAME``, repeatable) for
 the liveliness tokens of the processes it needs, and for a subscriber on
 every vehicle's state key when an onboard is waited for.
+
+``--mavlink``: the vehicles are simulated autopilots over MAVLink/UDP instead
+(sim/mavlink_vehicle.py); ``--clock-only``: the team clock alone.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import msgspec
 
 from patrol import wire
 from patrol.runtime import process, zenoh_config
+from sim import mavlink_vehicle
 from sim.core import SimCore
 
 NAME = "sim"
@@ -68,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=60.0,
         help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
     )
+    mavlink_vehicle.add_args(p)
     zenoh_config.add_args(p)
     return p
 
@@ -80,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
+    if args.mavlink or args.clock_only:
+        return mavlink_vehicle.run(args, sc)
     process.install_stop()
     import zenoh
 

@@ -2,6 +2,8 @@
 
 Exit status: 0 accepted, 1 rejected by the planner, 2 a usage mistake
 (``patrol: error: ...``), 3 no planner answered within ``--timeout``.
+``patrol op takeoff|land UAV`` go to that UAV's onboard process instead (its
+vehicle link: onboard/vehicle_ops.py), with the same exit statuses.
 """
 
 from __future__ import annotations
@@ -134,7 +136,34 @@ def format_state(st: PlannerState) -> str:
     return "\n".join(lines)
 
 
+def cmd_vehicle(args: argparse.Namespace) -> int:
+    """``patrol op takeoff|land UAV``: asks that UAV's onboard process (onboard/vehicle_ops.py)."""
+    if not args.timeout > 0:
+        raise UserError(f"--timeout: {args.timeout} is not > 0")
+    who = _operator(args)
+    import zenoh
+
+    from onboard.vehicle_ops import ask as ask_vehicle
+
+    with zenoh.open(zenoh_config.config(args)) as session:
+        rep = ask_vehicle(session, args.uav, args.op_verb, who, args.timeout)
+    if rep is None:
+        msg = f"no onboard process of {args.uav!r} answered within {args.timeout:g} s"
+        if args.json:
+            print(json.dumps({"accepted": False, "error": msg}))
+        print(f"patrol op: {msg}", file=sys.stderr)
+        return EXIT_NO_PLANNER
+    if args.json:
+        print(json.dumps(msgspec.to_builtins(rep)))
+    else:
+        verdict = "accepted" if rep.accepted else "rejected"
+        print(f"{rep.uav} {rep.action}: {verdict}: {rep.reason}")
+    return 0 if rep.accepted else EXIT_REJECTED
+
+
 def cmd_op(args: argparse.Namespace) -> int:
+    if args.op_verb in ("takeoff", "land"):
+        return cmd_vehicle(args)
     if not args.timeout > 0:
         raise UserError(f"--timeout: {args.timeout} is not > 0")
     request = build_request(args)
@@ -197,4 +226,10 @@ def register(subparsers: Any) -> None:
         s = verbs.add_parser(verb, parents=[common], help=what)
         s.add_argument("uav")
     verbs.add_parser("status", parents=[common], help="print the planner's state")
+    for verb, what in (
+        ("takeoff", "ask a UAV's onboard (MAVLink link) to set GUIDED/OFFBOARD, arm, take off"),
+        ("land", "ask a UAV's onboard (MAVLink link) to land"),
+    ):
+        s = verbs.add_parser(verb, parents=[common], help=what)
+        s.add_argument("uav")
     p.set_defaults(func=cmd_op)

@@ -8,6 +8,11 @@ liveliness token (and a subscriber on every vehicle state key). While the
 run goes, ``patrol up`` watches the bus from its own session and shows one
 status line: sim time, each UAV's mode, the minimum separation so far.
 
+``--link mavlink``: each onboard flies its own simulated autopilot over
+MAVLink on a free loopback UDP port (``python -m sim --mavlink``,
+sim/mavlink_vehicle.py, which also runs the clock); every onboard is started
+with ``--takeoff``, since ``patrol up`` itself is the operator's request to fly.
+
 At the end of the sim's duration (or on Ctrl-C / SIGTERM) it stops the
 onboard and planner processes, then the recorder (so the log holds
 everything), each with SIGTERM, then waits, then kills what is left. Exit
@@ -48,6 +53,13 @@ def register(sub: Any) -> None:
         type=float,
         default=60.0,
         help="wall seconds to wait for every process before giving up (default 60)",
+    )
+    p.add_argument(
+        "--link",
+        choices=("sim", "mavlink"),
+        default="sim",
+        help="vehicle link of the onboards: the sim over Zenoh, or a simulated autopilot "
+        "each over MAVLink/UDP (needs patrol[mavlink]; default sim)",
     )
     p.add_argument("--no-status", action="store_true", help="no live status line")
     p.set_defaults(func=cmd_up)
@@ -102,6 +114,25 @@ def cmd_up(args: argparse.Namespace) -> int:
         common += ["--seed", str(args.seed)]
     duration = sc.duration
     waits = [f"onboard/{u}" for u in ids] + ["planner/planner", "recorder/recorder"]
+    sim_link: list[str] = []
+    onboard_link: dict[str, list[str]] = {u: [] for u in ids}
+    if args.link == "mavlink":
+        try:
+            import pymavlink  # noqa: F401
+        except ImportError:
+            raise UserError(
+                "--link mavlink needs pymavlink: pip install 'patrol[mavlink]'"
+            ) from None
+        ports = _free_udp_ports(len(ids))
+        sim_link = ["--mavlink", *[a for p in ports for a in ("--mavlink-port", str(p))]]
+        for u, port in zip(ids, ports, strict=True):
+            onboard_link[u] = [
+                "--link",
+                "mavlink",
+                "--device",
+                f"udpin:127.0.0.1:{port}",
+                "--takeoff",
+            ]
     specs: list[tuple[str, list[str]]] = [
         (
             "sim",
@@ -117,6 +148,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                 "--wait-timeout",
                 repr(args.start_timeout),
                 *[a for w in waits for a in ("--wait", w)],
+                *sim_link,
             ],
         ),
         (
@@ -124,7 +156,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             ["recorder", *common, "--duration", repr(duration), "--log", args.log],
         ),
         ("planner", ["planner", *common]),
-        *[(f"onboard {u}", ["onboard", "--uav", u, *common]) for u in ids],
+        *[(f"onboard {u}", ["onboard", "--uav", u, *common, *onboard_link[u]]) for u in ids],
     ]
     watch = Watch(ids)
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -174,6 +206,20 @@ def cmd_up(args: argparse.Namespace) -> int:
     if failed:
         return 1
     return 130 if interrupted else 0
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    """n distinct loopback UDP ports that were free a moment ago (the OS's ephemeral picks)."""
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 def _die_with_parent() -> None:

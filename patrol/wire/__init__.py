@@ -28,6 +28,7 @@ from patrol.wire.keys import (
     target_key,
     type_of_key,
     uav_of_key,
+    vehicle_key,
 )
 from patrol.wire.messages import (
     MODES,
@@ -92,4 +93,5 @@ __all__ = [
     "target_key",
     "type_of_key",
     "uav_of_key",
+    "vehicle_key",
 ]

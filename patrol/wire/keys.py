@@ -37,6 +37,11 @@ def command_key(uav: str) -> str:
     return f"{PREFIX}/sim/{uav}/cmd"
 
 
+def vehicle_key(uav: str) -> str:
+    """Operator -> onboard queryable: vehicle life-cycle requests (take-off, land)."""
+    return f"{PREFIX}/uav/{uav}/vehicle"
+
+
 def alive_key(role: str, name: str) -> str:
     """Liveliness token of a process: role is onboard | planner | sim | recorder."""
     return f"{PREFIX}/alive/{role}/{name}"
