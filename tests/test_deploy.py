@@ -37,8 +37,8 @@ ENV_IN_UNIT = "/etc/patrol/onboard.env"
 ALLOWED = {"eclipse-zenoh", "msgspec", "patrol", "pip", "setuptools", "wheel"}
 
 
-def requirements() -> list[str]:
-    lines = (DEPLOY / "requirements-onboard.txt").read_text().splitlines()
+def requirements(name: str = "requirements-onboard.txt") -> list[str]:
+    lines = (DEPLOY / name).read_text().splitlines()
     return [ln.strip() for ln in lines if ln.strip() and not ln.startswith("#")]
 
 
@@ -66,6 +66,34 @@ def test_onboard_requirements_are_pyproject_ranges() -> None:
     assert {r.split(">")[0].split("=")[0] for r in reqs} == {"eclipse-zenoh", "msgspec"}
     for r in reqs:
         assert r in deps, f"{r} is not the range of pyproject.toml {deps}"
+
+
+def test_mavlink_requirements_are_the_mavlink_extra() -> None:
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert requirements("requirements-onboard-mavlink.txt") == extra["mavlink"]
+    assert set(extra["mavlink"]) <= set(extra["test"])  # CI tests the MAVLink link
+
+
+def test_mavlink_link_without_pymavlink_is_one_line_naming_the_extra(onboard_venv: Path) -> None:
+    py = str(onboard_venv / "bin" / "python")
+    res = subprocess.run(
+        [py, "-m", "onboard", "--uav", "uav1", "--link", "mavlink", "--device", "/dev/ttyACM0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "onboard uav1: error: --link mavlink needs pymavlink: pip install 'patrol[mavlink]'"
+    ]
+
+
+def test_unit_shows_the_device_option_and_env_file_its_variables() -> None:
+    assert "--device" in UNIT.read_text()
+    assert "SupplementaryGroups" in unit()["Service"]  # serial ports belong to dialout
+    env = env_file()
+    for var in ("PATROL_MAVLINK_DEVICE", "PATROL_MAVLINK_BAUD", "PATROL_ALTITUDE"):
+        assert var in env
 
 
 def test_env_file_configures_uav_link_and_router() -> None:
