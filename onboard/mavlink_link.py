@@ -239,11 +239,11 @@ def parse_origin(text: str) -> tuple[float, float]:
     """``N,E`` [m] -> (N, E); a UserError naming the problem."""
     parts = text.split(",")
     try:
-        n, e = (float(parts[0]), float(parts[1])) if len(parts) == 2 else (math.nan, 0.0)
+        if len(parts) != 2:
+            raise ValueError(text)
+        n, e = float(parts[0]), float(parts[1])
     except ValueError:
-        n = math.nan
-    if math.isnan(n) and not (len(parts) == 2 and parts[0].strip().lower() == "nan"):
-        raise UserError(f"--origin: {text!r} is not N,E in metres (e.g. 0,0)")
+        raise UserError(f"--origin: {text!r} is not N,E in metres (e.g. 0,0)") from None
     if not (math.isfinite(n) and math.isfinite(e) and abs(n) <= 1e5 and abs(e) <= 1e5):
         raise UserError(f"--origin: {text!r} is out of range")
     return n, e

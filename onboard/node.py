@@ -84,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     now = 0.0
     steps = 0
+    link_failed = False
     session = process.open_or_exit(name, zenoh_config.config(args))
     if isinstance(session, int):
         return session
@@ -100,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
             link = _open_link(args, sc, session, uav, inbox)
         except (OSError, ImportError) as exc:  # no such serial port, UDP port taken, no pyserial
             process.say(name, f"error: cannot open the vehicle link {args.device!r}: {exc}")
+            link_failed = True
             return 2
         port = VehiclePort(session, uav)
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
@@ -150,11 +152,12 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         process.quiet_stop()
         session.close()
-        process.say(
-            name,
-            f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
-            f"dropped {inbox.dropped} bad messages",
-        )
+        if not link_failed:  # else the error was its one line
+            process.say(
+                name,
+                f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
+                f"dropped {inbox.dropped} bad messages",
+            )
 
 
 def _mavlink_problem(args: argparse.Namespace) -> str | None:

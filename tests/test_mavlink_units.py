@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -159,3 +161,21 @@ def test_telemetry_streams_only_what_was_requested_at_the_requested_rate() -> No
     sent = [m for k in range(10) for m in ap.telemetry(mav, k * 0.05)]
     assert [m.get_type() for m in sent] == ["LOCAL_POSITION_NED"] * 5
     assert sent[0].z == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--origin", "north"], "--origin: 'north' is not N,E"),
+        (["--altitude", "0"], "--altitude: 0.0 is not in [0.2, 100] m"),
+        (["--device", "/dev/no-such-autopilot"], "cannot open the vehicle link"),
+    ],
+)
+def test_bad_mavlink_option_is_one_line_and_exit_2(args: list[str], says: str) -> None:
+    argv = ["--uav", "uav1", "--link", "mavlink", "--listen", "tcp/127.0.0.1:0", *args]
+    res = subprocess.run(
+        [sys.executable, "-m", "onboard", *argv], capture_output=True, text=True, timeout=60
+    )
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2, res.stderr
+    assert len(lines) == 1 and says in lines[0] and "Traceback" not in res.stderr, res.stderr
