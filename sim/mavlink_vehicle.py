@@ -44,6 +44,7 @@ import os
 import select
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -296,13 +297,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace, sc: Any) -> int:
-    """``python -m sim --mavlink`` / ``--clock-only`` (called from sim/node.py's main)."""
+def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int:
+    """``python -m sim --mavlink`` / ``--clock-only``, from sim/node.py's main, which passes its
+    ``_wait_for`` (the --wait tokens) in."""
     from patrol import wire
     from patrol.runtime import process, zenoh_config
-    from sim import node as simnode
 
-    name = simnode.NAME
+    name = "sim"
     ids = [] if args.clock_only else sc.vehicle_ids()
     if not args.clock_only and len(args.mavlink_port) != len(ids):
         process.say(
@@ -361,7 +362,7 @@ def run(args: argparse.Namespace, sc: Any) -> int:
         clock_pub = session.declare_publisher(wire.CLOCK_KEY, express=True)
         beat_at = -math.inf
         # heartbeats before the clock, so the onboards can find their autopilots
-        if not simnode._wait_for(session, args.wait, args.wait_timeout, {}):
+        if not wait_for(session, args.wait, args.wait_timeout, {}):
             return 1
         what = f"{len(ids)} MAVLink vehicles on UDP {args.mavlink_port}" if ids else "clock only"
         process.say(name, f"clock started: {what}, dt {dt} s, speedup {args.speedup}")

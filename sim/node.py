@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(sc, int):
         return sc
     if args.mavlink or args.clock_only:
-        return mavlink_vehicle.run(args, sc)
+        return mavlink_vehicle.run(args, sc, _wait_for)
     process.install_stop()
     import zenoh
 
