@@ -3,7 +3,7 @@
     patrol.cli                                  top: the command, imported by nothing
     patrol.harness                              in-process simulator, batch, latency, up, replay
     patrol.analysis                             report, plots, statistics
-    onboard  planner  sim  recorder             the roles (processes: pure core + node shell)
+    onboard  planner  sim  recorder  live       the roles (processes: pure core + node shell)
     patrol.runtime   patrol.log                 Zenoh config and process shell; the MCAP log
     patrol.wire  patrol.geometry  patrol.errors  bottom: messages, keys, codec, scenario; geometry
 
@@ -17,7 +17,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-OURS = ("patrol", "onboard", "planner", "sim", "recorder")
+OURS = ("patrol", "onboard", "planner", "sim", "recorder", "live")
 
 BOTTOM = {"patrol.errors", "patrol.wire", "patrol.geometry"}
 ROLES = {"onboard", "planner", "sim", "recorder"}
@@ -31,6 +31,7 @@ ALLOWED: dict[str, set[str]] = {
     "planner": BOTTOM | {"patrol.runtime"},
     "sim": BOTTOM | {"patrol.runtime"},
     "recorder": BOTTOM | {"patrol.runtime", "patrol.log"},
+    "live": BOTTOM | {"patrol.runtime", "patrol.log"},
     "patrol.analysis": BOTTOM | {"patrol.log"},
     "patrol.harness": BOTTOM | {"patrol.runtime", "patrol.log", "patrol.analysis"} | ROLES,
     "patrol.cli": BOTTOM
@@ -48,8 +49,20 @@ CORES = [
     "planner/operator.py",
     "sim/core.py",
     "sim/unicycle.py",
+    "live/services.py",
+    "live/view.py",  # may import patrol.log.scene (CORE_ALLOWED)
 ]
-CORE_FORBIDDEN = ("zenoh", "patrol.runtime", "patrol.log", "time", "socket", "threading")
+CORE_FORBIDDEN = (
+    "zenoh",
+    "foxglove",
+    "patrol.runtime",
+    "patrol.log",
+    "time",
+    "socket",
+    "threading",
+)
+# a pure module of the log a core may use: the live view builds the log's own scene
+CORE_ALLOWED = {"live/view.py": ("patrol.log.scene",)}
 
 
 def group_of(module: str) -> str:
@@ -104,7 +117,10 @@ def test_every_import_points_down() -> None:
 def test_pure_cores_do_no_io() -> None:
     wrong = []
     for rel in CORES:
+        allowed = CORE_ALLOWED.get(rel, ())
         for line, mod in imports_of(ROOT / rel):
+            if any(mod == a or mod.startswith(a + ".") for a in allowed):
+                continue
             if any(mod == f or mod.startswith(f + ".") for f in CORE_FORBIDDEN):
                 wrong.append(f"{rel}:{line}: imports {mod}")
     assert not wrong, "\n".join(wrong)

@@ -62,6 +62,22 @@ def register(sub: Any) -> None:
         "each over MAVLink/UDP (needs patrol[mavlink]; default sim)",
     )
     p.add_argument("--no-status", action="store_true", help="no live status line")
+    p.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="also run the live bridge (python -m live, needs the live extra): Foxglove "
+        "WebSocket on PORT (default 8765; 0 = a free port)",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="address the bridge binds (default 127.0.0.1, this machine only; 0.0.0.0 exposes "
+        "the unauthenticated server and its operator services to the network)",
+    )
     p.set_defaults(func=cmd_up)
 
 
@@ -133,6 +149,11 @@ def cmd_up(args: argparse.Namespace) -> int:
                 f"udpin:127.0.0.1:{port}",
                 "--takeoff",
             ]
+    if args.foxglove is not None:
+        if not 0 <= args.foxglove <= 65535:
+            raise UserError(f"--foxglove: {args.foxglove} is not a port in 0..65535")
+        _need_live_extra()
+        waits.append("live/live")  # the clock starts once the bridge listens: it misses nothing
     specs: list[tuple[str, list[str]]] = [
         (
             "sim",
@@ -158,6 +179,20 @@ def cmd_up(args: argparse.Namespace) -> int:
         ("planner", ["planner", *common]),
         *[(f"onboard {u}", ["onboard", "--uav", u, *common, *onboard_link[u]]) for u in ids],
     ]
+    if args.foxglove is not None:
+        specs.append(
+            (
+                "live",
+                [
+                    "live",
+                    *common,
+                    "--port",
+                    str(args.foxglove),
+                    "--host",
+                    args.foxglove_host,
+                ],
+            )
+        )
     watch = Watch(ids)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     interrupted = False
@@ -220,6 +255,16 @@ def _free_udp_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
+
+
+def _need_live_extra() -> None:
+    """UserError naming the extra when foxglove-sdk is not installed (before anything starts)."""
+    import importlib.util
+
+    from patrol.errors import UserError
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise UserError("--foxglove needs the live extra: pip install 'patrol[live]'")
 
 
 def _die_with_parent() -> None:

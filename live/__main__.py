@@ -1,0 +1,5 @@
+import sys
+
+from live.node import main
+
+sys.exit(main())
