@@ -235,10 +235,10 @@ def main(argv: list[str] | None = None) -> int:
                     for topic, payload, t_ns in view.feed(str(s.key_expr), msg):
                         ch = channels.get(topic)
                         if ch is None:
-                            t = topic_of(topic)
-                            if t is None:
+                            new = topic_of(topic)
+                            if new is None:
                                 continue
-                            ch = channel(t)
+                            ch = channel(new)
                         ch.log(payload, log_time=t_ns)
                         sent += 1
                     if isinstance(msg, wire.Clock):

@@ -101,8 +101,9 @@ def make_request(
     if verb in ("exclude", "include"):
         if sector is None:
             raise UserError(f"{verb}: a sector number is needed")
-        kind = Exclude if verb == "exclude" else Include
-        return kind(sector=sector, operator=who, stamp=at)
+        if verb == "exclude":
+            return Exclude(sector=sector, operator=who, stamp=at)
+        return Include(sector=sector, operator=who, stamp=at)
     if verb == "region":
         if region_file is not None:
             pts, file_weights = scen.load_region(str(region_file))
@@ -122,8 +123,11 @@ def make_request(
     if verb in ("pause", "resume", "home"):
         if not uav:
             raise UserError(f"{verb}: a UAV id is needed")
-        kind_uav = {"pause": Pause, "resume": Resume, "home": Home}[verb]
-        return kind_uav(uav=uav, operator=who, stamp=at)
+        if verb == "pause":
+            return Pause(uav=uav, operator=who, stamp=at)
+        if verb == "resume":
+            return Resume(uav=uav, operator=who, stamp=at)
+        return Home(uav=uav, operator=who, stamp=at)
     return GetStatus(operator=who, stamp=at)
 
 
