@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(session, int):
         return session
     server = None
+    sent = 0
     op = Operator(session, operator, args.timeout)
     try:
         try:
@@ -221,7 +222,6 @@ def main(argv: list[str] | None = None) -> int:
         data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
         token = session.liveliness().declare_token(wire.alive_key(NAME, NAME))
         process.say(NAME, f"Foxglove WebSocket on ws://{args.host}:{server.port} as {operator!r}")
-        sent = 0
         try:
             while True:
                 n = 0
