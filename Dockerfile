@@ -1,4 +1,4 @@
-# One image for every Python service of compose.yaml (sim, planner, onboard, recorder).
+# One image for every Python service of compose.yaml (sim, planner, onboard, recorder, live).
 #   docker build -t patrol .      (compose.yaml builds it for you: `docker compose up`)
 # The Zenoh router is not in this image: compose.yaml runs the official eclipse/zenoh image.
 FROM python:3.11-slim
@@ -16,7 +16,9 @@ COPY onboard ./onboard
 COPY planner ./planner
 COPY sim ./sim
 COPY recorder ./recorder
-RUN pip install . && python -c "import zenoh, msgspec, numpy, mcap, onboard, planner, sim, recorder"
+COPY live ./live
+# the live extra: the Foxglove bridge (compose service live)
+RUN pip install .[live] && python -c "import zenoh, msgspec, numpy, mcap, foxglove, onboard, planner, sim, recorder, live"
 
 WORKDIR /data
 # compose.yaml gives each service its command in exec form and `init: true`, so a

@@ -11,6 +11,10 @@
 # - SIGTERM: commands are in exec form and `init: true` puts tini in front as PID 1, which
 #   forwards the signal to the Python process; stop_grace_period bounds the clean shutdown.
 # - The router's port 7447 is published so a companion computer can join (docs/deploy.md).
+# - live: the Foxglove bridge (README "Watching and steering live"). It binds 0.0.0.0 inside
+#   its container so the published port reaches it, and the port is published on the host's
+#   127.0.0.1 only: the Foxglove protocol has no authentication and the bridge forwards
+#   operator requests. Publish it wider only on a trusted network.
 #
 # tests/test_compose.py runs each Python service's command below as a local process
 # (the router replaced by a loopback listener), so this file is the one source of truth
@@ -137,3 +141,22 @@ services:
       - ./logs:/data/logs
     # Closing the MCAP file (summary, index) takes longer than the others' shutdown.
     stop_grace_period: 30s
+
+  live:
+    <<: *patrol
+    command:
+      - python
+      - -m
+      - live
+      - --scenario
+      - paper
+      - --port
+      - "8765"
+      - --host
+      - 0.0.0.0
+      - --mode
+      - client
+      - --connect
+      - tcp/router:7447
+    ports:
+      - "127.0.0.1:8765:8765/tcp"

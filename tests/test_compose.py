@@ -24,7 +24,7 @@ from tests import localrouter
 from tests.localrouter import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
-PY_SERVICES = ("sim", "planner", "uav1", "uav2", "recorder")
+PY_SERVICES = ("sim", "planner", "uav1", "uav2", "recorder", "live")
 ROUTER_EP = "tcp/router:7447"
 
 
@@ -103,6 +103,14 @@ def test_recorder_log_is_on_the_logs_volume() -> None:
     )
 
 
+def test_live_bridge_is_published_on_the_hosts_loopback_only() -> None:
+    live = compose()["services"]["live"]
+    port = flag(live["command"], "--port")
+    # inside the container it must bind every interface for the published port to reach it
+    assert flag(live["command"], "--host") == "0.0.0.0"
+    assert live["ports"] == [f"127.0.0.1:{port}:{port}/tcp"], "no authentication: loopback only"
+
+
 def test_dockerfile_installs_every_package() -> None:
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
@@ -125,10 +133,16 @@ def local_command(
     name: str, svc: dict[str, Any], endpoint: str, root: Path
 ) -> tuple[list[str], dict[str, str]]:
     """The service's command as a local process: the router endpoint replaced by `endpoint`,
-    volume paths by folders under `root`, ``python`` by this interpreter; its environment."""
+    volume paths by folders under `root`, ``python`` by this interpreter, a WebSocket port
+    by a free one on loopback; its environment."""
     mounts = [v.split(":")[:2] for v in svc.get("volumes", [])]
     argv = []
-    for arg in svc["command"]:
+    cmd = list(svc["command"])
+    if "--port" in cmd:
+        cmd[cmd.index("--port") + 1] = str(free_port())
+    if "--host" in cmd:
+        cmd[cmd.index("--host") + 1] = "127.0.0.1"
+    for arg in cmd:
         arg = arg.replace(ROUTER_EP, endpoint)
         for host, ctr in mounts:
             if arg == ctr or arg.startswith(ctr + "/"):

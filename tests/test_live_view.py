@@ -225,3 +225,54 @@ def test_live_refuses_a_taken_port_in_one_line() -> None:
 def test_live_bad_flags_are_one_line(args: list[str], words: str) -> None:
     r = _live(*args)
     assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+# --- the layout file -------------------------------------------------------------------
+
+
+def _layout_paths(node: object) -> list[str]:
+    """Every message path, topic and service name a layout's panels name."""
+    out: list[str] = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if k in ("value", "topicPath", "serviceName") and isinstance(v, str):
+                out.append(v)
+            elif k == "topics" and isinstance(v, dict):
+                out += list(v)
+            else:
+                out += _layout_paths(v)
+    elif isinstance(node, list):
+        for v in node:
+            out += _layout_paths(v)
+    return out
+
+
+def test_layout_file_is_current_and_names_what_is_served(tmp_path: Path) -> None:
+    from live import layout
+
+    root = Path(__file__).resolve().parent.parent
+    committed = (root / "docs" / "foxglove-layout.json").read_text()
+    assert committed == layout.for_scenario("paper"), (
+        "docs/foxglove-layout.json is stale: .venv/bin/python -m live.layout > "
+        "docs/foxglove-layout.json"
+    )
+    doc = json.loads(committed)
+    assert doc["version"] == 1
+    names = _layout_paths(doc["content"])
+    served = {t.topic for t in topics(["uav1", "uav2"])}
+    calls = {d.name for d in services.definitions()}
+    path = _log(tmp_path, 20.0)
+    with open(path, "rb") as f:
+        in_log = {ch.topic for ch in make_reader(f).get_summary().channels.values()}  # type: ignore[union-attr]
+    panels = json.dumps(doc)
+    assert '"panelType": "ThreeDee"' in panels and '"panelType": "ServiceCall"' in panels
+    for name in names:
+        topic = name.split(".", 1)[0]
+        assert topic in served or name in calls, name
+        # separation is a live topic; the operator log is in a log once an operator spoke
+        if topic in served and topic not in (SEPARATION_TOPIC, wire.OPERATOR_LOG_KEY):
+            assert topic in in_log, f"{topic}: the layout shows it, a recorded log lacks it"
+    assert {scene.SCENE_TOPIC, scene.REGION_TOPIC, SEPARATION_TOPIC} <= {
+        n.split(".", 1)[0] for n in names
+    }
+    assert {"patrol/operator/exclude", "patrol/operator/include"} <= set(names)
