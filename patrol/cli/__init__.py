@@ -18,11 +18,22 @@ from patrol.wire import scenario as scen
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from patrol.harness import progress
     from patrol.harness.inprocess import simulate, simulate_to_log
 
     sc = process.scenario_from_args(args)
     t0 = time.perf_counter()
-    st = simulate_to_log(sc, args.log) if args.log else simulate(sc)
+    # a bar (sim seconds, time left) on a terminal once the run has taken a second
+    fmt = "{l_bar}{bar}| {n:.0f}/{total:.0f} s of sim time [{elapsed}<{remaining}, {rate_fmt}]"
+    with progress.bar(sc.duration, "simulate", " sim s", progress.wanted(), bar_format=fmt) as bar:
+
+        def advance(now: float) -> None:
+            bar.update(now - bar.n)
+
+        if args.log:
+            st = simulate_to_log(sc, args.log, progress=advance)
+        else:
+            st = simulate(sc, progress=advance)
     wall = time.perf_counter() - t0
     print(
         f"simulated {st.t_end:.1f} s of scenario {sc.name!r} (mode {sc.mode}, seed {sc.seed}) "

@@ -14,7 +14,10 @@ limit: 3x the longer straight flight time plus 20 r_a / V. Without
 perturbations the quiet stretches are skipped exactly
 (InProcess.fast_forward); with ``--pose-noise``, ``--latency`` or ``--drop``
 every tick is flown. Runs are spread over worker processes (multiprocessing,
-'spawn'); results do not depend on the number of workers.
+'spawn'), or over the workers of a Dask distributed cluster (``--cluster
+ADDRESS``, the ``cluster`` extra); results do not depend on the number or
+kind of workers: each run's seed is derived from the batch seed and the
+encounter's index, and results are put back in encounter order.
 
 Encounters file: a JSON list of ``{"uav1": {"start": [x, y], "goal": [x, y]},
 "uav2": {...}}`` [m]; ``uav1`` and ``uav2`` are the scenario's first and second
@@ -28,7 +31,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -36,6 +39,7 @@ import msgspec
 
 from patrol.errors import UserError
 from patrol.harness import encounters as enc_mod
+from patrol.harness import progress
 from patrol.harness.encounters import Encounter, Leg, RunResult, Summary
 from patrol.harness.inprocess import InProcess, Perturb
 from patrol.wire import scenario as scen
@@ -157,8 +161,17 @@ def run_all(
     seed: int,
     workers: int,
     configs: Sequence[str] = CONFIGS,
+    progress: Callable[[int], None] | None = None,
+    cluster: str | None = None,
+    cluster_timeout: float = 30.0,
 ) -> dict[str, list[RunResult]]:
-    """Fly every encounter in every configuration; results in encounter order per config."""
+    """Fly every encounter in every configuration; results in encounter order per config.
+
+    ``progress(n)`` is called with the number of runs each finished task flew.
+    ``cluster``: the address of a Dask distributed scheduler (``tcp://HOST:8786``)
+    whose workers fly the tasks instead of local processes (``workers`` is then
+    unused); ``cluster_timeout`` [s] to reach it.
+    """
     tasks = []
     for start in range(0, len(items), CHUNK):
         chunk = [(i, items[i]) for i in range(start, min(len(items), start + CHUNK))]
@@ -166,20 +179,56 @@ def run_all(
             tasks.append(_Task(sc, config, chunk, perturb, seed))
     out: dict[str, dict[int, RunResult]] = {c: {} for c in configs}
     results: Iterable[list[tuple[str, int, RunResult]]]
-    if workers <= 1 or len(tasks) <= 1:
+    if cluster is not None:
+        results = _on_cluster(cluster, tasks, cluster_timeout)
+    elif workers <= 1 or len(tasks) <= 1:
         results = map(_work, tasks)
-        for batch in results:
-            for config, i, r in batch:
-                out[config][i] = r
     else:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(tasks))) as pool:
-            for batch in pool.imap_unordered(_work, tasks):
-                for config, i, r in batch:
-                    out[config][i] = r
+        results = _on_pool(min(workers, len(tasks)), tasks)
+    for batch in results:
+        for config, i, r in batch:
+            out[config][i] = r
+        if progress is not None:
+            progress(len(batch))
     return {c: [out[c][i] for i in range(len(items))] for c in configs}
+
+
+def _on_pool(workers: int, tasks: list[_Task]) -> Iterator[list[tuple[str, int, RunResult]]]:
+    """Each task's results as it finishes, from local worker processes ('spawn')."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        yield from pool.imap_unordered(_work, tasks)
+
+
+def _on_cluster(
+    address: str, tasks: list[_Task], timeout: float
+) -> Iterator[list[tuple[str, int, RunResult]]]:
+    """Each task's results as it finishes, from the workers of a Dask distributed cluster.
+
+    The workers need this package installed at the same version (they import
+    patrol.harness.batch to run ``_work``). Raises UserError (one line) when the
+    extra is missing or the scheduler cannot be reached within `timeout` [s].
+    """
+    try:
+        import dask
+        from distributed import Client, as_completed
+    except ImportError:
+        raise UserError(
+            "--cluster needs the cluster extra: pip install 'patrol[cluster]'"
+        ) from None
+    try:
+        # the comm layer's connect timeout too, or a dead address waits its default 30 s
+        with dask.config.set({"distributed.comm.timeouts.connect": f"{timeout}s"}):
+            client = Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UserError(f"--cluster {address}: cannot reach the scheduler: {exc}") from None
+    with client:
+        # pure=False: identical tasks (a repeated encounters file) still run
+        futures = client.map(_work, tasks, pure=False)
+        for fut in as_completed(futures, loop=client.loop):
+            yield fut.result()
 
 
 # --- the result --------------------------------------------------------------------
@@ -215,8 +264,9 @@ class Settings(msgspec.Struct, kw_only=True):
     latency: float
     drop: float
     early_stop: bool
-    workers: int
+    workers: int | None  # local worker processes; None on a cluster
     wall_s: float
+    cluster: str | None = None  # the scheduler's address (--cluster)
 
 
 class BatchReport(msgspec.Struct, kw_only=True):
@@ -250,6 +300,12 @@ def batch(args: argparse.Namespace) -> BatchReport:
         raise UserError(f"--encounters: {args.encounters} is not >= 0")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers: {args.workers} is not >= 1")
+    cluster = getattr(args, "cluster", None)
+    if cluster is not None and args.workers is not None:
+        raise UserError("--workers and --cluster: the cluster's workers fly the runs; give one")
+    cluster_timeout = getattr(args, "cluster_timeout", 30.0)
+    if not (math.isfinite(cluster_timeout) and cluster_timeout > 0):
+        raise UserError(f"--cluster-timeout: {cluster_timeout} is not > 0")
     if not (math.isfinite(args.pose_noise) and args.pose_noise >= 0.0):
         raise UserError(f"--pose-noise: {args.pose_noise} is not a number >= 0")
     if not (math.isfinite(args.latency) and 0.0 <= args.latency <= 10.0):
@@ -271,8 +327,20 @@ def batch(args: argparse.Namespace) -> BatchReport:
     edges = enc_mod.edge_cases(sc.r_a, speeds)
     flown_edges = [e for e in edges if not e.skip]
     workers = args.workers or _default_workers()
+    flown = list(items) + flown_edges
     t0 = time.perf_counter()
-    res = run_all(sc, list(items) + flown_edges, perturb, args.seed, workers)
+    # a bar (runs, time left) on a terminal, not with --json
+    with progress.bar(len(flown) * len(CONFIGS), "batch", "run", progress.wanted(args.json)) as bar:
+        res = run_all(
+            sc,
+            flown,
+            perturb,
+            args.seed,
+            workers,
+            progress=bar.update,
+            cluster=cluster,
+            cluster_timeout=cluster_timeout,
+        )
     wall = time.perf_counter() - t0
     n = len(items)
     cases: dict[str, EdgeCase] = {}
@@ -311,8 +379,9 @@ def batch(args: argparse.Namespace) -> BatchReport:
             latency=perturb.latency,
             drop=perturb.drop,
             early_stop=not perturb.active,
-            workers=workers,
+            workers=workers if cluster is None else None,
             wall_s=round(wall, 3),
+            cluster=cluster,
         ),
     )
 
@@ -328,7 +397,7 @@ def render(rep: BatchReport) -> str:
         f"{s.encounters} {s.source} encounters, scenario {s.scenario!r}, seed {s.seed}"
         f" (r_a {s.r_a} m, r_s {s.r_s} m, collision {s.d_collision} m); "
         f"rejected draws {rep.rejected_draws}; {s.wall_s:.1f} s wall on "
-        f"{s.workers} worker(s)",
+        + (f"{s.workers} worker(s)" if s.cluster is None else f"cluster {s.cluster}"),
     ]
     if s.pose_noise or s.latency or s.drop:
         lines.append(
@@ -392,4 +461,17 @@ def register(sub: Any) -> None:
     p.add_argument("--latency", type=float, default=0.0, help="message latency [s]")
     p.add_argument("--drop", type=float, default=0.0, help="message drop probability")
     p.add_argument("--workers", type=int, help="worker processes (default: the CPUs available)")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="fly the runs on a Dask distributed cluster: its scheduler's address, e.g. "
+        "tcp://10.0.0.5:8786 (the cluster extra; every worker needs patrol installed)",
+    )
+    p.add_argument(
+        "--cluster-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="seconds to wait for the scheduler to answer (default 30)",
+    )
     p.set_defaults(func=cmd_batch)

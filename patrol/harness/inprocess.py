@@ -273,12 +273,17 @@ class InProcess:
         return st
 
 
-def simulate_to_log(sc: Scenario, path: str | Path, scene: bool = True) -> RunStats:
+def simulate_to_log(
+    sc: Scenario,
+    path: str | Path,
+    scene: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> RunStats:
     """``patrol simulate --log PATH``: run the scenario, writing its log (with the Foxglove
-    scene unless ``scene`` is False) in LOG_CHUNK_SIZE chunks."""
+    scene unless ``scene`` is False) in LOG_CHUNK_SIZE chunks; ``progress`` as in simulate."""
     log = LogWriter(path, scenario_json(sc), LOG_CHUNK_SIZE, scene=scene)
     try:
-        return simulate(sc, log=log)
+        return simulate(sc, log=log, progress=progress)
     finally:
         log.close()
 
@@ -291,7 +296,10 @@ def simulate(
     perturb: Perturb | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> RunStats:
-    """Run the scenario for `duration` [s] (default: the scenario's) and return its stats."""
+    """Run the scenario for `duration` [s] (default: the scenario's) and return its stats.
+
+    ``progress(now)`` is called with the sim time [s] every 1000 ticks.
+    """
     run = InProcess(sc, mode or sc.mode, log, perturb, perturb_seed=sc.seed)
     n = round((duration if duration is not None else sc.duration) / sc.dt)
     for _ in range(n):
