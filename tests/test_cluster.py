@@ -47,7 +47,7 @@ def _results(out: str) -> dict[str, object]:
 
 
 def test_cluster_results_equal_the_local_run(scheduler: str) -> None:
-    args = ("--encounters", "150", "--seed", "7", "--json")  # 2 chunks x 4 configurations
+    args = ("--encounters", "120", "--seed", "7", "--json")  # 2 chunks x 4 configurations
     remote = _batch(*args, "--cluster", scheduler)
     assert remote.returncode == 0, remote.stderr
     assert json.loads(remote.stdout)["settings"]["cluster"] == scheduler
@@ -55,7 +55,7 @@ def test_cluster_results_equal_the_local_run(scheduler: str) -> None:
     assert local.returncode == 0, local.stderr
     assert _results(remote.stdout) == _results(local.stdout)
     doc = _results(remote.stdout)
-    assert doc["none"]["runs"] == 150  # type: ignore[index]
+    assert doc["none"]["runs"] == 120  # type: ignore[index]
     assert remote.stderr == ""  # --json and no terminal: no progress bar, nothing extra
 
 

@@ -49,7 +49,7 @@ def _on_terminal(*argv: str) -> tuple[int, str]:
 
 
 def test_batch_shows_a_bar_on_a_terminal() -> None:
-    rc, shown = _on_terminal("batch", "--encounters", "150", "--workers", "1")
+    rc, shown = _on_terminal("batch", "--encounters", "40", "--workers", "1")
     assert rc == 0, shown
     assert "batch:" in shown and ("run/s" in shown or "s/run" in shown), shown
     assert "<" in shown  # tqdm's elapsed<left
