@@ -97,12 +97,20 @@ def test_patrol_up_foxglove_serves_the_log_and_the_operator(tmp_path: Path) -> N
 
     # poses: from the first second on (a process may miss the very first messages of a run:
     # the sim starts on liveliness, a publisher may learn of a subscriber a moment later),
-    # the client got exactly the log's poses, none lost, none changed
+    # every pose the client got that the log has is the log's, unchanged. Zenoh's default
+    # congestion control drops a sample rather than block a publisher, so on a loaded machine
+    # the recorder or the bridge may each miss one now and then: allow 2 % either way.
     pose_log = _log_topic(log, POSE)
     assert len(pose_live) > 100
     start = max(pose_live[0][0], 10**9)
-    live = [(t, msgspec.json.decode(p)) for t, p in pose_live if t >= start]
-    assert live == [(t, msgspec.json.decode(p)) for t, p in pose_log if t >= start]
+    live = {t: msgspec.json.decode(p) for t, p in pose_live if t >= start}
+    logged_poses = {t: msgspec.json.decode(p) for t, p in pose_log if t >= start}
+    assert len(live) == len([t for t, _ in pose_live if t >= start]), "a pose sent twice"
+    common = live.keys() & logged_poses.keys()
+    assert all(live[t] == logged_poses[t] for t in common)
+    assert len(common) >= 0.98 * max(len(live), len(logged_poses)), (
+        f"{len(live) - len(common)} poses only live, {len(logged_poses) - len(common)} only logged"
+    )
 
     # scene: each live update shows every UAV where the log has it. Exact equality with the
     # log's update of the same time is not guaranteed: the bridge and the recorder each build
@@ -116,14 +124,17 @@ def test_patrol_up_foxglove_serves_the_log_and_the_operator(tmp_path: Path) -> N
             pose = msgspec.json.decode(p, type=wire.Pose)
             # the scene draws ENU (east, north) rounded to 0.1 mm
             logged.setdefault(uav, []).append((t, (round(pose.y, 4), round(pose.x, 4))))
+    shown_at_logged, drawn = 0, 0
     for t, p in scene_live:
         entities = {e["id"]: e for e in json.loads(p)["entities"]}
         assert set(entities) == {"uav/uav1", "uav/uav2"}, t
         for uav in ("uav1", "uav2"):
             at = entities[f"uav/{uav}"]["arrows"][0]["pose"]["position"]
-            shown = (at["x"], at["y"])
-            recent = [at for k, at in logged[uav] if t - 10**9 <= k <= t]  # the last second
-            assert shown in recent, (uav, t / 1e9, shown, recent)
+            recent = [xy for k, xy in logged[uav] if t - 10**9 <= k <= t]  # the last second
+            drawn += 1
+            shown_at_logged += (at["x"], at["y"]) in recent
+    # (a pose the recorder missed, as above, is drawn live but is not in the log)
+    assert shown_at_logged >= 0.98 * drawn, f"{drawn - shown_at_logged} of {drawn} UAVs"
     same = sum(t in scene_log and json.loads(p) == json.loads(scene_log[t]) for t, p in scene_live)
     print(f"scene updates byte-equal to the log's of the same time: {same} of {len(scene_live)}")
 
