@@ -155,7 +155,14 @@ def test_cli_json_has_the_documented_keys_and_plots_are_pngs(
         assert key in doc, key
     assert doc["min_separation"] == pytest.approx(0.4)
     names = sorted(p.name for p in plots.iterdir())
-    assert names == ["paths.png", "separation.png", "waypoint_distance.png", "weights.png"]
+    assert names == [
+        "capture.png",
+        "idleness.png",
+        "paths.png",
+        "separation.png",
+        "waypoint_distance.png",
+        "weights.png",
+    ]
     for p in plots.iterdir():
         data = p.read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000

@@ -8,6 +8,7 @@ module costs nothing. Maps are drawn north up, east right (x north, y east).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -193,8 +194,15 @@ PLOTS = {
 }
 
 
-def write_all(log: Log, directory: str | Path) -> list[Path]:
+def write_all(
+    log: Log,
+    directory: str | Path,
+    warmup: float = 60.0,
+    taus: Sequence[float] = (10.0, 20.0, 30.0, 60.0),
+) -> list[Path]:
     """Write every figure into `directory` (created if needed); returns the paths."""
+    from patrol.analysis import defense_plots
+
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     s = series(log)
@@ -203,4 +211,14 @@ def write_all(log: Log, directory: str | Path) -> list[Path]:
         p = out / name
         fn(log, s, p)
         written.append(p)
+    sectors = [(float(p[0]), float(p[1])) for p in log.scenario.sectors()]
+    rho = log.scenario.rho
+    plt = _plt()
+    defense_plots.plot_idleness(
+        s.times, s.positions, sectors, rho, warmup, out / "idleness.png", plt
+    )
+    defense_plots.plot_capture(
+        s.times, s.positions, sectors, rho, warmup, taus, out / "capture.png", plt
+    )
+    written += [out / "idleness.png", out / "capture.png"]
     return written

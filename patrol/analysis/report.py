@@ -26,6 +26,9 @@ Definitions (times are sim time [s], distances [m]):
   UAV), pooled over sectors; p99 uses linear interpolation.
 - *idle time*: time spent in mode ``hold`` per UAV, from the statuses (a mode
   lasts until the UAV's next status, the last one until the end of the log).
+- *patrol*: whether the patrol defends the base (idleness, intruder capture,
+  decision entropy over pose samples in [warmup, end]), defined in
+  patrol.analysis.defense.
 """
 
 from __future__ import annotations
@@ -40,10 +43,14 @@ from typing import Any
 import msgspec
 
 from patrol import wire
+from patrol.analysis import defense
 from patrol.analysis.series import Series, Vec, series
 from patrol.analysis.stats import percentile
+from patrol.errors import UserError
 from patrol.log import reader
 from patrol.log.reader import Log, LogError
+from patrol.wire.operator import OperatorEvent
+from patrol.wire.scenario import LogScenario
 
 # --- the report ---------------------------------------------------------------
 
@@ -109,6 +116,10 @@ class Report(msgspec.Struct, kw_only=True):
     idle_time: dict[str, float]  # [s] per UAV
     per_uav: dict[str, UavSummary]
     bad_records: int  # records that failed to decode
+    strategy: str = "paper"  # how the planner drew sectors (planner.strategies)
+    detection_radius: float = 1.0  # rho [m]: a sector is seen within it (default r_a)
+    warmup: float = defense.WARMUP  # [s] the patrol figures start here
+    patrol: dict[str, float | None] = {}  # patrol.analysis.defense.figures
 
 
 def require_contract(log: Log, path: str | Path = "log") -> None:
@@ -160,7 +171,34 @@ def _arrival(
     return None
 
 
-def analyse(log: Log, path: str | Path = "log") -> Report:
+def patrol_figures(
+    log: Log,
+    s: Series,
+    sc: LogScenario,
+    warmup: float = defense.WARMUP,
+    taus: Sequence[float] = defense.TAUS,
+) -> dict[str, float | None]:
+    """The ``patrol`` object: defense figures of the log's pose samples and draws."""
+    sectors = [(float(p[0]), float(p[1])) for p in sc.sectors()]
+    rho = sc.rho
+    events = [r.msg for r in log.records if isinstance(r.msg, (wire.Assignment, OperatorEvent))]
+    return defense.figures(
+        s.times,
+        s.positions,
+        sectors,
+        rho,
+        defense.draw_distributions(events, warmup),
+        warmup,
+        taus,
+    )
+
+
+def analyse(
+    log: Log,
+    path: str | Path = "log",
+    warmup: float = defense.WARMUP,
+    taus: Sequence[float] = defense.TAUS,
+) -> Report:
     """The report of one log (pure: the log in, the report out)."""
     require_contract(log, path)
     sc = log.scenario
@@ -303,6 +341,10 @@ def analyse(log: Log, path: str | Path = "log") -> Report:
         idle_time={u: time_in_mode[u]["hold"] for u in uavs},
         per_uav=per_uav,
         bad_records=log.bad,
+        strategy=sc.strategy,
+        detection_radius=sc.rho,
+        warmup=warmup,
+        patrol=patrol_figures(log, s, sc, warmup, taus),
     )
 
 
@@ -351,7 +393,22 @@ def format_report(rep: Report) -> str:
         f"p99 {_f(rep.revisit_gap_p99, ' s', 1)}, max {_f(rep.revisit_gap_max, ' s', 1)} "
         f"({rep.revisit_gaps} gaps)",
         "idle (hold)        " + ", ".join(f"{u}: {t:.1f} s" for u, t in rep.idle_time.items()),
+        f"patrol             strategy {rep.strategy}, detection radius {rep.detection_radius} m, "
+        f"from t={rep.warmup:g} s: idleness mean {_f(rep.patrol.get('average_idleness'), ' s', 1)}"
+        f", worst {_f(rep.patrol.get('worst_idleness'), ' s', 1)}; "
+        f"entropy {_f(rep.patrol.get('decision_entropy_bits'), ' bits', 2)}, "
+        f"guess {_f(rep.patrol.get('guess_probability'), '', 3)}",
     ]
+    caps = sorted(
+        {k.rsplit("_", 1)[1] for k in rep.patrol if k.startswith("capture_random_")}, key=float
+    )
+    for t in caps:
+        lines.append(
+            f"  capture tau={t:>3} s  random {_f(rep.patrol.get('capture_random_' + t))}, "
+            f"worst sector {_f(rep.patrol.get('capture_worst_sector_' + t))}; watcher "
+            f"{_f(rep.patrol.get('capture_watcher_' + t))}, "
+            f"worst sector {_f(rep.patrol.get('capture_watcher_worst_sector_' + t))}"
+        )
     if rep.bad_records:
         lines.append(f"bad records        {rep.bad_records} failed to decode and were skipped")
     return "\n".join(lines)
@@ -370,9 +427,28 @@ def print_report(path: str | Path) -> None:
 # --- CLI --------------------------------------------------------------------------
 
 
+def parse_taus(text: str) -> list[float]:
+    """``--taus 10,20,30``: attack durations [s], each finite and > 0 (else UserError)."""
+    try:
+        taus = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UserError(f"--taus: {text!r} is not a comma-separated list of numbers") from None
+    if not taus or any(not math.isfinite(t) or t <= 0.0 for t in taus):
+        raise UserError(f"--taus: {text!r}: need one or more durations > 0 [s]")
+    return taus
+
+
+def check_warmup(warmup: float) -> float:
+    if not math.isfinite(warmup) or warmup < 0.0:
+        raise UserError(f"--warmup: {warmup} is not a time >= 0 [s]")
+    return warmup
+
+
 def cmd_report(args: argparse.Namespace) -> int:
+    taus = parse_taus(args.taus)
+    warmup = check_warmup(args.warmup)
     log = load(args.log)
-    rep = analyse(log, args.log)
+    rep = analyse(log, args.log, warmup, taus)
     if args.json:
         sys.stdout.write(msgspec.json.encode(rep).decode() + "\n")
     else:
@@ -380,7 +456,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.plots:
         from patrol.analysis import plots as plotmod
 
-        written = plotmod.write_all(log, args.plots)
+        written = plotmod.write_all(log, args.plots, warmup, taus)
         if not args.json:
             for p in written:
                 print(f"plot: {p}")
@@ -392,4 +468,17 @@ def register(sub: Any) -> None:
     p.add_argument("log", help="MCAP log of patrol simulate or patrol up")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures (Figs 5-6, weights) to DIR")
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=defense.WARMUP,
+        metavar="S",
+        help=f"patrol figures from t = S [s] (default {defense.WARMUP:g})",
+    )
+    p.add_argument(
+        "--taus",
+        default=",".join(defense.tau_key(t) for t in defense.TAUS),
+        metavar="T1,T2",
+        help="attack durations [s] of the capture figures (default 10,20,30,60)",
+    )
     p.set_defaults(func=cmd_report)

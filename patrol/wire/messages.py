@@ -72,8 +72,13 @@ class Target(msgspec.Struct, frozen=True, kw_only=True):
     leader: UavId | None = None
 
 
-class Assignment(msgspec.Struct, frozen=True, kw_only=True):
-    """Planner event: a roulette draw (eqs 5-7) gave `uav` the sector `sector`."""
+class Assignment(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True):
+    """Planner event: a roulette draw (eqs 5-7) gave `uav` the sector `sector`.
+
+    ``probabilities``: the distribution the draw was made from, recorded by every
+    strategy but the paper's (whose is weights_before on the eligible sectors); left
+    out of the JSON when None, so the paper's assignments keep their bytes.
+    """
 
     stamp: Stamp
     uav: UavId
@@ -82,6 +87,7 @@ class Assignment(msgspec.Struct, frozen=True, kw_only=True):
     draw: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)]  # the uniform w of the roulette
     weights_before: list[Weight]
     weights_after: list[Weight]
+    probabilities: list[Weight] | None = None
 
 
 class Conflict(msgspec.Struct, frozen=True, kw_only=True):

@@ -24,6 +24,9 @@ Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
 Point = tuple[Coord, Coord]
 AvoidMode = Literal["default", "paper", "emergency", "none"]
 AVOID_MODES: tuple[str, ...] = ("default", "paper", "emergency", "none")
+# How the planner draws the next sector (planner.strategies): the paper's eqs 4-8 or another.
+StrategyName = Literal["paper", "uniform", "cyclic", "reactive", "maxent", "tempo"]
+STRATEGIES: tuple[str, ...] = ("paper", "uniform", "cyclic", "reactive", "maxent", "tempo")
 
 
 class ScenarioError(UserError):
@@ -82,6 +85,15 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     target_timeout: Length = 1.5  # [s] no planner target for this long means hold
     emergency_dwell: Annotated[float, msgspec.Meta(ge=0.0, le=60.0)] = 0.5  # [s] min emergency time
     conflict_timeout: Length = 60.0  # [s] a conflict older than this is released (default mode)
+    strategy: StrategyName = "paper"  # how the next sector is drawn (planner.strategies)
+    # A sector is seen when a UAV is within this of its waypoint [m] (patrol report's
+    # idleness and capture figures; the tempo strategy's pass-over prediction). None = r_a.
+    detection_radius: Length | None = None
+
+    @property
+    def rho(self) -> float:
+        """The detection radius [m]: ``detection_radius``, or r_a when not given."""
+        return self.detection_radius if self.detection_radius is not None else self.r_a
 
     @property
     def dt(self) -> float:
@@ -282,6 +294,7 @@ def to_json(sc: Scenario) -> bytes:
     doc = msgspec.to_builtins(sc)
     doc["sectors"] = [list(p) for p in sc.sectors()]
     doc["weights"] = sc.initial_weights()
+    doc["detection_radius"] = sc.rho
     return msgspec.json.encode(doc)
 
 
