@@ -42,6 +42,7 @@ from patrol.wire import Assignment, Conflict, Mode, Pose, Target
 from patrol.wire.scenario import Scenario
 from planner import deconfliction as dc
 from planner import roulette
+from planner.strategies import Strategy
 
 Vec = tuple[float, float]
 
@@ -60,6 +61,8 @@ class PlannerParams:
     after_script: str = "patrol"  # patrol | hold (batch encounters hover at the goal)
     speeds: Mapping[str, float] = field(default_factory=dict)  # nominal V per UAV [m/s]
     starts: Mapping[str, Vec] = field(default_factory=dict)  # start positions [m] (operator home)
+    strategy: str = "paper"  # how the next sector is drawn (planner.strategies)
+    detection_radius: float = 1.0  # rho [m]: a sector is seen within it (planner.strategies)
 
 
 @dataclass(slots=True)
@@ -106,6 +109,13 @@ class PlannerCore:
         # operator in the loop (planner.operator): sectors never drawn, last known positions [m]
         self.excluded: set[int] = set()
         self.positions: dict[str, Vec] = {}
+        # any strategy but the paper's (planner.strategies): the operator's long-run shares
+        self.share: list[float] = list(params.weights)
+        self.strategy = (
+            None
+            if params.strategy == "paper"
+            else Strategy(params.strategy, params.sectors, params.detection_radius)
+        )
 
     # --- membership (liveliness) ------------------------------------------
     def add_uav(self, uav: str) -> None:
@@ -178,7 +188,16 @@ class PlannerCore:
         others = [p.sector for v, p in self.plans.items() if v != u]
         w = float(self.rng.random())
         before = list(self.weights)
-        sel, after = roulette.draw(self.weights, w, plan.sector, others, self.excluded)
+        probs: list[float] | None = None
+        if self.strategy is None:  # the paper's eqs 4-8
+            sel, after = roulette.draw(self.weights, w, plan.sector, others, self.excluded)
+        else:  # planner.strategies: the weights stay the operator's, the draw is recorded
+            ids = sorted(self.plans)
+            sel, probs = self.strategy.draw(
+                w, now, plan.sector, others, self.excluded, self.share,
+                self.positions.get(u), self.speeds.get(u, 0.0), ids.index(u), len(ids),
+            )  # fmt: skip
+            after = before
         self.weights = after
         plan.sector, plan.waypoint = sel, self.p.sectors[sel]
         return Assignment(
@@ -189,6 +208,7 @@ class PlannerCore:
             draw=w,
             weights_before=before,
             weights_after=after,
+            probabilities=probs,
         )
 
     def _arrived(
@@ -533,6 +553,7 @@ class PlannerCore:
     def set_weights(self, weights: Sequence[float]) -> None:
         """New sector weights (already checked: one per sector, >= 0, summing to 1, eq 8)."""
         self.weights = [float(w) for w in weights]
+        self.share = list(self.weights)  # the long-run shares of any other strategy
 
     def exclude(self, s: int, now: float) -> tuple[list[str], list[msgspec.Struct]]:
         """Sector s is never drawn again: its weight is spread as a draw's is (eqs 5-6, over
@@ -563,6 +584,9 @@ class PlannerCore:
         """A new sector list and weights; every patrolling UAV draws from it. (reassigned, out)"""
         self.p = replace(self.p, sectors=tuple(sectors), weights=tuple(weights))
         self.weights = list(weights)
+        self.share = list(weights)
+        if self.strategy is not None:  # planner.strategies: its geometry is the sector list's
+            self.strategy = Strategy(self.strategy.name, sectors, self.strategy.rho)
         self.excluded.clear()
         out: list[msgspec.Struct] = []
         moved = []
@@ -626,4 +650,6 @@ def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> Planne
         after_script=after_script,
         speeds={v.id: v.speed for v in sc.vehicles},
         starts={v.id: (float(v.start[0]), float(v.start[1])) for v in sc.vehicles},
+        strategy=sc.strategy,
+        detection_radius=sc.rho,
     )

@@ -146,7 +146,7 @@ def entropy_bits(p: Sequence[float]) -> float:
 def restricted(weights: Sequence[float], eligible: Sequence[bool]) -> list[float]:
     """The paper's draw distribution: weights on the eligible sectors, normalised.
 
-    Uniform over the eligible sectors when their weights sum to 0 (planner.patrol.roulette).
+    Uniform over the eligible sectors when their weights sum to 0 (planner.roulette.roulette).
     """
     w = [wi if e else 0.0 for wi, e in zip(weights, eligible, strict=True)]
     total = math.fsum(w)

@@ -78,3 +78,49 @@ def plot_capture(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_pareto(summary: dict[str, Any], taus: Sequence[float], path: Path, plt: Any) -> None:
+    """Worst idleness against worst-sector and watcher worst-sector capture, per tau.
+
+    One point per strategy (mean over seeds, 95 % interval bars); the Pareto front
+    (lower idleness, higher capture) is joined by a line.
+    """
+    from patrol.analysis import compare
+
+    rows = (
+        ("capture_worst_sector", "worst-sector capture"),
+        ("capture_watcher_worst_sector", "watcher worst-sector capture"),
+    )
+    fig, axes = plt.subplots(
+        len(rows), len(taus), figsize=(4.2 * len(taus), 3.8 * len(rows)), squeeze=False
+    )
+    for r, (name, label) in enumerate(rows):
+        for c, tau in enumerate(taus):
+            ax = axes[r, c]
+            key = f"{name}_{defense.tau_key(tau)}"
+            pts: dict[str, tuple[float, float]] = {}
+            for s, v in summary.items():
+                x, y = v["mean"].get("worst_idleness"), v["mean"].get(key)
+                if x is None or y is None:
+                    continue
+                pts[s] = (x, y)
+                ax.errorbar(
+                    x,
+                    y,
+                    xerr=v["ci95"].get("worst_idleness") or 0.0,
+                    yerr=v["ci95"].get(key) or 0.0,
+                    fmt="o",
+                    ms=5,
+                    capsize=2,
+                )
+                ax.annotate(s, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+            front = compare.pareto_front(pts)
+            ax.plot([pts[s][0] for s in front], [pts[s][1] for s in front], "k--", lw=0.8)
+            ax.set_xlabel("worst idleness [s] (lower is better)")
+            ax.set_ylabel(f"{label}, tau {tau:g} s")
+            ax.set_ylim(-0.02, 1.02)
+    fig.suptitle("Strategies: mean over seeds with 95 % intervals; dashed: Pareto front")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

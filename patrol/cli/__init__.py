@@ -36,7 +36,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             st = simulate(sc, progress=advance)
     wall = time.perf_counter() - t0
     print(
-        f"simulated {st.t_end:.1f} s of scenario {sc.name!r} (mode {sc.mode}, seed {sc.seed}) "
+        f"simulated {st.t_end:.1f} s of scenario {sc.name!r} (mode {sc.mode}, seed {sc.seed}"
+        + (f", strategy {sc.strategy}" if sc.strategy != "paper" else "")
+        + ") "
         f"in {wall:.2f} s wall ({st.t_end / wall:.0f}x real time)"
     )
     print(
@@ -57,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int)
     s.add_argument("--duration", type=float, help="sim time [s]")
     s.add_argument("--mode", choices=scen.AVOID_MODES, help="avoidance configuration")
+    s.add_argument("--strategy", choices=scen.STRATEGIES, help="how the planner draws sectors")
     s.add_argument("--log", help="MCAP log path")
     s.set_defaults(func=cmd_simulate)
 
@@ -74,6 +77,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "patrol.harness.up",
     "patrol.cli.op",
     "patrol.harness.batch",
+    "patrol.harness.evaluate",
     "patrol.harness.latency",
 )
 

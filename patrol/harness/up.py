@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from patrol.runtime import zenoh_config
+from patrol.wire.scenario import STRATEGIES
 
 STOP_WAIT = 10.0  # [s] wall, per process, after SIGTERM before SIGKILL
 
@@ -41,6 +42,7 @@ def register(sub: Any) -> None:
     p.add_argument("--scenario", default="paper", help="built-in name or TOML/JSON file")
     p.add_argument("--duration", type=float, help="sim time [s] (default: the scenario's)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--strategy", choices=STRATEGIES, help="how the planner draws sectors")
     p.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (1 = real)")
     p.add_argument("--log", default="logs/up.mcap", help="MCAP log path (default logs/up.mcap)")
     p.add_argument(
@@ -128,6 +130,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     common = ["--scenario", args.scenario]
     if args.seed is not None:
         common += ["--seed", str(args.seed)]
+    if args.strategy is not None:
+        common += ["--strategy", args.strategy]
     duration = sc.duration
     waits = [f"onboard/{u}" for u in ids] + ["planner/planner", "recorder/recorder"]
     sim_link: list[str] = []

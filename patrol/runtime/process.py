@@ -178,7 +178,8 @@ def open_or_exit(name: str, cfg: Any) -> Any:
 
 
 def scenario_args(parser: Any, env: bool = True) -> None:
-    """--scenario (default $PATROL_SCENARIO or paper) and --seed, shared by every process."""
+    """--scenario (default $PATROL_SCENARIO or paper), --seed and --strategy, shared by every
+    process (the recorder keeps the strategy in the log's metadata)."""
     import os
 
     parser.add_argument(
@@ -187,15 +188,22 @@ def scenario_args(parser: Any, env: bool = True) -> None:
         help="built-in name or TOML/JSON file (default $PATROL_SCENARIO or paper)",
     )
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument(
+        "--strategy",
+        choices=scen.STRATEGIES,
+        help="override the scenario's strategy (planner draws)",
+    )
 
 
 def scenario_from_args(args: Any) -> scen.Scenario:
-    """``--scenario`` with the overrides a command line may give (--seed, --duration, --mode)."""
+    """``--scenario`` with the overrides a command line may give (--seed, --duration, --mode,
+    --strategy)."""
     return scen.override(
         scen.load(args.scenario),
         seed=getattr(args, "seed", None),
         duration=getattr(args, "duration", None),
         mode=getattr(args, "mode", None),
+        strategy=getattr(args, "strategy", None),
     )
 
 

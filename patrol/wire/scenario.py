@@ -255,6 +255,7 @@ def override(
     seed: int | None = None,
     duration: float | None = None,
     mode: str | None = None,
+    strategy: str | None = None,
 ) -> Scenario:
     """The scenario with command-line overrides (None keeps the scenario's value)."""
     changes: dict[str, object] = {}
@@ -270,6 +271,10 @@ def override(
         if mode not in AVOID_MODES:
             raise ScenarioError(f"--mode: {mode!r} is not one of {', '.join(AVOID_MODES)}")
         changes["mode"] = mode
+    if strategy is not None:
+        if strategy not in STRATEGIES:
+            raise ScenarioError(f"--strategy: {strategy!r} is not one of {', '.join(STRATEGIES)}")
+        changes["strategy"] = strategy
     return msgspec.structs.replace(sc, **changes) if changes else sc
 
 
