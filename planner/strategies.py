@@ -60,6 +60,7 @@ FloatArray = npt.NDArray[np.float64]
 
 NAMES: tuple[str, ...] = ("paper", "uniform", "cyclic", "reactive", "maxent", "tempo")
 TEMPO_ALPHA = 2.0  # exponent of the overdue factor (tempo)
+TEMPO_GAMMA = 4.0  # exponent of the share keeper (tempo)
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +76,7 @@ class Draw:
     share: Sequence[float]  # operator's long-run shares, visitable sectors only, sum 1
     last_visit: Sequence[float]  # [s] last arrival at each sector (0 before any)
     last_seen: Sequence[float]  # [s] last (or predicted) time within rho of each sector
+    visits: Sequence[int] = ()  # arrivals at each sector since the shares were last set
     rank: int = 0  # the UAV's index in the team (id order)
     team: int = 1  # team size
 
@@ -188,11 +190,13 @@ def maxent(d: Draw, geo: Geometry) -> tuple[int, list[float]]:
     return pick(probs, d.w), probs
 
 
-def tempo(d: Draw, geo: Geometry, alpha: float = TEMPO_ALPHA) -> tuple[int, list[float]]:
+def tempo(d: Draw, geo: Geometry, alpha: float | None = None) -> tuple[int, list[float]]:
     """maxent's row times (1 + z_k)^alpha: z_k = overdue time on arrival / mean revisit period."""
+    alpha = TEMPO_ALPHA if alpha is None else alpha
     base = maxent_row(d, geo)
     n = len(base)
     period = revisit_periods(geo, d.share, d.speed, d.team)
+    keep = share_keeper(d.share, d.visits)
     scores = []
     for k in range(n):
         if base[k] <= 0.0:
@@ -200,9 +204,31 @@ def tempo(d: Draw, geo: Geometry, alpha: float = TEMPO_ALPHA) -> tuple[int, list
             continue
         arrive = d.now + _travel(geo, d.position, k) / d.speed if d.speed > 0 else d.now
         overdue = max(0.0, arrive - d.last_seen[k])
-        scores.append(base[k] * (1.0 + overdue / period[k]) ** alpha)
+        scores.append(base[k] * (1.0 + overdue / period[k]) ** alpha * keep[k])
     probs = _normalised(scores)
     return pick(probs, d.w), probs
+
+
+def share_keeper(
+    share: Sequence[float], visits: Sequence[int], gamma: float | None = None
+) -> list[float]:
+    """(expected / observed visits)^gamma per sector: >1 for a sector behind its share.
+
+    Observed with a prior of 2 visits per sector spread as the shares (so the first
+    visits do not swing it). The team rule and the overdue factor bend the visit
+    shares away from the operator's; this feedback pulls them back (a stochastic
+    approximation: the deviation shrinks as visits accumulate).
+    """
+    gamma = TEMPO_GAMMA if gamma is None else gamma
+    n = len(share)
+    if len(visits) != n or gamma == 0.0:
+        return [1.0] * n
+    prior = 2.0 * n
+    total = sum(visits) + prior
+    return [
+        ((s * total) / (v + prior * s)) ** gamma if s > 0.0 else 0.0
+        for s, v in zip(share, visits, strict=True)
+    ]
 
 
 def _travel(geo: Geometry, position: Vec | None, k: int) -> float:
@@ -363,6 +389,8 @@ class Strategy:
         n = len(sectors)
         self.last_visit = [0.0] * n
         self.last_seen = [0.0] * n
+        self.visits = [0] * n  # arrivals since the shares were last set (tempo's share keeper)
+        self._share: tuple[float, ...] = ()
 
     def draw(
         self,
@@ -380,7 +408,11 @@ class Strategy:
         """The sector for a UAV that has just reached ``own`` (or has none) and the draw's
         distribution; records the visit of ``own`` and the sightings the new path predicts."""
         n = len(self.geo.sectors)
+        if tuple(share) != self._share:
+            self._share = tuple(share)
+            self.visits = [0] * n
         if own is not None:
+            self.visits[own] += 1
             self.last_visit[own] = now
             self.last_seen[own] = max(self.last_seen[own], now)
         eligible = roulette.eligible_for(n, own, others, excluded)
@@ -397,6 +429,7 @@ class Strategy:
             share=_normalised(visitable),
             last_visit=self.last_visit,
             last_seen=self.last_seen,
+            visits=self.visits,
             rank=rank,
             team=team,
         )
