@@ -252,17 +252,17 @@ def revisit_periods(geo: Geometry, share: Sequence[float], speed: float, team: i
 # --- the chain and the tour --------------------------------------------------------
 
 
-def _sinkhorn(kernel: FloatArray, pi: FloatArray, iters: int = 5000) -> FloatArray:
-    """The flow F = diag(a) K diag(b) with row and column sums pi."""
-    b = np.ones(len(pi))
-    a = np.ones(len(pi))
+def _sinkhorn(
+    kernel: FloatArray, pi: FloatArray, b: FloatArray, iters: int = 5000
+) -> tuple[FloatArray, FloatArray]:
+    """The flow F = diag(a) K diag(b) with row and column sums pi, from a first guess of b;
+    returns F and b (the next beta's warm start)."""
     for _ in range(iters):
         a = pi / (kernel @ b)
         b = pi / (kernel.T @ a)
-        f = a[:, None] * kernel * b[None, :]
-        if np.abs(f.sum(axis=1) - pi).max() < 1e-13:
+        if np.abs(a * (kernel @ b) - pi).max() < 1e-13:  # row sums (columns are exact)
             break
-    return a[:, None] * kernel * b[None, :]
+    return a[:, None] * kernel * b[None, :], b
 
 
 def entropy_rate(flow: FloatArray, pi: FloatArray) -> float:
@@ -291,9 +291,10 @@ def maxent_chain(dist: FloatArray, share: Sequence[float]) -> FloatArray:
     off = ~np.eye(len(idx), dtype=bool)
     scale = float(d[off].mean())
     best: tuple[float, FloatArray] | None = None
+    b = np.ones(len(idx))
     for beta in np.linspace(0.0, 6.0, 121) / scale:
         kernel = np.where(off, np.exp(-beta * d), 0.0)
-        flow = _sinkhorn(kernel, pi)
+        flow, b = _sinkhorn(kernel, pi, b)
         ratio = entropy_rate(flow, pi) / float((flow * d).sum())
         if best is None or ratio > best[0]:
             best = (ratio, flow)

@@ -151,7 +151,7 @@ def dominance(
 def _cell(m: float | None, h: float | None) -> str:
     if m is None:
         return "n/a"
-    if h is None or h == 0.0:
+    if h is None or h <= 1e-12 * max(1.0, abs(m)):  # no spread (float noise aside)
         return f"{m:.3g}"
     return f"{m:.3g} ± {h:.2g}"
 
