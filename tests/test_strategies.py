@@ -106,13 +106,9 @@ def test_shortest_tour_is_the_ring_and_held_karp_is_exact() -> None:
     brute = min(S.tour_length(d, (0, *perm)) for perm in itertools.permutations(range(1, 7)))
     assert S.tour_length(d, S.shortest_tour(d, range(7))) == pytest.approx(brute)
     # the heuristic for larger regions gives a valid tour
-    big = S.Geometry(tuple(scen.load(_three()).sectors()))
+    big = S.Geometry(tuple(scen.load("three_uavs").sectors()))
     t15 = S.shortest_tour(big.dist, range(15))
     assert sorted(t15) == list(range(15))
-
-
-def _three() -> str:
-    return str(Path(__file__).resolve().parent.parent / "scenarios" / "three_uavs.toml")
 
 
 def test_cyclic_follows_the_tour_and_splits_it() -> None:

@@ -402,6 +402,12 @@ def format_report(rep: Report) -> str:
     caps = sorted(
         {k.rsplit("_", 1)[1] for k in rep.patrol if k.startswith("capture_random_")}, key=float
     )
+    if all(rep.patrol.get("capture_random_" + t) is None for t in caps):
+        caps = []  # no start time: one line says so, not a table of n/a
+        lines.append(
+            f"  capture            n/a: no start time in [{rep.warmup:g} s, end - tau] "
+            "(a longer run, or --warmup / --taus)"
+        )
     for t in caps:
         lines.append(
             f"  capture tau={t:>3} s  random {_f(rep.patrol.get('capture_random_' + t))}, "
