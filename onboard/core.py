@@ -10,11 +10,30 @@ status message.
 
     mode       entered when                                 flies
     ---------  -------------------------------------------  ---------------------------
-    emergency  a known peer is within r_s (eq 18)            straight away (eqs 19-22)
+    emergency  a known peer is within r_s (eq 18)            straight away (eqs 19-22);
+                                                             default/emergency: the escape
+                                                             search (onboard.escape)
     hold       no planner target for target_timeout, the     hovers in place (speed 0)
                planner says hold, or a peer pose is stale
     yield      the planner's target is a follower point      the planner's target point
     transit    otherwise                                     the planner's target (waypoint)
+
+Velocity filter (default mode; onboard.orca): the transit, yield and hold commands
+go through an ORCA filter against every fresh peer within its reach, extrapolated
+to now from its stamp. It keeps ``orca_radius`` (0.8 m with the paper's radii:
+between r_s and r_a) for ``orca_horizon`` seconds; it acts only when the command
+would bring the UAV within that radius of a peer inside the horizon (at constant
+velocities), so with two UAVs, whose deconfliction keeps r_a, it rarely does. When
+it acts it replaces the command by the heading of the ORCA velocity and the speed
+the unicycle can fly on its next heading (the mode stays what the table says;
+``filtered`` counts these steps). It works with the planner dead: a hold then
+still dodges a peer coming at it.
+
+Emergency escape (default and ``emergency`` configurations): instead of the sum
+of unit vectors away from the peers, the candidate (heading, speed) command that
+maximises the predicted minimum separation from all known peers over
+``escape_horizon`` seconds, with the turn-rate limit (onboard.escape); never less
+than holding course predicts.
 
 Reaction-time compensation (default; off in ``paper`` mode): eq 18 is tested
 on the smallest separation over the next ``reaction_time`` seconds (plus the
@@ -58,6 +77,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from onboard import escape, orca
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
 from patrol.geometry import QUIET_MARGIN, Vec, first_within
 from patrol.wire import Command, Pose, Status, Target
@@ -66,6 +88,16 @@ from patrol.wire.scenario import Scenario
 STATUS_PERIOD = 1.0  # [s] a status is re-sent at least this often
 # [rad] default escape bias (module docstring): 20 deg to the right of straight away
 ESCAPE_BIAS = math.radians(20.0)
+# Velocity filter (default mode, onboard.orca): it keeps 0.8 m = (r_s + r_a) / 2 plus
+# 0.05 m for latency and pose noise with the paper's radii, i.e. this fraction of
+# r_s + r_a; between r_s (the emergency) and r_a (which the two-UAV deconfliction keeps,
+# so with two UAVs the filter rarely acts).
+ORCA_RADIUS_FRACTION = 0.8 / 1.5
+ORCA_HORIZON = 2.0  # [s]
+ORCA_BIAS = math.radians(
+    30.0
+)  # [rad] right-hand side preference (roundabout; 10 deg jammed a 12-UAV swap)
+ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +113,14 @@ class OnboardParams:
     peer_forget: float = 5.0  # [s] a peer whose token went away is forgotten after this
     reaction_time: float = 0.0  # [s] eq 18 look-ahead (module docstring); 0 = the paper's test
     escape_bias: float = 0.0  # [rad] escape turned this much to the right; 0 = eqs 19-20
+    control_period: float = 0.1  # [s] dt of the control loop
+    turn_rate: float | None = None  # [rad/s] the vehicle's limit (eq 3); None = instantaneous
+    # Velocity filter (onboard.orca; default mode): the separation it keeps [m]; 0 = off
+    orca_radius: float = 0.0
+    orca_horizon: float = 2.0  # [s] ORCA time horizon
+    orca_bias: float = 0.0  # [rad] preferred velocity turned right when a constraint binds
+    escape_search: bool = False  # emergency heading by onboard.escape instead of eqs 19-20
+    escape_horizon: float = 1.5  # [s] look-ahead of the escape search
 
 
 class OnboardCore:
@@ -90,6 +130,7 @@ class OnboardCore:
         self.uav = uav
         self.p = params
         self.peers: dict[str, Pose] = {}
+        self._order: list[str] = []  # the peers' ids, sorted (step iterates in id order)
         self.departed: dict[str, float] = {}  # peer -> sim time [s] its token went away
         self.target: Target | None = None
         self.target_received = -math.inf  # [s] sim time the target arrived
@@ -100,10 +141,14 @@ class OnboardCore:
         self.last_status_time = -math.inf
         self.heading = 0.0
         self.emergencies = 0  # number of emergency activations
+        self.filtered = 0  # steps at which the velocity filter changed the command
+        self.emergency_steps = 0  # steps flown in emergency
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose) -> None:
         if pose.uav != self.uav:
+            if pose.uav not in self.peers:
+                self._order = []  # re-sorted at the next step
             self.peers[pose.uav] = pose
             self.departed.pop(pose.uav, None)  # heard again: it is back
 
@@ -125,13 +170,21 @@ class OnboardCore:
             for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
                 del self.departed[pid]
                 self.peers.pop(pid, None)
+                self._order = []
         stale = []
         soon = math.inf  # smallest separation expected within the reaction time [m]
         min_sep = math.inf  # smallest present separation [m]
         me = (own.x, own.y, own.heading, own.speed)
         reaction_time = p.reaction_time
         peers = self.peers
-        order = sorted(peers)
+        order = self._order
+        if len(order) != len(peers):  # a peer came or went (_order emptied): id order again
+            order = self._order = sorted(peers)
+        # velocity filter: fresh peers within reach of the ORCA horizon, extrapolated to
+        # now from their stamps (latency compensation): (x, y, vx, vy)
+        orca_r = p.orca_radius
+        reach_sq = (orca_r + p.orca_horizon * 2.0 * p.speed) ** 2 if orca_r > 0.0 else -1.0
+        near: list[tuple[float, float, float, float]] = []
         for pid in order:
             peer = peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
@@ -139,8 +192,15 @@ class OnboardCore:
             age = now - peer.stamp
             if age > p.peer_timeout:
                 stale.append(pid)
+            elif sep * sep < reach_sq:
+                vx = peer.speed * math.cos(peer.heading)
+                vy = peer.speed * math.sin(peer.heading)
+                a = max(age, 0.0)
+                near.append((peer.x + vx * a, peer.y + vy * a, vx, vy))
             if reaction_time > 0.0:
                 horizon = reaction_time + max(age, 0.0)
+                if sep - (own.speed + peer.speed) * horizon > p.r_s + 1e-9:
+                    continue  # cannot come within r_s in the horizon: same decision, cheaper
                 them = (peer.x, peer.y, peer.heading, peer.speed)
                 soon = min(soon, trigger_separation(me, them, horizon))
         trigger = min(soon, min_sep)
@@ -180,7 +240,11 @@ class OnboardCore:
             ]
             # eqs 19-20, turned escape_bias to the right (+ is clockwise in NED)
             self.heading = escape_heading(self.uav, pos, close) + p.escape_bias
+            if p.escape_search:
+                # maximin over candidate commands against every known peer (onboard.escape)
+                speed = self._escape(now, own)
             target_pt = escape_target(pos, self.heading, p.r_a)  # eqs 21-22
+            self.emergency_steps += 1
         else:
             mode, reason = self._nominal_mode(now, stale)
             self.mode, self.reason = mode, reason
@@ -196,6 +260,8 @@ class OnboardCore:
         if self.mode == "hold":
             self.heading = own.heading
             target_pt = None
+        if orca_r > 0.0 and self.mode != "emergency" and near:
+            speed = self._filter(own, near, speed)
 
         cmd = Command(stamp=now, uav=self.uav, heading=self.heading, speed=speed)
         if not self._status_due(now, sector, target_pt):
@@ -210,6 +276,77 @@ class OnboardCore:
         )
         self.last_status, self.last_status_time = status, now
         return cmd, status
+
+    def _filter(
+        self, own: Pose, near: list[tuple[float, float, float, float]], speed: float
+    ) -> float:
+        """The velocity filter (onboard.orca) on the nominal command (self.heading, speed);
+        sets self.heading, returns the speed [m/s]."""
+        p = self.p
+        pref = (speed * math.cos(self.heading), speed * math.sin(self.heading))
+        # the velocity the nominal command flies next period (heading after the turn limit)
+        if p.turn_rate is None:
+            psi_next = self.heading
+        else:
+            err = math.remainder(self.heading - own.heading, 2.0 * math.pi)
+            lim = p.turn_rate * p.control_period
+            psi_next = own.heading + (lim if err > lim else -lim if err < -lim else err)
+        flown = (speed * math.cos(psi_next), speed * math.sin(psi_next))
+        here = (own.x, own.y)
+        r, tau = p.orca_radius, p.orca_horizon
+        if not (
+            orca.in_obstacle(pref, near, here, r, tau)
+            or orca.in_obstacle(flown, near, here, r, tau)
+        ):
+            return speed  # on no collision course at the filter's radius: the nominal command
+        vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
+        lines = [
+            orca.orca_line(
+                (qx - own.x, qy - own.y),
+                (vx - qvx, vy - qvy),
+                (vx, vy),
+                p.orca_radius,
+                p.orca_horizon,
+                p.control_period,
+            )
+            for qx, qy, qvx, qvy in near
+        ]
+        if orca.satisfies(lines, pref) and orca.satisfies(lines, flown):
+            return speed  # inside every half-plane: the nominal command, unchanged
+        if not orca.satisfies(lines, pref):
+            pref = orca.rotate(pref, p.orca_bias)  # side preference (module docstring)
+        v = orca.solve(lines, p.speed, pref)
+        self.heading, s = orca.track(
+            lines, v, own.heading, p.speed, p.turn_rate, p.control_period, self.heading
+        )
+        self.filtered += 1
+        return s
+
+    def _escape(self, now: float, own: Pose) -> float:
+        """Emergency command by the maximin search (onboard.escape) against every known
+        peer, extrapolated to now; sets self.heading, returns the speed [m/s]."""
+        p = self.p
+        rows = []
+        for peer in self.peers.values():
+            age = now - peer.stamp
+            if age > p.peer_timeout:  # stale: unknown motion, its last known position
+                rows.append((peer.x, peer.y, 0.0, 0.0))
+                continue
+            vx = peer.speed * math.cos(peer.heading)
+            vy = peer.speed * math.sin(peer.heading)
+            a = age if age > 0.0 else 0.0
+            rows.append((peer.x + vx * a, peer.y + vy * a, vx, vy))
+        heading, speed, _, _ = escape.choose(
+            (own.x, own.y, own.heading, own.speed),
+            np.array(rows, dtype=np.float64).reshape(-1, 4),
+            p.speed,
+            self.heading,
+            p.turn_rate,
+            p.control_period,
+            p.escape_horizon,
+        )
+        self.heading = heading
+        return speed
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:
         t = self.target
@@ -287,6 +424,11 @@ class OnboardCore:
             w = (peer.speed * math.cos(peer.heading) - vx, peer.speed * math.sin(peer.heading) - vy)
             # r_s plus a margin: a pass that grazes r_s must not be called quiet by rounding
             until = min(until, now + first_within(d, w, p.r_s + QUIET_MARGIN) - lookahead)
+            if p.orca_radius > 0.0:
+                # the velocity filter acts once the pair is predicted within its radius
+                # inside its horizon (orca.in_obstacle; the peer extrapolated by its age)
+                reach = p.orca_radius + QUIET_MARGIN + peer.speed * age
+                until = min(until, now + first_within(d, w, reach) - p.orca_horizon)
         return until
 
 
@@ -318,4 +460,11 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         emergency_enabled=mode != "none",
         reaction_time=0.0 if mode == "paper" else 2.0 / sc.control_rate,
         escape_bias=0.0 if mode == "paper" else ESCAPE_BIAS,
+        control_period=sc.dt,
+        turn_rate=veh.turn_rate,
+        orca_radius=ORCA_RADIUS_FRACTION * (sc.r_s + sc.r_a) if mode == "default" else 0.0,
+        orca_horizon=ORCA_HORIZON,
+        orca_bias=ORCA_BIAS,
+        escape_search=mode in ("default", "emergency"),
+        escape_horizon=ESCAPE_HORIZON,
     )

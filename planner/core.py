@@ -63,6 +63,9 @@ class PlannerParams:
     starts: Mapping[str, Vec] = field(default_factory=dict)  # start positions [m] (operator home)
     strategy: str = "paper"  # how the next sector is drawn (planner.strategies)
     detection_radius: float = 1.0  # rho [m]: a sector is seen within it (planner.strategies)
+    # Pairwise deconfliction (eqs 23-31 and the default monitor) runs only while at most
+    # this many UAVs are live; larger teams rely on the onboard velocity filter.
+    pairwise_max: int = 1 << 30
 
 
 @dataclass(slots=True)
@@ -88,6 +91,8 @@ class _Conflict:
     r_f0: Vec  # follower position at the start [m]
     wp_l: Vec  # leader waypoint at the start [m]
 
+
+TEAM_PAIRWISE_MAX = 2  # default mode: pairwise deconfliction for teams of at most this size
 
 _NO_CONFLICTS: Mapping[str, _Conflict] = {}  # read only: _targets with no active conflict
 
@@ -156,13 +161,15 @@ class PlannerCore:
                     out.append(msg)
                 fresh.append(u)
         mode = self.p.mode
+        if mode != "none" and len(live) > self.p.pairwise_max:
+            mode = "team"  # no new pairwise conflicts (PlannerParams.pairwise_max)
         # Release every conflict of the UAVs with new waypoints before checking any of
         # their new paths: two UAVs that both got one in this step are checked once, not
         # started, released and started again.
         if fresh and self.conflicts:
             for c in [c for c in self.conflicts if c.leader in fresh or c.follower in fresh]:
                 out.append(self._release(c, now, "new waypoint"))
-        if mode != "none":
+        if mode in ("default", "paper"):
             for u in fresh:
                 out.extend(self._deconflict(u, live, pos, now))
         if mode != "none":
@@ -540,7 +547,7 @@ class PlannerCore:
         if plan.waypoint is None:
             return out
         live = sorted(v for v in self.plans if v in self.positions)
-        if self.p.mode != "none" and u in self.positions:
+        if self.p.mode != "none" and u in self.positions and len(live) <= self.p.pairwise_max:
             out.extend(self._deconflict(u, live, self.positions, now))
         if all(c.follower != u for c in self.conflicts):
             mode: Mode = "hold" if plan.holding else "transit"
@@ -652,4 +659,8 @@ def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> Planne
         starts={v.id: (float(v.start[0]), float(v.start[1])) for v in sc.vehicles},
         strategy=sc.strategy,
         detection_radius=sc.rho,
+        # default: pairwise leader/follower does not compose beyond two UAVs (a follower
+        # yields into a third); from three on the onboard velocity filter deconflicts
+        # (README "Team": measured safer for neither, 4-14 % more visits without it)
+        pairwise_max=TEAM_PAIRWISE_MAX if mode == "default" else 1 << 30,
     )

@@ -441,6 +441,10 @@ def render(rep: BatchReport) -> str:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
+    if getattr(args, "team", None) is not None:  # N UAVs at once (patrol.harness.team)
+        from patrol.harness import team
+
+        return team.cmd_team(args)
     rep = batch(args)
     if args.json:
         # msgspec writes NaN and infinities (no runs, every run stuck) as null: JSON has none
@@ -461,6 +465,10 @@ def register(sub: Any) -> None:
     p.add_argument("--latency", type=float, default=0.0, help="message latency [s]")
     p.add_argument("--drop", type=float, default=0.0, help="message drop probability")
     p.add_argument("--workers", type=int, help="worker processes (default: the CPUs available)")
+    p.add_argument("--team", type=int, help="N-UAV encounters (swap, converge, random) instead")
+    p.add_argument(
+        "--turn-rate", type=float, default=3.0, help="--team: turn-rate limit [rad/s]; 0 = none"
+    )
     p.add_argument(
         "--cluster",
         metavar="ADDRESS",

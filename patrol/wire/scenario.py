@@ -142,10 +142,11 @@ def region_sectors(reg: Region) -> list[tuple[float, float]]:
 def validate(sc: Scenario) -> Scenario:
     """Cross-field checks msgspec cannot express; raises ScenarioError naming the field."""
     sectors = region_sectors(sc.region)
-    if len(sectors) < len(sc.vehicles):
+    if len(sectors) < len(sc.vehicles) + 1:
+        # team rule (planner.roulette): a UAV's next sector is neither its own nor another's
         raise ScenarioError(
             f"region: {len(sectors)} visitable sectors for {len(sc.vehicles)} vehicles; "
-            "need at least one each"
+            f"need at least vehicles + 1 = {len(sc.vehicles) + 1}"
         )
     if sc.weights is not None:
         check_weights(sc.weights, len(sectors), "weights")

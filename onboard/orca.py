@@ -1,0 +1,298 @@
+"""Reciprocal velocity filter (ORCA) on the commanded heading and speed, for N peers.
+
+Theory of operation
+-------------------
+Optimal Reciprocal Collision Avoidance (van den Berg, Guy, Lin, Manocha, "Reciprocal
+n-body collision avoidance", ISRR 2009; the RVO2 library, ``src/Agent.cc``, ported
+here): for every peer j within reach, the velocities of this UAV that would bring
+the pair within ``radius`` [m] of each other inside ``horizon`` [s] (both at
+constant velocity) form a truncated cone, the velocity obstacle. Its ORCA half-plane
+is the set of velocities on this UAV's side of the line through ``v + u / 2``,
+perpendicular to ``u``, the smallest change of the relative velocity that leaves the
+cone: each UAV of the pair takes half of the change, so if both choose a velocity in
+their half-planes the pair keeps ``radius`` for ``horizon``. With N peers the
+half-planes are intersected: one constraint per neighbour, whatever their number,
+so a manoeuvre against one peer is never a manoeuvre into another (what pairwise
+leader/follower deconfliction cannot promise). The velocity nearest the preferred
+one (towards the planner's target at V) inside all half-planes and the speed disc
+|v| <= V is a 2-D linear program (``linear_program1/2``, randomised-incremental in
+RVO2, here in id order: deterministic). When the half-planes do not intersect
+inside the disc (dense traffic), ``linear_program3`` takes the velocity that
+violates the worst of them least.
+
+Departures from RVO2, for a helicopter rather than a holonomic disc:
+- The vehicle is a unicycle (eqs 1-3) with a turn-rate limit and an instant speed
+  change (it may hover). The velocity it flies next period is ``s * (cos, sin)`` of
+  its heading after one period of turning, not the chosen velocity. ``track`` commands
+  the heading of the chosen velocity and then picks the speed ``s`` on that reachable
+  heading: the projection of the chosen velocity onto it, clamped to the interval of
+  speeds that satisfies every half-plane (each half-plane is linear in ``s``). So
+  while the heading error is large the UAV slows down or hovers instead of sweeping
+  through a peer, and the velocity actually flown is inside every half-plane whenever
+  any speed on the reachable heading is.
+- Side preference: when the preferred velocity violates a half-plane, it is first
+  turned ``bias`` to the right. Perfectly symmetric encounters (antipodal swaps, four
+  UAVs converging on a point) then all circle the same way, a roundabout, instead of
+  stopping in a symmetric equilibrium; deterministic, no random perturbation.
+- Inside ``radius`` RVO2 asks to be out within one time step; the same here, with
+  the control period.
+
+Vectors are (x, y) tuples [m, NED] or [m/s]; a half-plane ``Line`` is (px, py, dx, dy):
+the point ``p`` on its boundary and the unit direction ``d``; the permitted side is
+on the left of ``d``, det(d, v - p) >= 0 (RVO2's convention). Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+Vec = tuple[float, float]
+Line = tuple[float, float, float, float]  # point (x, y), unit direction (x, y)
+
+EPS = 1e-5  # RVO2's RVO_EPSILON
+
+
+def _det(ax: float, ay: float, bx: float, by: float) -> float:
+    return ax * by - ay * bx
+
+
+def linear_program1(
+    lines: Sequence[Line], line_no: int, radius: float, opt: Vec, direction_opt: bool
+) -> Vec | None:
+    """RVO2 linearProgram1: the optimum on line ``line_no`` subject to the lines before it
+    and the disc of ``radius``; None if infeasible."""
+    px, py, dx, dy = lines[line_no]
+    dot = px * dx + py * dy
+    disc = dot * dot + radius * radius - (px * px + py * py)
+    if disc < 0.0:
+        return None  # the speed disc fully invalidates this line
+    sq = math.sqrt(disc)
+    t_left, t_right = -dot - sq, -dot + sq
+    for i in range(line_no):
+        qx, qy, ex, ey = lines[i]
+        denom = _det(dx, dy, ex, ey)
+        numer = _det(ex, ey, px - qx, py - qy)
+        if abs(denom) <= EPS:  # (almost) parallel
+            if numer < 0.0:
+                return None
+            continue
+        t = numer / denom
+        if denom >= 0.0:
+            t_right = min(t_right, t)  # line i bounds this line on the right
+        else:
+            t_left = max(t_left, t)
+        if t_left > t_right:
+            return None
+    if direction_opt:
+        t = t_right if opt[0] * dx + opt[1] * dy > 0.0 else t_left
+    else:
+        t = dx * (opt[0] - px) + dy * (opt[1] - py)
+        if t < t_left:
+            t = t_left
+        elif t > t_right:
+            t = t_right
+    return (px + t * dx, py + t * dy)
+
+
+def linear_program2(
+    lines: Sequence[Line], radius: float, opt: Vec, direction_opt: bool
+) -> tuple[int, Vec]:
+    """RVO2 linearProgram2: (index of the first line that made it infeasible, or
+    len(lines); the best velocity found)."""
+    if direction_opt:
+        result = (opt[0] * radius, opt[1] * radius)
+    else:
+        n = math.hypot(opt[0], opt[1])
+        result = (opt[0] / n * radius, opt[1] / n * radius) if n > radius else opt
+    for i, (px, py, dx, dy) in enumerate(lines):
+        if _det(dx, dy, px - result[0], py - result[1]) > 0.0:
+            new = linear_program1(lines, i, radius, opt, direction_opt)
+            if new is None:
+                return i, result
+            result = new
+    return len(lines), result
+
+
+def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Vec) -> Vec:
+    """RVO2 linearProgram3 (no obstacle lines): the velocity that minimises the largest
+    violation of the half-planes, starting from line ``begin``."""
+    distance = 0.0
+    for i in range(begin, len(lines)):
+        px, py, dx, dy = lines[i]
+        if _det(dx, dy, px - result[0], py - result[1]) > distance:
+            proj: list[Line] = []
+            for j in range(i):
+                qx, qy, ex, ey = lines[j]
+                determinant = _det(dx, dy, ex, ey)
+                if abs(determinant) <= EPS:
+                    if dx * ex + dy * ey > 0.0:
+                        continue  # parallel, same direction
+                    point = (0.5 * (px + qx), 0.5 * (py + qy))
+                else:
+                    k = _det(ex, ey, px - qx, py - qy) / determinant
+                    point = (px + k * dx, py + k * dy)
+                ux, uy = ex - dx, ey - dy
+                n = math.hypot(ux, uy)
+                proj.append((point[0], point[1], ux / n, uy / n))
+            fail, new = linear_program2(proj, radius, (-dy, dx), True)
+            if fail >= len(proj):  # else floating-point trouble: keep the current result
+                result = new
+            distance = _det(dx, dy, px - result[0], py - result[1])
+    return result
+
+
+def orca_line(rel_p: Vec, rel_v: Vec, own_v: Vec, radius: float, horizon: float, dt: float) -> Line:
+    """The ORCA half-plane of one peer (RVO2 computeNewVelocity, agent part).
+
+    ``rel_p`` = peer - own position [m], ``rel_v`` = own - peer velocity [m/s],
+    ``own_v`` own velocity, ``radius`` the separation to keep [m] (RVO2's combined
+    radius), ``horizon`` [s], ``dt`` the control period [s]. Each UAV takes half.
+    """
+    rpx, rpy = rel_p
+    rvx, rvy = rel_v
+    dist_sq = rpx * rpx + rpy * rpy
+    r_sq = radius * radius
+    if dist_sq > r_sq:
+        inv_tau = 1.0 / horizon
+        wx, wy = rvx - inv_tau * rpx, rvy - inv_tau * rpy  # from the cut-off centre
+        w_sq = wx * wx + wy * wy
+        dot = wx * rpx + wy * rpy
+        if dot < 0.0 and dot * dot > r_sq * w_sq:
+            # project on the cut-off circle
+            w_len = math.sqrt(w_sq)
+            ux_, uy_ = wx / w_len, wy / w_len
+            dx, dy = uy_, -ux_
+            k = radius * inv_tau - w_len
+            ux, uy = k * ux_, k * uy_
+        else:
+            # project on the legs
+            leg = math.sqrt(dist_sq - r_sq)
+            # exactly on the axis (head-on) RVO2 takes its right leg (else branch), which in
+            # NED (x north, y east: the mirror of RVO2's x-y) is the pilot's left; >= makes
+            # the tie go right, the same side as the bias
+            if _det(rpx, rpy, wx, wy) >= 0.0:  # RVO2's left leg
+                dx = (rpx * leg - rpy * radius) / dist_sq
+                dy = (rpx * radius + rpy * leg) / dist_sq
+            else:  # right leg
+                dx = -(rpx * leg + rpy * radius) / dist_sq
+                dy = -(-rpx * radius + rpy * leg) / dist_sq
+            k = rvx * dx + rvy * dy
+            ux, uy = k * dx - rvx, k * dy - rvy
+    else:
+        # inside the radius: out within one control period
+        inv_dt = 1.0 / dt
+        wx, wy = rvx - inv_dt * rpx, rvy - inv_dt * rpy
+        w_len = math.hypot(wx, wy)
+        if w_len < 1e-12:  # coincident and at rest relative to each other: any way out
+            wx, wy, w_len = -1.0, 0.0, 1.0
+        ux_, uy_ = wx / w_len, wy / w_len
+        dx, dy = uy_, -ux_
+        k = radius * inv_dt - w_len
+        ux, uy = k * ux_, k * uy_
+    return (own_v[0] + 0.5 * ux, own_v[1] + 0.5 * uy, dx, dy)
+
+
+def in_obstacle(
+    v: Vec,
+    near: Sequence[tuple[float, float, float, float]],
+    own: Vec,
+    radius: float,
+    horizon: float,
+) -> bool:
+    """True if flying ``v`` brings this UAV (at ``own``) within ``radius`` [m] of a peer
+    (x, y, vx, vy) of ``near`` within ``horizon`` [s], every peer at constant velocity:
+    ``v`` is inside some peer's velocity obstacle."""
+    r_sq = radius * radius
+    for qx, qy, qvx, qvy in near:
+        px, py = qx - own[0], qy - own[1]
+        wx, wy = v[0] - qvx, v[1] - qvy
+        ww = wx * wx + wy * wy
+        t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
+        t = horizon if t > horizon else 0.0 if t < 0.0 else t
+        dx, dy = px - wx * t, py - wy * t
+        if dx * dx + dy * dy < r_sq:
+            return True
+    return False
+
+
+def satisfies(lines: Sequence[Line], v: Vec, tol: float = 0.0) -> bool:
+    """True if ``v`` is inside every half-plane (within ``tol`` [m/s])."""
+    vx, vy = v
+    return all(_det(dx, dy, px - vx, py - vy) <= tol for px, py, dx, dy in lines)
+
+
+def solve(lines: Sequence[Line], v_max: float, pref: Vec) -> Vec:
+    """The velocity nearest ``pref`` inside every half-plane and |v| <= ``v_max`` (RVO2
+    linearProgram2, then linearProgram3 if infeasible)."""
+    fail, v = linear_program2(lines, v_max, pref, False)
+    if fail < len(lines):
+        v = linear_program3(lines, fail, v_max, v)
+    return v
+
+
+def rotate(v: Vec, angle: float) -> Vec:
+    """``v`` turned by ``angle`` [rad]; + is to the right (clockwise) in NED."""
+    c, s = math.cos(angle), math.sin(angle)
+    return (v[0] * c - v[1] * s, v[0] * s + v[1] * c)
+
+
+def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float) -> float:
+    """The speed [m/s] on ``heading`` nearest ``s_pref`` that satisfies every half-plane.
+
+    On the ray s (cos, sin)(heading), s in [0, v_max], half-plane i reads
+    s * a_i >= b_i. If no speed satisfies all of them, the speed with the smallest
+    largest violation (the sampled minimum of a convex piecewise-linear function).
+    """
+    cx, cy = math.cos(heading), math.sin(heading)
+    lo, hi = 0.0, v_max
+    cons: list[tuple[float, float]] = []
+    feasible = True
+    for px, py, dx, dy in lines:
+        a = _det(dx, dy, cx, cy)  # det(d, s c - p) >= 0  <=>  s a >= det(d, p)
+        b = _det(dx, dy, px, py)
+        cons.append((a, b))
+        if a > 1e-12:
+            lo = max(lo, b / a)
+        elif a < -1e-12:
+            hi = min(hi, b / a)
+        elif b > 0.0:
+            feasible = False
+    if feasible and lo <= hi:
+        return lo if s_pref < lo else hi if s_pref > hi else s_pref
+    best_s, best_v = 0.0, math.inf
+    n = 20
+    for k in range(n + 1):
+        s = v_max * k / n
+        worst = max(b - s * a for a, b in cons)
+        if worst < best_v - 1e-12:
+            best_s, best_v = s, worst
+    return best_s
+
+
+def track(
+    lines: Sequence[Line],
+    v: Vec,
+    psi: float,
+    v_max: float,
+    turn_rate: float | None,
+    dt: float,
+    fallback_heading: float,
+) -> tuple[float, float]:
+    """(heading [rad], speed [m/s]) command that flies the chosen velocity ``v`` as
+    closely as the unicycle can next period (module docstring).
+
+    ``psi`` is the present heading; with ``turn_rate`` [rad/s] the heading after one
+    period is psi + clamp(error, +-turn_rate dt), as sim.unicycle.step turns it.
+    """
+    n = math.hypot(v[0], v[1])
+    heading = math.atan2(v[1], v[0]) if n > 1e-9 else fallback_heading
+    if turn_rate is None:
+        psi_next = heading
+    else:
+        err = math.remainder(heading - psi, 2.0 * math.pi)
+        lim = turn_rate * dt
+        psi_next = psi + (lim if err > lim else -lim if err < -lim else err)
+    s_pref = v[0] * math.cos(psi_next) + v[1] * math.sin(psi_next)
+    s = ray_speed(lines, psi_next, s_pref if s_pref > 0.0 else 0.0, v_max)
+    return heading, s

@@ -1,0 +1,91 @@
+"""The emergency escape search (onboard.escape): maximin over candidate commands."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from onboard import escape
+from onboard.avoidance import escape_heading
+from onboard.core import OnboardCore, OnboardParams
+from patrol.wire import Pose
+from sim.unicycle import State, step
+from tests.strategies import angle
+
+near = st.floats(min_value=-1.5, max_value=1.5, allow_nan=False)
+vel = st.floats(min_value=-0.5, max_value=0.5, allow_nan=False)
+peer = st.tuples(near, near, vel, vel)
+turn = st.one_of(st.none(), st.floats(min_value=0.5, max_value=6.0))
+
+
+@settings(max_examples=300)
+@given(angle, st.floats(min_value=0.0, max_value=0.5), st.lists(peer, min_size=1, max_size=6),
+       turn, angle)  # fmt: skip
+def test_escape_never_predicts_less_separation_than_holding_course(
+    psi: float, v: float, peers: list, turn_rate: float | None, away: float
+) -> None:
+    arr = np.array(peers, dtype=np.float64)
+    _, _, best, hold = escape.choose((0.0, 0.0, psi, v), arr, 0.5, away, turn_rate, 0.1, 1.5)
+    assert best >= hold
+    # and the score of holding course is what holding course predicts
+    again = escape.predicted_min_separation(
+        (0.0, 0.0, psi), np.array([psi]), np.array([v]), arr, turn_rate, 0.1, 15
+    )
+    assert again[0] == hold
+
+
+@settings(max_examples=100)
+@given(angle, st.lists(peer, min_size=1, max_size=4), turn, angle)
+def test_prediction_is_what_the_unicycle_flies(
+    psi: float, peers: list, turn_rate: float | None, away: float
+) -> None:
+    arr = np.array(peers, dtype=np.float64)
+    heading, speed, best, _ = escape.choose(
+        (0.0, 0.0, psi, 0.5), arr, 0.5, away, turn_rate, 0.1, 1.5
+    )
+    s = State(0.0, 0.0, psi, 0.5)
+    seps = []
+    for k in range(1, 16):
+        s = step(s, heading, speed, 0.1, turn_rate)  # sim.unicycle, as the sim flies it
+        seps.append(
+            min(
+                math.hypot(s.x - (p[0] + p[2] * 0.1 * k), s.y - (p[1] + p[3] * 0.1 * k))
+                for p in peers
+            )
+        )
+    assert min(seps) == pytest.approx(best, abs=1e-9)
+
+
+def test_caught_between_two_peers_it_escapes_sideways_not_into_either() -> None:
+    # peers north and south, both closing: the sum of unit vectors is zero (eqs 19-20
+    # would pick a default); the search flies east or west
+    peers = np.array([[0.45, 0.0, -0.5, 0.0], [-0.45, 0.0, 0.5, 0.0]])
+    heading, speed, best, hold = escape.choose((0.0, 0.0, 0.0, 0.5), peers, 0.5, 0.0, 3.0, 0.1, 1.5)
+    assert abs(math.sin(heading)) > 0.9 and speed > 0.0
+    assert best > hold
+
+
+def test_onboard_emergency_beats_the_sum_of_unit_vectors_with_two_peers() -> None:
+    p = OnboardParams(r_a=1.0, r_s=0.5, speed=0.5, escape_search=True, turn_rate=3.0)
+    core = OnboardCore("uav1", p)
+    me = Pose(stamp=0.0, uav="uav1", x=0.0, y=0.0, heading=0.0, speed=0.5)
+    peers = [
+        Pose(stamp=0.0, uav="uav2", x=0.45, y=0.1, heading=math.pi, speed=0.5),
+        Pose(stamp=0.0, uav="uav3", x=-0.45, y=0.0, heading=0.0, speed=0.5),
+    ]
+    for q in peers:
+        core.on_peer(q)
+    cmd, _ = core.step(0.0, me)
+    assert core.mode == "emergency"
+    arr = np.array([[q.x, q.y, q.speed * math.cos(q.heading), q.speed * math.sin(q.heading)]
+                    for q in peers])  # fmt: skip
+    old = escape_heading("uav1", (0.0, 0.0), [(q.uav, q.x, q.y) for q in peers])
+    pred = escape.predicted_min_separation(
+        (0.0, 0.0, 0.0), np.array([cmd.heading, old, 0.0]), np.array([cmd.speed, 0.5, 0.5]),
+        arr, 3.0, 0.1, 15,
+    )  # fmt: skip
+    assert pred[0] >= pred[1] and pred[0] >= pred[2]

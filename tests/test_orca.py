@@ -1,0 +1,97 @@
+"""The onboard velocity filter (onboard.orca): RVO2's linear programs and ORCA half-planes,
+and the unicycle tracking of the chosen velocity."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from onboard import orca
+from sim.unicycle import State, step
+from tests.strategies import angle
+
+speed = st.floats(min_value=0.0, max_value=1.0)
+small = st.floats(min_value=-3.0, max_value=3.0, allow_nan=False)
+vec = st.tuples(small, small)
+
+
+def test_no_constraint_gives_the_preferred_velocity_clipped_to_the_speed_disc() -> None:
+    assert orca.solve([], 0.5, (0.3, 0.1)) == (0.3, 0.1)
+    v = orca.solve([], 0.5, (3.0, 4.0))
+    assert v == pytest.approx((0.3, 0.4))
+
+
+def test_one_half_plane_projects_the_preferred_velocity_onto_its_boundary() -> None:
+    # permitted side: left of the direction (0, 1) through (0.1, 0), i.e. x <= 0.1
+    line = (0.1, 0.0, 0.0, 1.0)
+    assert orca.solve([line], 1.0, (0.5, 0.2)) == pytest.approx((0.1, 0.2))
+    assert orca.solve([line], 1.0, (-0.5, 0.2)) == pytest.approx((-0.5, 0.2))  # inside
+
+
+def test_infeasible_half_planes_minimise_the_largest_violation() -> None:
+    # x <= -0.5 and x >= 0.5 cannot both hold: linearProgram3 splits the difference
+    lines = [(-0.5, 0.0, 0.0, 1.0), (0.5, 0.0, 0.0, -1.0)]
+    v = orca.solve(lines, 1.0, (0.9, 0.0))
+    assert v[0] == pytest.approx(0.0, abs=1e-9)
+
+
+@settings(max_examples=300)
+@given(st.lists(st.tuples(vec, angle), min_size=1, max_size=8), vec)
+def test_solution_is_inside_the_disc_and_every_half_plane_when_feasible(
+    raw: list[tuple[tuple[float, float], float]], pref: tuple[float, float]
+) -> None:
+    lines = [(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
+    fail, v = orca.linear_program2(lines, 1.0, pref, False)
+    assert math.hypot(*v) <= 1.0 + 1e-9
+    if fail == len(lines):
+        assert orca.satisfies(lines, v, tol=1e-6)
+    else:
+        v3 = orca.linear_program3(lines, fail, 1.0, v)
+        assert math.hypot(*v3) <= 1.0 + 1e-6
+
+
+def test_head_on_pair_each_takes_half_and_passes_to_its_right() -> None:
+    # a at the origin flying north, b 2 m north flying south; radius 0.8 m, horizon 2 s
+    va, vb = (0.5, 0.0), (-0.5, 0.0)
+    la = orca.orca_line((2.0, 0.0), (va[0] - vb[0], 0.0), va, 0.8, 2.0, 0.1)
+    lb = orca.orca_line((-2.0, 0.0), (vb[0] - va[0], 0.0), vb, 0.8, 2.0, 0.1)
+    a = orca.solve([la], 0.5, orca.rotate(va, math.radians(30.0)))
+    b = orca.solve([lb], 0.5, orca.rotate(vb, math.radians(30.0)))
+    assert orca.satisfies([la], a, 1e-9) and orca.satisfies([lb], b, 1e-9)
+    assert a[1] > 0.0 > b[1]  # a veers east (its right), b west (its right): they pass
+    # the pair keeps the radius for the horizon at the chosen velocities
+    assert not orca.in_obstacle(a, [(2.0, 0.0, *b)], (0.0, 0.0), 0.8 - 1e-6, 2.0)
+
+
+@given(vec, vec, st.floats(min_value=0.85, max_value=3.0), angle)
+def test_ray_speed_satisfies_the_half_planes_when_a_speed_on_the_ray_can(
+    rel_v: tuple[float, float], own_v: tuple[float, float], dist: float, bearing: float
+) -> None:
+    rel_p = (dist * math.cos(bearing), dist * math.sin(bearing))
+    line = orca.orca_line(rel_p, rel_v, own_v, 0.8, 2.0, 0.1)
+    for heading in (0.0, 1.0, 2.5, -2.0):
+        s = orca.ray_speed([line], heading, 0.5, 0.5)
+        assert 0.0 <= s <= 0.5
+        ok = [
+            orca.satisfies([line], (k / 50 * math.cos(heading), k / 50 * math.sin(heading)))
+            for k in range(26)
+        ]
+        if any(ok):
+            v = (s * math.cos(heading), s * math.sin(heading))
+            assert orca.satisfies([line], v, tol=1e-9)
+
+
+@given(angle, angle, st.floats(min_value=0.05, max_value=0.5))
+def test_track_flies_a_velocity_the_unicycle_reaches_next_period(
+    psi: float, want: float, v: float
+) -> None:
+    heading, s = orca.track([], (v * math.cos(want), v * math.sin(want)), psi, 0.5, 3.0, 0.1, psi)
+    nxt = step(State(0.0, 0.0, psi, 0.0), heading, s, 0.1, 3.0)
+    err = abs(math.remainder(want - psi, 2.0 * math.pi))
+    assume(abs(err - math.pi) > 1e-6)  # exactly behind: either way round
+    # heading turned by at most 0.3 rad towards `want`; speed = projection (0 if > 90 deg off)
+    assert abs(math.remainder(nxt.psi - psi, 2.0 * math.pi)) <= 0.3 + 1e-9
+    assert s == pytest.approx(max(0.0, v * math.cos(want - nxt.psi)), abs=1e-9)

@@ -1,0 +1,96 @@
+"""Teams of 3 to 16: no loss of separation, no deadlock, under the velocity filter.
+
+Small versions; the 600 s runs over several seeds, the long swaps and the team Monte
+Carlo are in benchmarks/team_safety.py and ``patrol batch --team N``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import pytest
+
+from patrol.harness import team
+from patrol.harness.inprocess import InProcess, Perturb, simulate
+from patrol.wire import scenario
+
+PAPER = scenario.load("paper")
+
+
+def _swap_run(enc: team.TeamEncounter) -> InProcess:
+    sc = team.team_scenario(PAPER, enc, "default", seed=1, turn_rate=3.0)
+    return InProcess(sc, "default", after_script="hold")
+
+
+@pytest.mark.parametrize("n", [4, 6, 8, 12])
+def test_antipodal_swap_every_uav_arrives_and_keeps_r_s(n: int) -> None:
+    enc = team.swap(n, PAPER.r_a)
+    r = team.fly(PAPER, enc, "default", Perturb(), seed=1, turn_rate=3.0)
+    assert not r.stuck, f"swap of {n}: not every UAV at its goal (deadlock)"
+    assert r.min_sep > PAPER.r_s, r.min_sep
+    assert r.emergencies == 0
+
+
+def test_four_converging_off_centre_resolve() -> None:
+    enc = team.swap(4, PAPER.r_a, rotation=0.3, turn=math.radians(25.0))
+    r = team.fly(PAPER, enc, "default", Perturb(), seed=1, turn_rate=3.0)
+    assert not r.stuck and r.min_sep > PAPER.r_s
+
+
+def test_symmetric_swap_is_deterministic_and_keeps_its_symmetry() -> None:
+    # a side preference, not random jitter: two runs are identical, and the four UAVs of a
+    # symmetric swap stay symmetric (each the previous one turned by 90 deg) all the way
+    a, b = _swap_run(team.swap(4, PAPER.r_a)), _swap_run(team.swap(4, PAPER.r_a))
+    for _ in range(80):
+        a.tick()
+        b.tick()
+        assert a.sim.states == b.sim.states
+        s = [a.sim.states[f"uav{i}"] for i in range(1, 5)]
+        for i in range(4):
+            p, q = s[i], s[(i + 1) % 4]
+            # q is p turned 90 deg anticlockwise in the (x, y) plane
+            assert q.x == pytest.approx(-p.y, abs=1e-6) and q.y == pytest.approx(p.x, abs=1e-6)
+
+
+@pytest.mark.parametrize(("n", "grid"), [(3, 4), (4, 4), (6, 5), (8, 5), (12, 6), (16, 6)])
+def test_team_patrol_keeps_r_s(n: int, grid: int) -> None:
+    sc = scenario.load(f"team{16 if n > 8 else 8 if n > 4 else 4}")
+    sc = msgspec.structs.replace(
+        sc,
+        vehicles=sc.vehicles[:n],
+        region=scenario.Region(grid=scenario.Grid(rows=grid, cols=grid, cell=2.0)),
+        duration=60.0 if n > 8 else 120.0,
+    )
+    for seed in (1, 2):
+        st = simulate(msgspec.structs.replace(sc, seed=seed))
+        assert st.min_sep > sc.r_s, (n, seed, st.min_sep)
+
+
+@pytest.mark.parametrize(
+    "perturb",
+    [Perturb(latency=0.2), Perturb(pose_noise=0.02), Perturb(drop=0.3)],
+    ids=["latency-200ms", "noise-2cm", "drop-30%"],
+)
+def test_team_of_eight_keeps_r_s_under_perturbations(perturb: Perturb) -> None:
+    sc = msgspec.structs.replace(scenario.load("team8"), duration=90.0)
+    st = simulate(sc, perturb=perturb)
+    assert st.min_sep > sc.r_s, st.min_sep
+
+
+def test_swap_under_latency_arrives() -> None:
+    r = team.fly(PAPER, team.swap(6, PAPER.r_a), "default", Perturb(latency=0.2), 1, 3.0)
+    assert not r.stuck and r.min_sep > PAPER.r_s
+
+
+def test_scenario_needs_one_more_sector_than_vehicles() -> None:
+    veh = [scenario.Vehicle(id=f"u{i}", start=(2.0 * i, 0.0)) for i in range(3)]
+    sc = scenario.Scenario(
+        region=scenario.Region(grid=scenario.Grid(rows=1, cols=3, cell=2.0)), vehicles=veh
+    )
+    with pytest.raises(scenario.ScenarioError, match=r"3 visitable sectors for 3 vehicles"):
+        scenario.validate(sc)
+    ok = msgspec.structs.replace(
+        sc, region=scenario.Region(grid=scenario.Grid(rows=1, cols=4, cell=2.0))
+    )
+    assert scenario.validate(ok) is ok
