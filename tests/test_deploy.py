@@ -34,7 +34,7 @@ ENV_FILE = DEPLOY / "onboard.env"
 VENV_IN_UNIT = "/opt/patrol/venv"
 ENV_IN_UNIT = "/etc/patrol/onboard.env"
 # What the minimal venv may hold: the two run-time dependencies, the package, pip's own.
-ALLOWED = {"eclipse-zenoh", "msgspec", "patrol", "pip", "setuptools", "wheel"}
+ALLOWED = {"eclipse-zenoh", "msgspec", "numpy", "patrol", "pip", "setuptools", "wheel"}
 
 
 def requirements(name: str = "requirements-onboard.txt") -> list[str]:
@@ -63,7 +63,7 @@ def unit() -> configparser.ConfigParser:
 def test_onboard_requirements_are_pyproject_ranges() -> None:
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
     reqs = requirements()
-    assert {r.split(">")[0].split("=")[0] for r in reqs} == {"eclipse-zenoh", "msgspec"}
+    assert {r.split(">")[0].split("=")[0] for r in reqs} == {"eclipse-zenoh", "msgspec", "numpy"}
     for r in reqs:
         assert r in deps, f"{r} is not the range of pyproject.toml {deps}"
 
