@@ -11,7 +11,7 @@
 3. ``patrol simulate`` of scenarios/team16.toml for 600 s with the log (and the
    Foxglove scene), and without a log (baseline). Target >= 1000x real time.
 
-    .venv/bin/python benchmarks/bench_team.py [--runs 3]
+    .venv/bin/python benchmarks/bench_team.py [--runs 3] [--cpu] [--no-simulate]
 """
 
 from __future__ import annotations
@@ -34,6 +34,10 @@ from patrol.harness.inprocess import simulate, simulate_to_log
 from patrol.wire import Pose, Target, scenario
 from planner.core import PlannerCore
 from planner.core import params_from as planner_params
+
+# the step timer: wall time (perf_counter) or, with --cpu, this thread's CPU time, which
+# leaves out the time the OS gave other processes (a shared, loaded 2-core machine)
+CLOCK: Callable[[], float] = time.perf_counter
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -70,9 +74,9 @@ def planner_case(pairwise: bool, steps: int = 300) -> list[float]:
             wp = core.plans[u].waypoint
             h = math.atan2(wp[1] - y, wp[0] - x) if wp is not None else 0.0
             poses[u] = Pose(stamp=now, uav=u, x=x, y=y, heading=h, speed=0.5)
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         core.step(now, poses)
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
         for u, p in poses.items():  # fly straight to the waypoint
             pos[u] = (p.x + 0.05 * math.cos(p.heading), p.y + 0.05 * math.sin(p.heading))
     return times[10:]
@@ -103,9 +107,9 @@ def onboard_case(mode: str, dense: bool, emergency: bool, steps: int = 3000) -> 
                 )
             )
         own = Pose(stamp=now, uav="uav1", x=0.0, y=0.0, heading=0.3, speed=0.5)
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         core.step(now, own)
-        times.append(time.perf_counter() - t0)
+        times.append(CLOCK() - t0)
         if not emergency:
             core.mode = "transit"
     return times[100:]
@@ -114,7 +118,12 @@ def onboard_case(mode: str, dense: bool, emergency: bool, steps: int = 3000) -> 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cpu", action="store_true", help="time steps in thread CPU time")
+    ap.add_argument("--no-simulate", action="store_true", help="skip part 3")
     args = ap.parse_args()
+    global CLOCK
+    if args.cpu:
+        CLOCK = time.thread_time
     print("1. planner step, 100 UAVs, 20x20 grid (p50 / p99 over 290 steps; median of runs)")
     for name, pw in (("default (no pairwise for N>2)", False), ("baseline: pairwise on", True)):
         runs = [planner_case(pw) for _ in range(args.runs)]
@@ -133,6 +142,8 @@ def main() -> None:
         p50 = statistics.median(pct(r, 50) for r in runs) * 1e6
         p99 = statistics.median(pct(r, 99) for r in runs) * 1e6
         print(f"   {name:<38} p50 {p50:6.1f} us  p99 {p99:6.1f} us")
+    if args.no_simulate:
+        return
     print("3. patrol simulate, scenarios/team16.toml, 600 s (median wall of runs)")
     sc = msgspec.structs.replace(scenario.load("team16"), duration=600.0)
     with tempfile.TemporaryDirectory() as tmp:
