@@ -94,3 +94,19 @@ def test_scenario_needs_one_more_sector_than_vehicles() -> None:
         sc, region=scenario.Region(grid=scenario.Grid(rows=1, cols=4, cell=2.0))
     )
     assert scenario.validate(ok) is ok
+
+
+def test_batch_team_cli_json_and_bad_option(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from patrol.cli import main
+
+    assert main(["batch", "--team", "3", "--encounters", "3", "--workers", "1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for config in ("none", "emergency", "default"):
+        assert {"deadlock_rate", "min_sep", "los", "los_rate_upper95"} <= doc[config].keys()
+    assert doc["default"]["los"] == 0 and doc["default"]["deadlock_rate"] == 0.0
+    assert doc["settings"]["team"] == 3 and set(doc["by_kind"]) == {"swap", "converge", "random"}
+    assert main(["batch", "--team", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--team" in err[0]

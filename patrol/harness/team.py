@@ -312,7 +312,6 @@ def cmd_team(args: Any) -> int:
     import sys
 
     from patrol.errors import UserError
-    from patrol.harness.batch import _default_workers
     from patrol.harness.inprocess import Perturb
     from patrol.wire import scenario as scen
 
@@ -332,12 +331,22 @@ def cmd_team(args: Any) -> int:
         raise UserError(f"--drop: {args.drop} is not within [0, 1)")
     sc = scen.load(args.scenario)
     perturb = Perturb(pose_noise=args.pose_noise, latency=args.latency, drop=args.drop)
-    doc = batch(args, sc, perturb, args.workers or _default_workers())
+    doc = batch(args, sc, perturb, args.workers or _cpus())
     if args.json:
         sys.stdout.write(json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
     else:
         print(render(doc))
     return 0
+
+
+def _cpus() -> int:
+    """The CPUs available (patrol batch's default worker count)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _clean(x: Any) -> Any:
