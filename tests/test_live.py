@@ -126,6 +126,8 @@ def test_patrol_up_foxglove_serves_the_log_and_the_operator(tmp_path: Path) -> N
             logged.setdefault(uav, []).append((t, (round(pose.y, 4), round(pose.x, 4))))
     shown_at_logged, drawn = 0, 0
     for t, p in scene_live:
+        if t < start:
+            continue  # as for the poses: the very first messages of a run may be missed
         entities = {e["id"]: e for e in json.loads(p)["entities"]}
         assert set(entities) == {"uav/uav1", "uav/uav2"}, t
         for uav in ("uav1", "uav2"):
