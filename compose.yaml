@@ -3,6 +3,10 @@
 #   docker compose up --build        (or Debian's docker-compose 1.29: `docker-compose up --build`)
 #   docker compose stop              SIGTERM to each service; the recorder closes logs/compose.mcap
 #
+# Air-gapped (no image registry): the router from the patrol image instead of eclipse/zenoh,
+# the image built from a wheels/ folder (docs/deploy.md):
+#   docker compose -f compose.yaml -f deploy/compose.airgap.yaml up --build
+#
 # - Explicit endpoints, no multicast: the router listens on tcp/0.0.0.0:7447 with
 #   multicast scouting off; every service is `--mode client --connect tcp/router:7447`.
 # - Clients wait for the router: each connect attempt times out after 1 s and the process
@@ -15,14 +19,19 @@
 #   its container so the published port reaches it, and the port is published on the host's
 #   127.0.0.1 only: the Foxglove protocol has no authentication and the bridge forwards
 #   operator requests. Publish it wider only on a trusted network.
+# - Environment (defaults in brackets): PATROL_DURATION sim time [600 s], PATROL_SPEEDUP
+#   [1], PATROL_LOGS host folder of the log [./logs], PATROL_IMAGE [patrol:0.1.0],
+#   PATROL_ROUTER_PUBLISH host side of the router port [7447; e.g. 127.0.0.1: for a
+#   free loopback port]. deploy/compose-test (CI) runs 120 s at 10x with these.
 #
 # tests/test_compose.py runs each Python service's command below as a local process
-# (the router replaced by a loopback listener), so this file is the one source of truth
-# for those commands. CI checks it with `docker-compose -f compose.yaml config -q`.
+# (the router replaced by `patrol router` on a loopback port, as in the air-gapped
+# override), so this file is the one source of truth for those commands. CI runs it
+# for real with deploy/compose-test.
 
 x-patrol: &patrol
   build: .
-  image: patrol:0.1.0
+  image: "${PATROL_IMAGE:-patrol:0.1.0}"
   init: true
   stop_signal: SIGTERM
   stop_grace_period: 10s
@@ -37,7 +46,7 @@ services:
     init: true
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     ports:
-      - "7447:7447/tcp"
+      - "${PATROL_ROUTER_PUBLISH:-7447}:7447/tcp"
     environment:
       RUST_LOG: info
     stop_grace_period: 5s
@@ -51,9 +60,9 @@ services:
       - --scenario
       - paper
       - --speedup
-      - "1"
+      - "${PATROL_SPEEDUP:-1}"
       - --duration
-      - "600"
+      - "${PATROL_DURATION:-600}"
       - --seed
       - "1"
       # the clock starts once every other process is up (0 = wait for ever)
@@ -130,7 +139,7 @@ services:
       - --scenario
       - paper
       - --duration
-      - "600"
+      - "${PATROL_DURATION:-600}"
       - --log
       - /data/logs/compose.mcap
       - --mode
@@ -138,7 +147,7 @@ services:
       - --connect
       - tcp/router:7447
     volumes:
-      - ./logs:/data/logs
+      - "${PATROL_LOGS:-./logs}:/data/logs"
     # Closing the MCAP file (summary, index) takes longer than the others' shutdown.
     stop_grace_period: 30s
 

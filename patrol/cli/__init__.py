@@ -79,6 +79,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "patrol.harness.batch",
     "patrol.harness.evaluate",
     "patrol.harness.latency",
+    "patrol.runtime.router",
 )
 
 
