@@ -115,11 +115,12 @@ def test_config_file_is_the_base_and_the_flags_override_it(tmp_path: Path) -> No
     assert resolved()["listen"] == ["tcp/[::]:7447"]
 
 
-def test_router_started_from_its_config_file_routes(tmp_path: Path) -> None:
+def test_router_module_started_from_its_config_file_routes(tmp_path: Path) -> None:
+    """``python -m patrol.runtime.router CONFIG``: the config file as the first argument."""
     port = free_port()
     cfg_file = tmp_path / "router.json5"
     cfg_file.write_text(json.dumps({"listen": {"endpoints": [hub(port)]}}))
-    p = start(tmp_path, "--zenoh-config", str(cfg_file), "--no-multicast-scouting")
+    p = Proc(tmp_path, "router", "patrol.runtime.router", str(cfg_file), "--no-multicast-scouting")
     try:
         wait_for(lambda: listening(p), "the router's listening line")
         with client(port) as a:

@@ -17,9 +17,10 @@ The flags are zenohd's, with zenohd's meaning:
   override it. Its ``mode`` is forced to ``router``.
 
 ``RUST_LOG`` (e.g. ``info``) turns on zenoh's own log on stderr, as for zenohd.
-SIGTERM or SIGINT closes the session and exits with status 0; an endpoint that does not
-parse, a port that is taken or a config file that does not load is one line on stderr
-and status 2.
+``python -m patrol.runtime.router [CONFIG] ...`` is the same command, with the config
+file also accepted as the first argument. SIGTERM or SIGINT closes the session and
+exits with status 0; an endpoint that does not parse, a port that is taken or a config
+file that does not load is one line on stderr and status 2.
 """
 
 from __future__ import annotations
@@ -135,9 +136,16 @@ def register(sub: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m patrol.runtime.router``: the same as ``patrol router``."""
-    p = argparse.ArgumentParser(prog="patrol router", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m patrol.runtime.router", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("config", nargs="?", help="Zenoh JSON5 config file: the same as --zenoh-config")
     add_args(p)
     args = p.parse_args(argv)
+    if args.config:
+        if args.zenoh_config:
+            p.error("give the config file once: CONFIG or --zenoh-config")
+        args.zenoh_config = args.config
     try:
         return run(args)
     except UserError as exc:
