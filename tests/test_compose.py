@@ -346,7 +346,7 @@ def test_runcheck_fails_a_log_with_separation_below_r_s(tmp_path: Path) -> None:
     from patrol.harness.inprocess import simulate_to_log
     from patrol.wire import scenario
 
-    sc = msgspec.structs.replace(scenario.load(str(ROOT / "scenarios/fig5.toml")), mode="none")
+    sc = msgspec.structs.replace(scenario.load("fig5"), mode="none")
     simulate_to_log(sc, tmp_path / "none.mcap")
     found = runcheck.problems(tmp_path / "none.mcap")
     assert len(found) == 1 and found[0].startswith("separation ") and "below r_s" in found[0]

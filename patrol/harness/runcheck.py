@@ -15,7 +15,6 @@ status is 1 if there is any, 0 otherwise.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -47,7 +46,7 @@ def problems(path: str | Path) -> list[str]:
     """Everything wrong with a finalised run log, one line each (empty: it passes)."""
     found = [f"contract: {p}" for p in contract.check(path)]
     log = reader.read(path)
-    uavs = [v["id"] for v in json.loads(log.scenario_json)["vehicles"]]
+    uavs = log.scenario.vehicle_ids()
     assigned: dict[str, int] = dict.fromkeys(uavs, 0)
     for r in log.records:
         if isinstance(r.msg, wire.Assignment):
