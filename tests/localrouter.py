@@ -8,6 +8,7 @@ deadline poll), never with sleeps.
 
 from __future__ import annotations
 
+import argparse
 import json
 import socket
 import subprocess
@@ -19,6 +20,7 @@ from typing import Any
 import zenoh
 
 from patrol import wire
+from patrol.runtime import zenoh_config
 
 
 def free_port() -> int:
@@ -60,6 +62,24 @@ class Watch:
 def router(port: int) -> Iterator[zenoh.Session]:
     with zenoh.open(router_config(port)) as session:
         yield session
+
+
+def open_client(endpoint: str, timeout: float = 60.0) -> zenoh.Session:
+    """A client session of the router at `endpoint`, with multicast off.
+
+    Each attempt gives up after the 1 s connect timeout of patrol's config; on a loaded
+    machine the first attempts can miss it, so this tries again until `timeout` [s].
+    """
+    args = argparse.Namespace(
+        zenoh_config=None, zenoh_mode="client", connect=[endpoint], listen=None
+    )
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(zenoh_config.config(args))
+        except zenoh.ZError as exc:
+            if "Unable to connect" not in str(exc) or time.monotonic() > deadline:
+                raise
 
 
 def until(

@@ -7,7 +7,6 @@ CI also runs them for real in Docker (deploy/compose-test, from .ci/run).
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import signal
@@ -21,7 +20,6 @@ from typing import Any
 import yaml
 import zenoh
 
-from patrol.runtime import zenoh_config as zenohcfg
 from tests import localrouter
 from tests.localrouter import free_port
 
@@ -265,10 +263,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
             procs,
             logs,
         )
-        hub_args = argparse.Namespace(
-            zenoh_config=None, zenoh_mode="client", connect=[endpoint], listen=None
-        )
-        with zenoh.open(zenohcfg.config(hub_args)) as hub:
+        with localrouter.open_client(endpoint) as hub:
             watch = localrouter.Watch(hub)
             poses = hub.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(256))
             assignments = hub.declare_subscriber(
@@ -300,6 +295,17 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
                 localrouter.until(
                     flowing, 60, "poses for 1 s of sim time and assignments", procs, logs
                 )
+                # and the recorder has them: it may miss the first assignments (published
+                # before its subscription reached the planner), so wait on its log (flushed
+                # every second) for an assignment of each UAV, as a long compose run has
+                log_file = tmp_path / "logs" / "compose.mcap"
+                localrouter.until(
+                    lambda: recorded_assignments(log_file) >= set(uavs),
+                    60,
+                    "an assignment of each UAV in the recorder's log",
+                    procs,
+                    logs,
+                )
             finally:
                 # `docker compose stop`: SIGTERM to every service; the recorder last here
                 order = [n for n in PY_SERVICES if n != "recorder"] + ["recorder"]
@@ -320,13 +326,30 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
     )
     assert log_path.parent == tmp_path / "logs"
     # deploy/compose-test's checks: the contract, both UAVs assigned, no separation below r_s
-    assert runcheck.problems(log_path) == [], logs()
+    found = runcheck.problems(log_path)
+    assert found == [], f"{found}\n{logs()}"
     assert runcheck.sim_finished(log_path), "the sim's token withdrawal is not in the log"
     log = reader.read(log_path)
     for u in uavs:
         assert any(r.topic == wire.pose_key(u) for r in log.records), f"no {u} pose in the log"
     topics = {t for t, _, _ in read_complete(log_path)}
     assert {wire.alive_key(*t.split("/")) for t in want} <= topics, "liveliness not recorded"
+
+
+def recorded_assignments(path: Path) -> set[str]:
+    """The UAVs with an assignment in the complete part of a log being written."""
+    from patrol import wire
+    from patrol.log.recover import read_complete
+
+    if not path.exists():
+        return set()
+    out = set()
+    for topic, _t, data in read_complete(path):
+        if topic == wire.ASSIGNMENT_KEY:
+            msg = wire.decode(topic, data)
+            assert isinstance(msg, wire.Assignment)
+            out.add(msg.uav)
+    return out
 
 
 def stop(p: subprocess.Popen[bytes]) -> int:

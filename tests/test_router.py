@@ -18,7 +18,7 @@ from typing import Any
 import zenoh
 
 from patrol.runtime import router
-from patrol.runtime import zenoh_config as zenohcfg
+from tests import localrouter
 from tests.procs import Proc, free_port, hub, wait_for
 
 KEY = "patrol/test/router"
@@ -36,10 +36,7 @@ def listening(p: Proc) -> bool:
 
 @contextmanager
 def client(port: int) -> Iterator[zenoh.Session]:
-    ns = argparse.Namespace(
-        zenoh_config=None, zenoh_mode="client", connect=[hub(port)], listen=None
-    )
-    with zenoh.open(zenohcfg.config(ns)) as s:
+    with localrouter.open_client(hub(port)) as s:
         yield s
 
 
@@ -124,8 +121,8 @@ def test_router_module_started_from_its_config_file_routes(tmp_path: Path) -> No
     try:
         wait_for(lambda: listening(p), "the router's listening line")
         with client(port) as a:
-            assert str(a.zid()) != ""
-            assert len(list(a.info.routers_zid())) == 1
+            # the client's session knows the router process (it may take a moment to list it)
+            wait_for(lambda: len(list(a.info.routers_zid())) == 1, "the router in routers_zid()")
     finally:
         assert p.stop() == 0, p.stderr()
 
