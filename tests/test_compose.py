@@ -162,9 +162,13 @@ def test_dockerfile_installs_every_package_offline_or_from_the_index() -> None:
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
     # wheels/*.whl in the context: no index at all; else the index
-    assert "pip install --no-index --find-links wheels ." in text
-    assert re.search(r"else .*\bpip install \. ;", text, re.S)
+    assert re.search(r'pip install --no-index --find-links wheels "\.[\[\]\w,]*"', text)
+    assert re.search(r'else .*\bpip install "\.[\[\]\w,]*" ;', text, re.S)
     assert (ROOT / "wheels").is_dir(), "wheels/ is in the tree, so COPY wheels always works"
+    # deploy/wheels downloads what the offline install needs: the same extras
+    extras = set(re.findall(r'pip install [^;]*"\.(\[[\w,]+\])"', text))
+    assert len(extras) == 1, f"both installs take the same extras, got {extras}"
+    assert f'"${{root}}{extras.pop()}"' in (ROOT / "deploy/wheels").read_text()
     find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
     include = find["find"]["include"]
     tops = {pkg for pkg in include if "." not in pkg}
