@@ -85,7 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     now = 0.0
     steps = 0
     link_failed = False
-    session = process.open_or_exit(name, zenoh_config.config(args))
+    cfg = zenoh_config.config_or_exit(name, args, identity=uav)
+    if isinstance(cfg, int):
+        return cfg
+    session = process.open_or_exit(name, cfg)
     if isinstance(session, int):
         return session
     try:

@@ -49,7 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     poses: dict[str, Pose] = {}
     now = 0.0
     steps = 0
-    session = process.open_or_exit(NAME, zenoh_config.config(args))
+    cfg = zenoh_config.config_or_exit(NAME, args, identity="planner")
+    if isinstance(cfg, int):
+        return cfg
+    session = process.open_or_exit(NAME, cfg)
     if isinstance(session, int):
         return session
     try:

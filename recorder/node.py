@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     inbox = process.Inbox(NAME, sc.vehicle_ids())
     log = LogWriter(args.log, scen.to_json(sc))
     last_stamp = 0.0
-    session = process.open_or_exit(NAME, zenoh_config.config(args))
+    cfg = zenoh_config.config_or_exit(NAME, args, identity="recorder")
+    session = cfg if isinstance(cfg, int) else process.open_or_exit(NAME, cfg)
     if isinstance(session, int):
         log.close()  # an empty, valid log
         return session

@@ -99,9 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     k = 0
     slips = 0
     failsafes = 0
-    session = process.open_or_exit(
-        NAME, zenoh_config.config(args, listen_default=[zenoh_config.HUB])
-    )
+    cfg = zenoh_config.config_or_exit(NAME, args, "sim", listen_default=[zenoh_config.HUB])
+    if isinstance(cfg, int):
+        return cfg
+    session = process.open_or_exit(NAME, cfg)
     if isinstance(session, int):
         return session
     try:

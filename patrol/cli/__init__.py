@@ -80,6 +80,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "patrol.harness.evaluate",
     "patrol.harness.latency",
     "patrol.runtime.router",
+    "patrol.runtime.secure",
 )
 
 

@@ -69,7 +69,12 @@ def cmd_op(args: argparse.Namespace) -> int:
     request = build_request(args)
     import zenoh
 
-    with zenoh.open(zenoh_config.config(args)) as session:
+    try:
+        session = zenoh.open(zenoh_config.config(args, identity="operator"))
+    except zenoh.ZError as exc:  # a client whose router does not answer
+        print(f"patrol op: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return EXIT_NO_PLANNER
+    with session:
         try:
             rep, replier = operator_link.ask(session, request, args.timeout)
         except RequestError as exc:

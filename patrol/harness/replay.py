@@ -155,7 +155,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     t_wall = time.monotonic()
     n = 0
     try:
-        with zenoh.open(zenoh_config.config(args)) as session:
+        try:
+            session = zenoh.open(zenoh_config.config(args, identity="replay"))
+        except zenoh.ZError as exc:  # a client whose router does not answer
+            raise UserError(f"cannot open the Zenoh session: {exc}") from None
+        with session:
             try:
                 n = run(session, items, args.speed, args.loop, args.wait, print)
             except process.Stopped:

@@ -18,6 +18,14 @@ onboard and planner processes, then the recorder (so the log holds
 everything), each with SIGTERM, then waits, then kills what is left. Exit
 status: 0 after a complete run, 1 if any process died or had to be killed
 (or the run could not start), 130 after Ctrl-C.
+
+``--secure DIR`` (a profile of ``patrol secure init DIR``) runs the secure
+profile instead: a Zenoh router process (patrol.runtime.router, with the
+profile's TLS listener, mTLS and access control) on the hub endpoint (default
+tls/127.0.0.1:7447), and every process as a TLS client of it with its own
+identity; the status watcher uses the recorder's (read-only) identity. The
+router is stopped last. Without it, ``patrol up`` says in one line at start
+that it runs the insecure development profile.
 """
 
 from __future__ import annotations
@@ -35,6 +43,11 @@ from patrol.runtime import zenoh_config
 from patrol.wire.scenario import STRATEGIES
 
 STOP_WAIT = 10.0  # [s] wall, per process, after SIGTERM before SIGKILL
+SECURE_HUB = "tls/127.0.0.1:7447"
+INSECURE_NOTE = (
+    "patrol up: insecure development profile: plain TCP on loopback, no authentication, "
+    "no access control (use --secure DIR, after `patrol secure init DIR`, for a deployment)"
+)
 
 
 def register(sub: Any) -> None:
@@ -47,8 +60,14 @@ def register(sub: Any) -> None:
     p.add_argument("--log", default="logs/up.mcap", help="MCAP log path (default logs/up.mcap)")
     p.add_argument(
         "--hub",
-        default=zenoh_config.HUB,
-        help=f"endpoint the sim listens on and the others connect to (default {zenoh_config.HUB})",
+        default=None,
+        help="endpoint the sim (with --secure: the router) listens on and the others connect "
+        f"to (default {zenoh_config.HUB}; with --secure {SECURE_HUB})",
+    )
+    p.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="secure profile from DIR (patrol secure init DIR): router, mTLS, access control",
     )
     p.add_argument(
         "--start-timeout",
@@ -124,9 +143,23 @@ def cmd_up(args: argparse.Namespace) -> int:
     sc = process.scenario_from_args(args)
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
         raise UserError(f"--speedup: {args.speedup} is not in (0, 1e6]")
-    if not args.hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
-        raise UserError(f"--hub: {args.hub!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
+    hub = args.hub or (SECURE_HUB if args.secure else zenoh_config.HUB)
+    if not hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
+        raise UserError(f"--hub: {hub!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
     ids = sc.vehicle_ids()
+    router_cfg = None
+    if args.secure:
+        from patrol.runtime import secure
+
+        if not hub.startswith("tls/"):
+            raise UserError(f"--hub: {hub!r} is not a TLS endpoint (tls/HOST:PORT) for --secure")
+        if getattr(args, "foxglove", None) is not None:
+            raise UserError("--foxglove: the live bridge has no identity in the secure profile yet")
+        router_cfg = secure.identity_config(args.secure, secure.ROUTER)
+        for who in [secure.SIM, secure.PLANNER, secure.RECORDER, *ids]:
+            secure.identity_config(args.secure, who)  # a missing identity: one line, now
+    else:
+        print(INSECURE_NOTE, file=sys.stderr, flush=True)
     common = ["--scenario", args.scenario]
     if args.seed is not None:
         common += ["--seed", str(args.seed)]
@@ -168,8 +201,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                 repr(duration),
                 "--speedup",
                 repr(args.speedup),
-                "--listen",
-                args.hub,
+                *(["--listen", hub] if router_cfg is None else []),
                 "--wait-timeout",
                 repr(args.start_timeout),
                 *[a for w in waits for a in ("--wait", w)],
@@ -197,6 +229,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 ],
             )
         )
+    if router_cfg is not None:
+        specs.insert(0, ("router", ["patrol.runtime.router", str(router_cfg), "--listen", hub]))
     watch = Watch(ids)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     interrupted = False
@@ -210,7 +244,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_term)  # also when started with SIGINT ignored (`cmd &`)
 
     obs_args = argparse.Namespace(
-        zenoh_config=None, zenoh_mode="peer", connect=[args.hub], listen=None
+        zenoh_config=None,
+        zenoh_mode="client" if args.secure else "peer",
+        connect=[hub],
+        listen=None,
+        secure=args.secure,
     )
     session = None
     try:
@@ -219,13 +257,17 @@ def cmd_up(args: argparse.Namespace) -> int:
         # stops them in order (recorder last); they get SIGTERM if `patrol up` dies.
         for name, argv in specs:
             cmd = [sys.executable, "-m", argv[0], *argv[1:]]
-            if name != "sim":
-                cmd += ["--connect", args.hub]
+            if name != "router" and args.secure:
+                cmd += ["--secure", args.secure, "--connect", hub]
+            elif name not in ("sim", "router"):
+                cmd += ["--connect", hub]
             procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent
             )
         try:
-            session = process.open_session("patrol up", zenoh_config.config(obs_args))
+            session = process.open_session(
+                "patrol up", zenoh_config.config(obs_args, identity="recorder")
+            )
         except process.SessionError as exc:
             raise UserError(str(exc)) from None
         failed = _watch(session, procs, watch, sc, tty, args.no_status)
@@ -325,6 +367,8 @@ def _watch(
             print(watch.line(), flush=True)
             last_print = time.monotonic()
         dead = [name for name, p in procs.items() if p.poll() is not None]
+        if "router" in dead:
+            return dead
         if "sim" in dead:
             others = [d for d in dead if d != "sim"]
             return others + (["sim"] if procs["sim"].returncode != 0 else [])
@@ -336,8 +380,9 @@ def _watch(
 def _stop(procs: dict[str, subprocess.Popen[bytes]]) -> list[str]:
     """SIGTERM, wait, SIGKILL: onboards and planner first, then the sim, the recorder last."""
     failed: list[str] = []
-    order = [n for n in procs if n not in ("recorder", "sim")] + ["sim", "recorder"]
-    for group in (order[:-2], order[-2:-1], order[-1:]):
+    last = ("sim", "recorder", "router")
+    order = [n for n in procs if n not in last]
+    for group in (order, ["sim"], ["recorder"], ["router"]):
         live = [n for n in group if n in procs]
         for n in live:
             if procs[n].poll() is None:

@@ -15,6 +15,14 @@ To join a router on another machine: ``--mode client --connect tcp/HOST:7447``,
 or a Zenoh config file with ``--zenoh-config``; the environment variables
 PATROL_ZENOH_MODE, PATROL_ZENOH_CONNECT, PATROL_ZENOH_LISTEN (comma separated)
 and PATROL_ZENOH_CONFIG give the same defaults (for a companion computer).
+
+The secure profile (``--secure DIR``, or PATROL_SECURE; patrol.runtime.secure):
+the process opens its session with the config of its own identity from the
+directory ``patrol secure init`` wrote: a TLS client of the router with its
+certificate, nothing else. ``--connect`` still overrides where the router is
+(a TLS endpoint); ``--mode peer``, ``--listen`` and ``--zenoh-config`` are
+refused with it, since a peer or a listener would let others reach the process
+around the router's access control.
 """
 
 from __future__ import annotations
@@ -22,7 +30,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from typing import Any
+
+from patrol.errors import UserError
 
 HUB = "tcp/127.0.0.1:7447"
 
@@ -39,6 +50,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "--zenoh-config",
         default=os.environ.get("PATROL_ZENOH_CONFIG"),
         help="Zenoh JSON5 config file (flags below override it)",
+    )
+    g.add_argument(
+        "--secure",
+        default=os.environ.get("PATROL_SECURE"),
+        metavar="DIR",
+        help="secure profile: this process's identity from DIR (patrol secure init DIR)",
     )
     g.add_argument(
         "--mode",
@@ -78,10 +95,49 @@ def settings(args: argparse.Namespace, listen_default: list[str] | None = None) 
     return {"mode": mode, "connect": connect, "listen": listen, "file": args.zenoh_config}
 
 
-def config(args: argparse.Namespace, listen_default: list[str] | None = None) -> Any:
-    """A zenoh.Config from the shared flags (zenoh is imported here, not at module import)."""
+def secure_config(args: argparse.Namespace, identity: str | None) -> Any:
+    """The zenoh.Config of `identity` from ``--secure DIR`` (module docstring)."""
     import zenoh
 
+    from patrol.runtime.secure import SecureError, identity_config
+
+    if identity is None:
+        raise SecureError("--secure: this command has no identity in the secure profile")
+    if args.zenoh_mode not in (None, "client"):
+        raise SecureError("--secure: processes are clients of the router; --mode peer is refused")
+    if args.listen or _env_list("PATROL_ZENOH_LISTEN"):
+        raise SecureError("--secure: a process listens on nothing; --listen is refused")
+    if args.zenoh_config:
+        raise SecureError("--secure and --zenoh-config: give one of them")
+    path = identity_config(args.secure, identity)
+    connect = args.connect or _env_list("PATROL_ZENOH_CONNECT")
+    for ep in connect:
+        if not ep.startswith("tls/"):
+            raise SecureError(f"--connect: {ep!r} is not a TLS endpoint (tls/HOST:PORT)")
+    try:
+        cfg = zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise SecureError(f"--secure: {path}: not a valid Zenoh config: {exc}") from None
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    cfg.insert_json5("connect/timeout_ms", "1000")  # [ms] per attempt; see the module docstring
+    return cfg
+
+
+def config(
+    args: argparse.Namespace,
+    listen_default: list[str] | None = None,
+    identity: str | None = None,
+) -> Any:
+    """A zenoh.Config from the shared flags (zenoh is imported here, not at module import).
+
+    `identity` is the process's name in the secure profile (``sim``, ``planner``,
+    ``recorder``, ``operator``, ``replay`` or the UAV id), used with ``--secure``.
+    """
+    import zenoh
+
+    if getattr(args, "secure", None):
+        return secure_config(args, identity)
     s = settings(args, listen_default)
     cfg = zenoh.Config.from_file(s["file"]) if s["file"] else zenoh.Config()
     cfg.insert_json5("mode", json.dumps(s["mode"]))
@@ -91,3 +147,17 @@ def config(args: argparse.Namespace, listen_default: list[str] | None = None) ->
     if s["mode"] == "peer" or s["listen"]:
         cfg.insert_json5("listen/endpoints", json.dumps(s["listen"]))
     return cfg
+
+
+def config_or_exit(
+    name: str,
+    args: argparse.Namespace,
+    identity: str | None,
+    listen_default: list[str] | None = None,
+) -> Any:
+    """config() for a process's main(): the config, or exit status 2 after one line on stderr."""
+    try:
+        return config(args, listen_default, identity)
+    except UserError as exc:  # SecureError: a missing or wrong profile directory
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
