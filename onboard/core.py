@@ -81,6 +81,7 @@ import numpy as np
 
 from onboard import escape, orca
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
+from onboard.guard import peer_problem, target_problem
 from patrol.geometry import QUIET_MARGIN, Vec, first_within
 from patrol.wire import Command, Pose, Status, Target
 from patrol.wire.scenario import Scenario
@@ -121,6 +122,10 @@ class OnboardParams:
     orca_bias: float = 0.0  # [rad] preferred velocity turned right when a constraint binds
     escape_search: bool = False  # emergency heading by onboard.escape instead of eqs 19-20
     escape_horizon: float = 1.5  # [s] look-ahead of the escape search
+    # input checks (onboard/guard.py)
+    clock_skew: float = 0.5  # [s] a stamp this far ahead of the UAV's sim time is still accepted
+    peer_speed: float = math.inf  # [m/s] fastest vehicle: a peer pose cannot jump farther
+    jump_margin: float = 0.1  # [m] allowance for pose noise in that test
 
 
 class OnboardCore:
@@ -143,24 +148,38 @@ class OnboardCore:
         self.emergencies = 0  # number of emergency activations
         self.filtered = 0  # steps at which the velocity filter changed the command
         self.emergency_steps = 0  # steps flown in emergency
+        self.rejected_targets = 0  # dropped by onboard/guard.py (stale or future stamp)
+        self.rejected_peers = 0  # dropped by onboard/guard.py (future, out of order, jump)
 
     # --- inputs -------------------------------------------------------------
-    def on_peer(self, pose: Pose) -> None:
+    def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
+        """A peer's pose; the reason it was dropped (onboard/guard.py), or None."""
         if pose.uav != self.uav:
+            why = peer_problem(self.peers.get(pose.uav), pose, now, self.p)
+            if why is not None:
+                self.rejected_peers += 1
+                return why
             if pose.uav not in self.peers:
                 self._order = []  # re-sorted at the next step
             self.peers[pose.uav] = pose
             self.departed.pop(pose.uav, None)  # heard again: it is back
+        return None
 
     def on_peer_left(self, uav: str, now: float) -> None:
         """The peer's liveliness token went away at sim time `now` [s] (see module docstring)."""
         if uav in self.peers:
             self.departed.setdefault(uav, now)
 
-    def on_target(self, target: Target, now: float) -> None:
+    def on_target(self, target: Target, now: float) -> str | None:
+        """The planner's target at sim time `now` [s]; the reason it was dropped, or None."""
         if target.uav == self.uav:
+            why = target_problem(target, now, self.p)
+            if why is not None:
+                self.rejected_targets += 1
+                return why
             self.target = target
             self.target_received = now
+        return None
 
     # --- step ---------------------------------------------------------------
     def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
@@ -467,4 +486,5 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         orca_bias=ORCA_BIAS,
         escape_search=mode in ("default", "emergency"),
         escape_horizon=ESCAPE_HORIZON,
+        peer_speed=max(v.speed for v in sc.vehicles),
     )

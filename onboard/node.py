@@ -118,14 +118,18 @@ def main(argv: list[str] | None = None) -> int:
                 for s in process.drain(peers):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Pose) and msg.uav != uav:
-                        core.on_peer(msg)
+                        why = core.on_peer(msg, now)
+                        if why is not None:
+                            inbox.reject(str(s.key_expr), why)
                 for _role, peer, is_alive in process.liveliness_events(alive):
                     if not is_alive and peer != uav:
                         core.on_peer_left(peer, now)
                 for s in process.drain(targets):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Target):
-                        core.on_target(msg, now)
+                        why = core.on_target(msg, now)
+                        if why is not None:
+                            inbox.reject(str(s.key_expr), why)
                 cmd, status = core.step(now, own)
                 link.send(cmd, core.mode)
                 fault = link.fault
@@ -159,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
             process.say(
                 name,
                 f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
-                f"dropped {inbox.dropped} bad messages",
+                f"{core.rejected_targets} targets and {core.rejected_peers} peer poses failed the "
+                f"input checks; dropped {inbox.dropped} bad messages",
             )
 
 
