@@ -123,7 +123,9 @@ class OnboardParams:
     escape_search: bool = False  # emergency heading by onboard.escape instead of eqs 19-20
     escape_horizon: float = 1.5  # [s] look-ahead of the escape search
     # input checks (onboard/guard.py)
-    clock_skew: float = 0.5  # [s] a stamp this far ahead of the UAV's sim time is still accepted
+    # [s] a stamp this far ahead of the UAV's own sim time is still accepted: a loaded onboard
+    # reads peers some time after its own state (at speedup 10, 1 s of sim time is 100 ms)
+    clock_skew: float = 1.0
     peer_speed: float = math.inf  # [m/s] fastest vehicle: a peer pose cannot jump farther
     jump_margin: float = 0.1  # [m] allowance for pose noise in that test
 

@@ -26,7 +26,7 @@ def test_paper_scenario_bounds() -> None:
     p = core().p
     assert p.peer_speed == 0.5  # the fastest vehicle of the paper scenario [m/s]
     assert p.target_timeout == 1.5
-    assert p.clock_skew == 0.5
+    assert p.clock_skew == 1.0
 
 
 def test_target_older_than_target_timeout_is_dropped_and_changes_nothing() -> None:
@@ -43,10 +43,10 @@ def test_target_older_than_target_timeout_is_dropped_and_changes_nothing() -> No
 
 def test_target_from_the_future_is_dropped() -> None:
     c = core()
-    why = c.on_target(target(10.6), 10.0)  # 0.6 s ahead > clock_skew 0.5 s
+    why = c.on_target(target(11.1), 10.0)  # 1.1 s ahead > clock_skew 1 s
     assert why is not None and "future" in why
     assert c.target is None and c.rejected_targets == 1
-    assert c.on_target(target(10.5), 10.0) is None
+    assert c.on_target(target(11.0), 10.0) is None
 
 
 def test_stale_target_cannot_keep_the_uav_out_of_hold() -> None:
@@ -79,7 +79,7 @@ def test_peer_pose_older_than_the_last_or_from_the_future_is_dropped() -> None:
     c.on_peer(pose("uav2", 3.0, 3.0, 2.0), 2.0)
     why = c.on_peer(pose("uav2", 3.0, 3.0, 1.9), 2.0)  # a replay of an older pose
     assert why is not None and "older" in why
-    why = c.on_peer(pose("uav2", 3.0, 3.0, 2.6), 2.0)
+    why = c.on_peer(pose("uav2", 3.0, 3.0, 3.1), 2.0)
     assert why is not None and "future" in why
     assert c.peers["uav2"].stamp == 2.0 and c.rejected_peers == 2
 

@@ -30,10 +30,13 @@ manual and its source (zenoh/src/net/routing/interceptor/) that shape the rules:
 - A denied put is dropped silently: the publisher gets no error. The attack tests
   therefore look at what reached the subscribers, never at the publisher.
 - A publisher in client mode only sends where the router declared a matching
-  subscriber (Zenoh 1.x interests): each publisher needs ``declare_subscriber`` on
-  egress, and the subscriber declarations it sees are the subscribers' own
-  expressions (``patrol/**`` from the recorder), so that egress rule is ``patrol/**``:
-  who subscribes to what is visible to the team, not the data.
+  subscriber (Zenoh 1.x interests), a querier where it declared a queryable: without
+  ``declare_subscriber`` on egress a permitted put never leaves the publisher. The
+  declarations it sees are the subscribers' own expressions (``patrol/**`` from the
+  recorder), so that egress rule is on ``patrol/**``, and it is given to every
+  identity: who subscribes to what is visible to the team, not the data. Every
+  client's puts and queries then reach the router, and the ingress rules alone
+  decide (what the attack tests exercise).
 - Queries and liveliness are their own message kinds: ``query``/``reply``/
   ``declare_queryable`` for the operator port; ``liveliness_token``,
   ``declare_liveliness_subscriber`` and ``liveliness_query`` for the tokens.
@@ -147,13 +150,19 @@ def acl(uavs: Sequence[str], replay: bool = False) -> dict[str, Any]:
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for name, gr in grants(uavs, replay).items():
-        mine: list[dict[str, Any]] = []
+        # Every identity learns of the team's subscribers and queryables (where they are,
+        # not what they carry): its publishers and queriers then send, and the ingress rules
+        # below are what stops a message (module docstring; the attack tests rely on it).
+        mine: list[dict[str, Any]] = [
+            _rule(
+                f"{name}-match",
+                "egress",
+                ["declare_subscriber", "declare_queryable"],
+                [wire.ALL_KEYS],
+            )
+        ]
         if gr.put:
             mine.append(_rule(f"{name}-put", "ingress", ["put"], gr.put))
-            # the publishers learn of matching subscribers (see the module docstring)
-            mine.append(
-                _rule(f"{name}-put-match", "egress", ["declare_subscriber"], [wire.ALL_KEYS])
-            )
         if gr.sub:
             mine.append(_rule(f"{name}-sub", "ingress", ["declare_subscriber"], gr.sub))
             mine.append(_rule(f"{name}-sub-data", "egress", ["put"], gr.sub))
@@ -164,9 +173,7 @@ def acl(uavs: Sequence[str], replay: bool = False) -> dict[str, Any]:
             mine.append(_rule(f"{name}-queryable-in", "egress", ["query"], gr.queryable))
         if gr.query:
             mine.append(_rule(f"{name}-query", "ingress", ["query"], gr.query))
-            mine.append(
-                _rule(f"{name}-query-reply", "egress", ["reply", "declare_queryable"], gr.query)
-            )
+            mine.append(_rule(f"{name}-query-reply", "egress", ["reply"], gr.query))
         if gr.token:
             mine.append(_rule(f"{name}-token", "ingress", ["liveliness_token"], gr.token))
         if gr.alive:
