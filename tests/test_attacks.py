@@ -39,10 +39,12 @@ from typing import Any
 import pytest
 import zenoh
 
-from patrol import mcaplog, node, report, wire
-from patrol.operator_wire import GetStatus, SetWeights, decode_reply
-from patrol.recorder import read_complete
-from patrol.runtime import secure
+from patrol import wire
+from patrol.analysis import report
+from patrol.log import reader
+from patrol.log.recover import read_complete
+from patrol.runtime import process, secure
+from patrol.wire.operator import GetStatus, SetWeights, decode_reply
 from tests.procs import DEADLINE, free_port, wait_for
 
 ATTEMPTS = 1000  # per kind of attack
@@ -116,7 +118,7 @@ def team(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Team]:
     spy = None
     try:
         probe = Team(root, endpoint, log, proc, err, ca, spy=None)  # type: ignore[arg-type]
-        spy = node.open_session("spy", probe.config(secure.RECORDER))
+        spy = process.open_session("spy", probe.config(secure.RECORDER))
         probe.spy = spy
         spy.declare_subscriber(wire.ALL_KEYS, lambda s: _on_sample(probe, s))
 
@@ -344,7 +346,8 @@ def test_valid_identity_cannot_publish_what_is_not_its_own(
     team: Team, identity: str, key: str, payload: bytes
 ) -> None:
     with zenoh.open(team.config(identity)) as s:
-        pub = s.declare_publisher(key)
+        # BLOCK: every attempt leaves this session (DROP would shed some under congestion)
+        pub = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         # the router declares the team's subscribers to every identity (patrol.runtime.secure):
         # the publisher sends, so it is the router's ingress rule that stops each put
         wait_for(lambda: pub.matching_status.matching, f"{identity}: a subscriber on {key}")
@@ -356,7 +359,9 @@ def test_valid_identity_cannot_publish_what_is_not_its_own(
             probe = wire.encode(
                 wire.Status(stamp=team.t, uav=identity, mode="transit", reason="probe")
             )
-            s.put(wire.status_key(identity), probe)
+            s.put(
+                wire.status_key(identity), probe, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             wait_for(lambda: _spied(team, wire.status_key(identity), probe), "the probe")
         team.wait_sim(team.t + 1.0)  # and 1 s of the team's traffic after them
     assert team.marked() == []
@@ -466,7 +471,7 @@ def test_zz_after_every_attack_the_patrol_went_on(team: Team) -> None:
     assert rc == 130, err  # interrupted, every process stopped cleanly
     assert "Traceback" not in err and "process died" not in err, err
     # not one attack message decoded anywhere: the recorder's log
-    log = mcaplog.read(team.log)
+    log = reader.read(team.log)
     assert [r.topic for r in log.records if r.msg.stamp == MARK] == []  # type: ignore[attr-defined]
     # not one forged liveliness token: the recorder logs every token it sees
     alive = {t for t, _, _ in read_complete(team.log) if t.startswith(f"{wire.PREFIX}/alive/")}

@@ -6,8 +6,7 @@ from __future__ import annotations
 import math
 
 from onboard.core import OnboardCore, OnboardParams, params_from
-from patrol.wire import scenario
-from patrol.wire import Pose, Target
+from patrol.wire import Pose, Target, scenario
 
 
 def core() -> OnboardCore:
