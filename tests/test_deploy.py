@@ -33,6 +33,7 @@ UNIT = DEPLOY / "patrol-onboard.service"
 ENV_FILE = DEPLOY / "onboard.env"
 VENV_IN_UNIT = "/opt/patrol/venv"
 ENV_IN_UNIT = "/etc/patrol/onboard.env"
+SECURE_IN_ENV = "/etc/patrol/secure"
 # What the minimal venv may hold: the two run-time dependencies, the package, pip's own.
 ALLOWED = {"eclipse-zenoh", "msgspec", "numpy", "patrol", "pip", "setuptools", "wheel"}
 
@@ -104,8 +105,10 @@ def test_env_file_configures_uav_link_and_router() -> None:
     sc = scenario.load(env["PATROL_SCENARIO"])
     assert env["PATROL_UAV"] in sc.vehicle_ids()
     assert env["PATROL_LINK"] in LINKS
-    assert env["PATROL_ZENOH_MODE"] == "client"
-    assert env["PATROL_ZENOH_CONNECT"].startswith("tcp/")
+    # the secure profile: the UAV's own identity directory and the router's TLS endpoint
+    assert env["PATROL_SECURE"] == SECURE_IN_ENV
+    assert env["PATROL_ZENOH_CONNECT"].startswith("tls/")
+    assert "PATROL_ZENOH_MODE" not in env or env["PATROL_ZENOH_MODE"] == "client"
 
 
 def test_systemd_unit_shape() -> None:
@@ -163,9 +166,10 @@ def test_systemd_verify_accepts_the_unit(onboard_venv: Path, tmp_path: Path) -> 
     )
 
 
-def unit_process(venv: Path, connect: str) -> tuple[list[str], dict[str, str]]:
+def unit_process(venv: Path, connect: str, identity: Path) -> tuple[list[str], dict[str, str]]:
     """The unit's ExecStart in the unit's environment (systemd passes no login environment),
-    with the router endpoint of the env file pointed at `connect`."""
+    with the router endpoint of the env file pointed at `connect` and its identity
+    directory (/etc/patrol/secure) at `identity`."""
     svc = unit()["Service"]
     argv = shlex.split(svc["ExecStart"].replace(VENV_IN_UNIT, str(venv)))
     env = {"PATH": "/usr/bin:/bin"}
@@ -174,17 +178,28 @@ def unit_process(venv: Path, connect: str) -> tuple[list[str], dict[str, str]]:
         env[key] = value
     env.update(env_file())
     env["PATROL_ZENOH_CONNECT"] = connect
+    assert env["PATROL_SECURE"] == SECURE_IN_ENV
+    env["PATROL_SECURE"] = str(identity)
     return argv, env
 
 
 @pytest.fixture
-def dialer(onboard_venv: Path, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], int]]:
+def dialer(
+    onboard_venv: Path, tmp_path: Path
+) -> Iterator[tuple[subprocess.Popen[bytes], int, Path]]:
     """The onboard process as the unit starts it, dialling a loopback port where no router is:
-    a bare TCP listener that accepts and drops its connection attempts."""
+    a bare TCP listener that accepts and drops its connection attempts. Its identity is the
+    env file's UAV's own directory of a secure profile (all a companion computer holds)."""
+    from patrol.runtime import secure
+
+    profile = tmp_path / "profile"
+    secure.init(profile, ["uav1", "uav2"])
     port = free_port()
     raw = socket.create_server(("127.0.0.1", port))
     raw.settimeout(60)
-    argv, env = unit_process(onboard_venv, f"tcp/127.0.0.1:{port}")
+    own = tmp_path / "etc-patrol-secure"
+    shutil.copytree(profile / env_file()["PATROL_UAV"], own)
+    argv, env = unit_process(onboard_venv, f"tls/127.0.0.1:{port}", own)
     out = tmp_path / "onboard.out"
     with open(out, "wb") as f:
         proc = subprocess.Popen(argv, env=env, stdout=f, stderr=subprocess.STDOUT)
@@ -196,7 +211,7 @@ def dialer(onboard_venv: Path, tmp_path: Path) -> Iterator[tuple[subprocess.Pope
             conn.close()
         assert proc.poll() is None, out.read_text()
         raw.close()
-        yield proc, port
+        yield proc, port, profile
     finally:
         raw.close()
         if proc.poll() is None:
@@ -205,11 +220,12 @@ def dialer(onboard_venv: Path, tmp_path: Path) -> Iterator[tuple[subprocess.Pope
 
 
 def test_onboard_retries_an_unreachable_router_then_connects_and_hovers(
-    dialer: tuple[subprocess.Popen[bytes], int],
+    dialer: tuple[subprocess.Popen[bytes], int, Path],
 ) -> None:
-    proc, port = dialer
+    proc, port, profile = dialer
     uav = env_file()["PATROL_UAV"]
-    with localrouter.router(port) as hub:
+    # the ground station's router: the profile's TLS listener with mTLS and access control
+    with localrouter.secure_router(profile / "router" / "zenoh.json5", port) as hub:
         watch = localrouter.Watch(hub)
         token = f"onboard/{uav}"
         localrouter.until(lambda: token in watch.poll(), 60, token, {"onboard": proc})
@@ -238,9 +254,9 @@ def test_onboard_retries_an_unreachable_router_then_connects_and_hovers(
 
 
 def test_onboard_stops_on_sigterm_while_the_router_is_unreachable(
-    dialer: tuple[subprocess.Popen[bytes], int],
+    dialer: tuple[subprocess.Popen[bytes], int, Path],
 ) -> None:
-    proc, _port = dialer
+    proc, _port, _profile = dialer
     proc.send_signal(signal.SIGTERM)
     try:
         rc = proc.wait(10)
