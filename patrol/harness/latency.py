@@ -23,9 +23,12 @@ import json
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
+from patrol import wire
 from patrol.analysis.stats import percentile
 from patrol.runtime import zenoh_config
 
@@ -47,6 +50,12 @@ def register(sub: Any) -> None:
         "--period", type=float, default=0.002, help="wall seconds between samples (default 0.002)"
     )
     lat.add_argument("--json", action="store_true", help="print one JSON object")
+    lat.add_argument(
+        "--secure",
+        action="store_true",
+        help="the secure profile: a throwaway one (patrol secure init), a router process with "
+        "mTLS and access control, both paths through it (needs the `secure` extra)",
+    )
     lat.set_defaults(func=cmd_latency)
 
 
@@ -58,11 +67,38 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _session(listen: list[str] | None, connect: list[str]) -> Any:
+BENCH_IDENTITY = "bench"  # the secure profile's identity of this process and of the echo
+
+
+def _session(listen: list[str] | None, connect: list[str], secure: str | None = None) -> Any:
     import zenoh
 
-    ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=connect, listen=listen)
-    return zenoh.open(zenoh_config.config(ns))
+    return zenoh.open(_config(listen, connect, secure))
+
+
+def _config(listen: list[str] | None, connect: list[str], secure: str | None = None) -> Any:
+    ns = argparse.Namespace(
+        zenoh_config=None,
+        zenoh_mode=None if secure else "peer",
+        connect=connect,
+        listen=None if secure else listen,
+        secure=secure,
+    )
+    return zenoh_config.config(ns, identity=BENCH_IDENTITY)
+
+
+def _secure_profile(root: Path, uav: str) -> Path:
+    """A throwaway profile whose `bench` identity plays the sim for `uav` and the raw echo."""
+    from patrol.runtime import secure
+
+    bench = secure.Grants(
+        put=(wire.state_key(uav), "bench/**"),
+        sub=(wire.command_key(uav), "bench/**"),
+        token=("bench/**",),
+        alive=("**",),
+    )
+    secure.init(root, [uav], extra={BENCH_IDENTITY: bench})
+    return root
 
 
 def _stats(xs_ns: list[int]) -> dict[str, float]:
@@ -91,7 +127,6 @@ def _recv(handler: Any) -> Any:
 def cmd_latency(args: argparse.Namespace) -> int:
     import zenoh
 
-    from patrol import wire
     from patrol.errors import UserError
     from patrol.runtime import process
 
@@ -103,10 +138,35 @@ def cmd_latency(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGALRM, on_alarm)
     port = _free_port()
-    hub = f"tcp/127.0.0.1:{port}"
     uav = "uav1"
     children: list[subprocess.Popen[bytes]] = []
-    session = _session([hub], [])
+    base = [sys.executable, "-m"]
+    tmp = None
+    secure: list[str] = []
+    if args.secure:
+        try:
+            import cryptography  # noqa: F401
+        except ImportError:
+            raise UserError(
+                "bench latency --secure needs the `cryptography` package: "
+                "pip install 'patrol[secure]'"
+            ) from None
+        tmp = tempfile.TemporaryDirectory(prefix="patrol-bench-")
+        root = _secure_profile(Path(tmp.name) / "profile", uav)
+        hub = f"tls/127.0.0.1:{port}"
+        secure = ["--secure", str(root)]
+        router_cfg = str(root / "router" / "zenoh.json5")
+        children.append(
+            subprocess.Popen(
+                [*base, "patrol.runtime.router", router_cfg, "--listen", hub],
+                stdin=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        session = process.open_session("bench", _config([], [hub], str(root)))
+    else:
+        hub = f"tcp/127.0.0.1:{port}"
+        session = _session([hub], [])
     try:
         state_pub = session.declare_publisher(wire.state_key(uav), express=True)
         ping_pub = session.declare_publisher(PING_KEY, express=True)
@@ -115,16 +175,17 @@ def cmd_latency(args: argparse.Namespace) -> int:
         alive = session.liveliness().declare_subscriber(
             "**", zenoh.handlers.FifoChannel(64), history=True
         )
-        base = [sys.executable, "-m"]
         children.append(
             subprocess.Popen(
-                [*base, "onboard", "--uav", uav, "--scenario", "paper", "--connect", hub],
+                [*base, "onboard", "--uav", uav, "--scenario", "paper", "--connect", hub, *secure],
                 stdin=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
         )
         children.append(
-            subprocess.Popen([*base, "patrol.harness.latency", hub], stdin=subprocess.DEVNULL)
+            subprocess.Popen(
+                [*base, "patrol.harness.latency", hub, *secure], stdin=subprocess.DEVNULL
+            )
         )
         seen: set[str] = set()
 
@@ -186,10 +247,12 @@ def cmd_latency(args: argparse.Namespace) -> int:
                 c.kill()
                 c.wait()
         session.close()
+        if tmp is not None:
+            tmp.cleanup()
     r, w = _stats(reaction), _stats(raw)
     ratio = {"p50": round(r["p50_us"] / w["p50_us"], 2), "p99": round(r["p99_us"] / w["p99_us"], 2)}
     if args.json:
-        print(json.dumps({"reaction": r, "raw": w, "ratio": ratio}))
+        print(json.dumps({"reaction": r, "raw": w, "ratio": ratio, "secure": args.secure}))
     else:
         print(
             f"reaction (state -> onboard -> command): p50 {r['p50_us']:.0f} us, "
@@ -200,6 +263,8 @@ def cmd_latency(args: argparse.Namespace) -> int:
             f"p99 {w['p99_us']:.0f} us (n={w['n']})"
         )
         print(f"ratio reaction/raw: p50 {ratio['p50']:.2f}, p99 {ratio['p99']:.2f}")
+        if args.secure:
+            print("(secure profile: both paths through a router process, TLS with mTLS, ACL)")
     return 0
 
 
@@ -210,7 +275,8 @@ def echo_main(argv: list[str]) -> int:
     from patrol.runtime import process
 
     process.install_stop()
-    session = _session(None, [argv[0]])
+    secure = argv[2] if len(argv) == 3 and argv[1] == "--secure" else None
+    session = process.open_session("bench echo", _config(None, [argv[0]], secure))
     try:
         sub = session.declare_subscriber(PING_KEY, zenoh.handlers.RingChannel(1))
         pub = session.declare_publisher(PONG_KEY, express=True)

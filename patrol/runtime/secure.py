@@ -97,7 +97,9 @@ class Grants:
     alive: tuple[str, ...] = ()  # watches liveliness tokens on
 
 
-def grants(uavs: Sequence[str], replay: bool = False) -> dict[str, Grants]:
+def grants(
+    uavs: Sequence[str], replay: bool = False, extra: dict[str, Grants] | None = None
+) -> dict[str, Grants]:
     """Who may do what (issue 13): the team's data flow, nothing more."""
     p = wire.PREFIX
     g: dict[str, Grants] = {
@@ -131,7 +133,7 @@ def grants(uavs: Sequence[str], replay: bool = False) -> dict[str, Grants]:
         )
     if replay:
         g[REPLAY] = Grants(put=(f"{p}/**",))
-    return g
+    return g | (extra or {})
 
 
 def _rule(rid: str, flow: str, messages: list[str], keys: Iterable[str]) -> dict[str, Any]:
@@ -144,12 +146,14 @@ def _rule(rid: str, flow: str, messages: list[str], keys: Iterable[str]) -> dict
     }
 
 
-def acl(uavs: Sequence[str], replay: bool = False) -> dict[str, Any]:
+def acl(
+    uavs: Sequence[str], replay: bool = False, extra: dict[str, Grants] | None = None
+) -> dict[str, Any]:
     """The router's ``access_control`` section: default deny, one subject per common name."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for name, gr in grants(uavs, replay).items():
+    for name, gr in grants(uavs, replay, extra).items():
         # Every identity learns of the team's subscribers and queryables (where they are,
         # not what they carry): its publishers and queriers then send, and the ingress rules
         # below are what stops a message (module docstring; the attack tests rely on it).
@@ -158,7 +162,7 @@ def acl(uavs: Sequence[str], replay: bool = False) -> dict[str, Any]:
                 f"{name}-match",
                 "egress",
                 ["declare_subscriber", "declare_queryable"],
-                [wire.ALL_KEYS],
+                [wire.ALL_KEYS, *gr.put, *gr.query],  # (an extra identity's keys may lie outside)
             )
         ]
         if gr.put:
@@ -218,7 +222,13 @@ def _tls_common() -> dict[str, Any]:
 
 
 def router_config(
-    ca: bytes, cert: bytes, key: bytes, listen: str, uavs: Sequence[str], replay: bool
+    ca: bytes,
+    cert: bytes,
+    key: bytes,
+    listen: str,
+    uavs: Sequence[str],
+    replay: bool,
+    extra: dict[str, Grants] | None = None,
 ) -> dict[str, Any]:
     cfg = _tls_common()
     cfg["mode"] = "router"
@@ -232,7 +242,7 @@ def router_config(
         # a client whose certificate expires while connected is cut off then
         "close_link_on_expiration": True,
     }
-    cfg["access_control"] = acl(uavs, replay)
+    cfg["access_control"] = acl(uavs, replay, extra)
     return cfg
 
 
@@ -437,8 +447,11 @@ def init(
     days: int = DEFAULT_DAYS,
     replay: bool = False,
     force: bool = False,
+    extra: dict[str, Grants] | None = None,
 ) -> list[str]:
-    """Write a complete profile into `root` (module docstring); the identities written."""
+    """Write a complete profile into `root` (module docstring); the identities written.
+
+    `extra`: more identities and what they may do (the latency benchmark's own)."""
     uavs = check_uavs(uavs)
     for ep, what in ((listen, "--listen"), (connect, "--connect")):
         if not ep.startswith("tls/"):
@@ -453,10 +466,11 @@ def init(
     _write(root / "ca-key.pem", ca.key, private=True)
     cert, key = issue(ca, ROUTER, hosts=router_hosts, days=days)
     write_identity(
-        root, ca, ROUTER, router_config(ca.cert, cert, key, listen, uavs, replay), cert, key
+        root, ca, ROUTER, router_config(ca.cert, cert, key, listen, uavs, replay, extra), cert, key
     )
     names = [ROUTER]
-    for name in [SIM, PLANNER, RECORDER, OPERATOR, *uavs, *([REPLAY] if replay else [])]:
+    more = [*([REPLAY] if replay else []), *(extra or {})]
+    for name in [SIM, PLANNER, RECORDER, OPERATOR, *uavs, *more]:
         cert, key = issue(ca, name, days=days)
         write_identity(root, ca, name, client_config(ca.cert, cert, key, connect), cert, key)
         names.append(name)
