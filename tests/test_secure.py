@@ -1,0 +1,203 @@
+"""The secure profile's files (patrol.runtime.secure): certificates, configs, the ACL, and the
+one-line errors of a wrong profile. The attacks on a running team: tests/test_attacks.py."""
+
+from __future__ import annotations
+
+import json
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
+
+from patrol import wire
+from patrol.harness.up import INSECURE_NOTE
+from patrol.runtime import secure
+
+UAVS = ["uav1", "uav2"]
+ALL = ["router", "sim", "planner", "recorder", "operator", *UAVS]
+
+
+@pytest.fixture(scope="module")
+def profile(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("profile") / "p"
+    assert secure.init(root, UAVS) == ALL
+    return root
+
+
+def _config(profile: Path, name: str) -> dict:  # type: ignore[type-arg]
+    text = (profile / name / secure.CONFIG).read_text()
+    return json.loads(text.split("\n", 1)[1])  # after the // header line
+
+
+def test_every_identity_has_a_certificate_of_the_ca_with_its_common_name(profile: Path) -> None:
+    ca = x509.load_pem_x509_certificate((profile / "ca.pem").read_bytes())
+    ca_key = ca.public_key()
+    assert isinstance(ca_key, ec.EllipticCurvePublicKey)
+    for name in ALL:
+        cert = x509.load_pem_x509_certificate((profile / name / "cert.pem").read_bytes())
+        cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+        assert cn == name
+        cert.verify_directly_issued_by(ca)  # raises if not signed by the CA
+        assert (profile / name / "identity").read_text().strip() == name
+        for private in ("key.pem", secure.CONFIG):
+            mode = stat.S_IMODE((profile / name / private).stat().st_mode)
+            assert mode == 0o600, f"{name}/{private}: mode {oct(mode)}"
+    assert stat.S_IMODE((profile / "ca-key.pem").stat().st_mode) == 0o600
+    router = x509.load_pem_x509_certificate((profile / "router" / "cert.pem").read_bytes())
+    alt = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    names = {str(v) for v in alt.get_values_for_type(x509.DNSName)}
+    ips = {str(v) for v in alt.get_values_for_type(x509.IPAddress)}
+    assert {"router", "localhost"} <= names and "127.0.0.1" in ips
+
+
+def test_configs_are_tls_only_clients_and_an_mtls_router(profile: Path) -> None:
+    for name in ALL:
+        cfg = _config(profile, name)
+        assert cfg["transport"]["link"]["protocols"] == ["tls"]
+        assert cfg["scouting"]["multicast"]["enabled"] is False
+        tls = cfg["transport"]["link"]["tls"]
+        assert tls["enable_mtls"] is True
+        if name == "router":
+            assert cfg["mode"] == "router" and cfg["listen"]["endpoints"] == [secure.DEFAULT_LISTEN]
+        else:
+            assert cfg["mode"] == "client" and cfg["listen"]["endpoints"] == []
+            assert cfg["connect"]["endpoints"] == [secure.DEFAULT_CONNECT]
+            assert "access_control" not in cfg
+
+
+def _allowed(acl: dict, who: str, flow: str, message: str) -> set[str]:  # type: ignore[type-arg]
+    policy = next(p for p in acl["policies"] if p["subjects"] == [f"cn-{who}"])
+    rules = [r for r in acl["rules"] if r["id"] in policy["rules"]]
+    return {
+        k
+        for r in rules
+        if r["permission"] == "allow" and flow in r["flows"] and message in r["messages"]
+        for k in r["key_exprs"]
+    }
+
+
+def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -> None:
+    acl = _config(profile, "router")["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]} == {
+        f"cn-{n}": [n] for n in ALL if n != "router"
+    }
+    put = {n: _allowed(acl, n, "ingress", "put") for n in ALL if n != "router"}
+    for u in UAVS:  # its own pose, status and sim command, nothing else
+        assert put[u] == {wire.pose_key(u), wire.status_key(u), wire.command_key(u)}
+        subs = _allowed(acl, u, "ingress", "declare_subscriber")
+        assert subs == {wire.ALL_POSES, wire.target_key(u), wire.state_key(u)}
+    assert put["planner"] == {
+        wire.ALL_TARGETS,
+        wire.ASSIGNMENT_KEY,
+        wire.CONFLICT_KEY,
+        wire.OPERATOR_LOG_KEY,
+    }
+    assert put["sim"] == {wire.state_key("*"), wire.CLOCK_KEY}
+    assert put["recorder"] == set() and put["operator"] == set()
+    assert _allowed(acl, "recorder", "ingress", "declare_subscriber") == {wire.ALL_KEYS}
+    # the operator port: only the planner declares it, only the operator queries it
+    for n in put:
+        queryable = _allowed(acl, n, "ingress", "declare_queryable")
+        query = _allowed(acl, n, "ingress", "query")
+        assert queryable == ({wire.OPERATOR_REQUEST_KEY} if n == "planner" else set()), n
+        assert query == ({wire.OPERATOR_REQUEST_KEY} if n == "operator" else set()), n
+    # liveliness tokens: each process its own
+    assert _allowed(acl, "uav1", "ingress", "liveliness_token") == {
+        wire.alive_key("onboard", "uav1")
+    }
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"uavs": ["uav1", "planner"]}, "name of a process identity"),
+        ({"uavs": ["uav 1"]}, "letters, digits"),
+        ({"uavs": ["uav1", "uav1"]}, "given twice"),
+        ({"uavs": ["uav1"], "listen": "tcp/0.0.0.0:7447"}, "not a TLS endpoint"),
+        ({"uavs": ["uav1"], "days": 0}, "--days"),
+    ],
+)
+def test_init_refuses_bad_inputs(tmp_path: Path, kwargs: dict, message: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(secure.SecureError, match=message):
+        secure.init(tmp_path / "p", **kwargs)
+
+
+def test_init_refuses_to_overwrite_a_profile(profile: Path) -> None:
+    with pytest.raises(secure.SecureError, match="not empty"):
+        secure.init(profile, UAVS)
+
+
+def _run(*argv: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", *argv], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_init_then_errors_are_one_line(tmp_path: Path) -> None:
+    ok = _run("patrol.cli", "secure", "init", str(tmp_path / "p"), "--uavs", "a1,a2")
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "p" / "a2" / secure.CONFIG).is_file()
+    again = _run("patrol.cli", "secure", "init", str(tmp_path / "p"))
+    assert again.returncode == 2 and "not empty" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
+    host = _run(
+        "patrol.cli", "secure", "init", str(tmp_path / "q"), "--connect", "tls/elsewhere:7447"
+    )
+    assert host.returncode == 2 and "not among the router's names" in host.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["planner", "--secure", "{missing}"], "is not a directory"),
+        (["onboard", "--uav", "uav1", "--secure", "{p}/uav2"], "holds the identity 'uav2'"),
+        (["sim", "--secure", "{p}", "--mode", "peer"], "--mode peer is refused"),
+        (
+            ["recorder", "--log", "{tmp}/x.mcap", "--secure", "{p}", "--listen", "tls/127.0.0.1:1"],
+            "--listen is refused",
+        ),
+        (["planner", "--secure", "{p}", "--connect", "tcp/127.0.0.1:7447"], "not a TLS endpoint"),
+    ],
+)
+def test_a_process_with_a_wrong_profile_says_so_in_one_line(
+    profile: Path, tmp_path: Path, argv: list[str], message: str
+) -> None:
+    args = [a.format(p=profile, tmp=tmp_path, missing=tmp_path / "missing") for a in argv]
+    res = _run(*args)
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_patrol_up_names_a_missing_identity(tmp_path: Path) -> None:
+    secure.init(tmp_path / "p", ["uav1"])  # the paper scenario flies uav1 and uav2
+    res = _run("patrol.cli", "up", "--secure", str(tmp_path / "p"), "--duration", "1")
+    assert res.returncode == 2
+    assert "no identity 'uav2'" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_insecure_patrol_up_says_so_in_one_line_at_start(tmp_path: Path) -> None:
+    from tests.procs import free_port
+
+    res = _run(
+        "patrol.cli",
+        "up",
+        "--duration",
+        "0.5",
+        "--speedup",
+        "10",
+        "--no-status",
+        "--hub",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--log",
+        str(tmp_path / "up.mcap"),
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.splitlines()[0] == INSECURE_NOTE
+    assert res.stderr.count("insecure development profile") == 1
