@@ -351,7 +351,7 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
     k = 0
     slips = 0
     session = process.open_or_exit(
-        name, zenoh_config.config(args, listen_default=[zenoh_config.HUB])
+        name, zenoh_config.config(args, listen_default=[zenoh_config.HUB], identity="sim")
     )
     if isinstance(session, int):
         return session

@@ -102,11 +102,15 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
     assert put["recorder"] == set() and put["operator"] == set()
     assert _allowed(acl, "recorder", "ingress", "declare_subscriber") == {wire.ALL_KEYS}
     # the operator port: only the planner declares it, only the operator queries it
+    # the operator port: only the planner declares it, only the operator queries it; the
+    # same for each UAV's take-off / land queryable
     for n in put:
         queryable = _allowed(acl, n, "ingress", "declare_queryable")
         query = _allowed(acl, n, "ingress", "query")
-        assert queryable == ({wire.OPERATOR_REQUEST_KEY} if n == "planner" else set()), n
-        assert query == ({wire.OPERATOR_REQUEST_KEY} if n == "operator" else set()), n
+        mine = {"planner": {wire.OPERATOR_REQUEST_KEY}} | {u: {wire.vehicle_key(u)} for u in UAVS}
+        assert queryable == mine.get(n, set()), n
+        ops = {wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*")}
+        assert query == (ops if n == "operator" else set()), n
     # liveliness tokens: each process its own
     assert _allowed(acl, "uav1", "ingress", "liveliness_token") == {
         wire.alive_key("onboard", "uav1")

@@ -45,7 +45,7 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
 
     from onboard.vehicle_ops import ask as ask_vehicle
 
-    with zenoh.open(zenoh_config.config(args)) as session:
+    with zenoh.open(zenoh_config.config(args, identity="operator")) as session:
         rep = ask_vehicle(session, args.uav, args.op_verb, who, args.timeout)
     if rep is None:
         msg = f"no onboard process of {args.uav!r} answered within {args.timeout:g} s"

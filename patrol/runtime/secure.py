@@ -122,7 +122,8 @@ def grants(
             token=(wire.alive_key("recorder", "recorder"),),
             alive=(wire.ALL_ALIVE,),
         ),
-        OPERATOR: Grants(query=(wire.OPERATOR_REQUEST_KEY,)),
+        # the planner's operator port, and take-off / land at each onboard (MAVLink link)
+        OPERATOR: Grants(query=(wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*"))),
     }
     for u in uavs:
         g[u] = Grants(
@@ -130,6 +131,7 @@ def grants(
             sub=(wire.ALL_POSES, wire.target_key(u), wire.state_key(u)),
             token=(wire.alive_key("onboard", u),),
             alive=(wire.alive_key("onboard", "*"),),
+            queryable=(wire.vehicle_key(u),),  # take-off / land requests (onboard/vehicle_ops.py)
         )
     if replay:
         g[REPLAY] = Grants(put=(f"{p}/**",))
