@@ -18,15 +18,25 @@ reason, one line.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from patrol.wire import Pose, Target
 
-if TYPE_CHECKING:
-    from onboard.core import OnboardParams
+
+class Bounds(Protocol):
+    """The bounds the checks use (onboard.core.OnboardParams has them)."""
+
+    @property
+    def target_timeout(self) -> float: ...  # [s]
+    @property
+    def clock_skew(self) -> float: ...  # [s]
+    @property
+    def peer_speed(self) -> float: ...  # [m/s] the fastest vehicle
+    @property
+    def jump_margin(self) -> float: ...  # [m]
 
 
-def target_problem(target: Target, now: float, p: OnboardParams) -> str | None:
+def target_problem(target: Target, now: float, p: Bounds) -> str | None:
     """Why `target` must be dropped at sim time `now` [s], or None."""
     age = now - target.stamp
     if age > p.target_timeout:
@@ -36,7 +46,7 @@ def target_problem(target: Target, now: float, p: OnboardParams) -> str | None:
     return None
 
 
-def peer_problem(last: Pose | None, pose: Pose, now: float | None, p: OnboardParams) -> str | None:
+def peer_problem(last: Pose | None, pose: Pose, now: float | None, p: Bounds) -> str | None:
     """Why peer `pose` must be dropped, given the last pose accepted from that peer, or None.
 
     ``now`` None (the in-process simulator, whose poses come from its own sim) skips

@@ -43,6 +43,7 @@ ALLOWED: dict[str, set[str]] = {
 CORES = [
     "onboard/core.py",
     "onboard/avoidance.py",
+    "onboard/guard.py",
     "planner/core.py",
     "planner/deconfliction.py",
     "planner/roulette.py",
