@@ -155,12 +155,18 @@ class OnboardCore:
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
-        """A peer's pose; the reason it was dropped (onboard/guard.py), or None."""
+        """A peer's pose heard at sim time `now` [s]; the reason it was dropped, or None.
+
+        The onboard process passes `now` and the pose is checked (onboard/guard.py); the
+        in-process simulator, whose poses come from its own sim and not from a bus,
+        passes none (no check: its hot path, and batch results, stay as they were).
+        """
         if pose.uav != self.uav:
-            why = peer_problem(self.peers.get(pose.uav), pose, now, self.p)
-            if why is not None:
-                self.rejected_peers += 1
-                return why
+            if now is not None:
+                why = peer_problem(self.peers.get(pose.uav), pose, now, self.p)
+                if why is not None:
+                    self.rejected_peers += 1
+                    return why
             if pose.uav not in self.peers:
                 self._order = []  # re-sorted at the next step
             self.peers[pose.uav] = pose

@@ -46,13 +46,9 @@ def target_problem(target: Target, now: float, p: Bounds) -> str | None:
     return None
 
 
-def peer_problem(last: Pose | None, pose: Pose, now: float | None, p: Bounds) -> str | None:
-    """Why peer `pose` must be dropped, given the last pose accepted from that peer, or None.
-
-    ``now`` None (the in-process simulator, whose poses come from its own sim) skips
-    the future-stamp test.
-    """
-    if now is not None and pose.stamp - now > p.clock_skew:
+def peer_problem(last: Pose | None, pose: Pose, now: float, p: Bounds) -> str | None:
+    """Why peer `pose` must be dropped, given the last pose accepted from that peer, or None."""
+    if pose.stamp - now > p.clock_skew:
         return f"pose stamped t={pose.stamp:.2f} s is {pose.stamp - now:.2f} s in the future"
     if last is None:
         return None

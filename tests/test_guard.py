@@ -97,5 +97,13 @@ def test_replayed_close_pose_cannot_trigger_an_emergency() -> None:
 def test_without_a_speed_bound_only_stamps_are_checked() -> None:
     c = OnboardCore("uav1", OnboardParams(r_a=1.0, r_s=0.5, speed=0.5))
     assert math.isinf(c.p.peer_speed)
-    c.on_peer(pose("uav2", 0.0, 0.0, 0.0))
-    assert c.on_peer(pose("uav2", 50.0, 0.0, 0.1)) is None
+    c.on_peer(pose("uav2", 0.0, 0.0, 0.0), 0.0)
+    assert c.on_peer(pose("uav2", 50.0, 0.0, 0.1), 0.1) is None
+    assert c.on_peer(pose("uav2", 50.0, 0.0, 0.0), 0.1) is not None  # older: still checked
+
+
+def test_in_process_poses_are_not_checked() -> None:
+    """The in-process simulator passes no `now`: its poses come from its own sim."""
+    c = core()
+    c.on_peer(pose("uav2", 3.0, 3.0, 1.0))
+    assert c.on_peer(pose("uav2", 9.0, 9.0, 1.1)) is None and c.rejected_peers == 0
