@@ -30,6 +30,7 @@ import ssl
 import subprocess
 import sys
 import threading
+import uuid
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -418,23 +419,32 @@ def _ask(session: zenoh.Session, payload: bytes, timeout: float) -> Any:
 
 
 def _weights(team: Team) -> list[float]:
+    """The planner's weights, asked with the operator's identity. The planner logs every
+    request on patrol/operator/log before it replies: the spy must see this one there."""
+    name = f"probe-{uuid.uuid4().hex[:12]}"
     with zenoh.open(team.config(secure.OPERATOR)) as s:
         q = s.declare_querier(wire.OPERATOR_REQUEST_KEY)
         wait_for(lambda: q.matching_status.matching, "the operator queryable")
         replies = [
             r.ok
-            for r in _ask(s, wire.encode(GetStatus(operator="test", stamp=0.0)), DEADLINE)
+            for r in _ask(s, wire.encode(GetStatus(operator=name, stamp=0.0)), DEADLINE)
             if r.ok
         ]
     assert len(replies) == 1  # only the planner answers
     rep = decode_reply(replies[0].payload.to_bytes())
     assert rep.accepted and rep.state is not None
+    wait_for(lambda: _logged(team, name.encode()), "the operator request in the operator log")
     return list(rep.state.weights)
+
+
+def _logged(team: Team, needle: bytes) -> bool:
+    with team.lock:
+        return any(needle in p for k, p in team.seen if k == wire.OPERATOR_LOG_KEY)
 
 
 @pytest.mark.parametrize("identity", ["uav1", "recorder", "sim"])
 def test_operator_queryable_refuses_other_identities(team: Team, identity: str) -> None:
-    before = _weights(team)
+    _weights(team)
     steal = wire.encode(SetWeights(weights=[1.0] + [0.0] * 7, operator="mallory", stamp=MARK))
     with zenoh.open(team.config(identity)) as s:
         q = s.declare_querier(wire.OPERATOR_REQUEST_KEY)
@@ -443,8 +453,10 @@ def test_operator_queryable_refuses_other_identities(team: Team, identity: str) 
         pending = [_ask(s, steal, 3.0) for _ in range(ATTEMPTS)]
         answered = sum(1 for h in pending for r in h if r.ok is not None)
     assert answered == 0
-    assert _weights(team) == before
-    assert before != [1.0] + [0.0] * 7
+    # a request after them is logged: had one of them reached the planner, it would be too
+    # (the weights themselves change with every assignment, eqs 5-6: not compared)
+    assert _weights(team) != [1.0] + [0.0] * 7
+    assert not _logged(team, b"mallory")
 
 
 def test_a_uav_cannot_answer_for_the_planner(team: Team) -> None:
