@@ -163,9 +163,11 @@ services:
       - "8765"
       - --host
       - 0.0.0.0
-      - --mode
-      - client
+      - --secure
+      - /secure
       - --connect
-      - tcp/router:7447
+      - tls/router:7447
+    volumes:
+      - ./secure/live:/secure:ro
     ports:
       - "127.0.0.1:8765:8765/tcp"

@@ -199,7 +199,10 @@ def main(argv: list[str] | None = None) -> int:
 
     for t in topics(ids):
         channel(t)
-    session = process.open_or_exit(NAME, zenoh_config.config(args))
+    cfg = zenoh_config.config_or_exit(NAME, args, identity="live")
+    if isinstance(cfg, int):
+        return cfg
+    session = process.open_or_exit(NAME, cfg)
     if isinstance(session, int):
         return session
     server = None

@@ -19,7 +19,7 @@ from patrol.harness.up import INSECURE_NOTE
 from patrol.runtime import secure
 
 UAVS = ["uav1", "uav2"]
-ALL = ["router", "sim", "planner", "recorder", "operator", *UAVS]
+ALL = ["router", "sim", "planner", "recorder", "operator", "live", *UAVS]
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +109,9 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
         query = _allowed(acl, n, "ingress", "query")
         mine = {"planner": {wire.OPERATOR_REQUEST_KEY}} | {u: {wire.vehicle_key(u)} for u in UAVS}
         assert queryable == mine.get(n, set()), n
-        ops = {wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*")}
-        assert query == (ops if n == "operator" else set()), n
+        ops = {"operator": {wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*")}}
+        ops["live"] = {wire.OPERATOR_REQUEST_KEY}  # the Foxglove bridge relays operator requests
+        assert query == ops.get(n, set()), n
     # liveliness tokens: each process its own
     assert _allowed(acl, "uav1", "ingress", "liveliness_token") == {
         wire.alive_key("onboard", "uav1")

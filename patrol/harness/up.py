@@ -153,10 +153,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
         if not hub.startswith("tls/"):
             raise UserError(f"--hub: {hub!r} is not a TLS endpoint (tls/HOST:PORT) for --secure")
-        if getattr(args, "foxglove", None) is not None:
-            raise UserError("--foxglove: the live bridge has no identity in the secure profile yet")
         router_cfg = secure.identity_config(args.secure, secure.ROUTER)
-        for who in [secure.SIM, secure.PLANNER, secure.RECORDER, *ids]:
+        live = [secure.LIVE] if args.foxglove is not None else []
+        for who in [secure.SIM, secure.PLANNER, secure.RECORDER, *live, *ids]:
             secure.identity_config(args.secure, who)  # a missing identity: one line, now
     else:
         print(INSECURE_NOTE, file=sys.stderr, flush=True)

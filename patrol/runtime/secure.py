@@ -9,9 +9,10 @@ certificate's common name is the identity)::
     DIR/IDENTITY/{cert,key,ca}.pem   the same material as PEM files, for inspection
     DIR/router/zenoh.json5     the router's config: TLS listener with mTLS and the ACL
 
-Identities: ``router``, ``sim``, ``planner``, ``recorder``, ``operator`` and one per
-UAV (``uav1`` ...); ``replay`` only with ``--replay`` (it may publish every topic, so
-a live deployment should not issue it).
+Identities: ``router``, ``sim``, ``planner``, ``recorder``, ``operator``, ``live``
+(the Foxglove bridge: reads everything, relays operator requests) and one per UAV
+(``uav1`` ...); ``replay`` only with ``--replay`` (it may publish every topic, so a
+live deployment should not issue it).
 
 Transport (every config): ``transport/link/protocols = ["tls"]`` (no TCP, UDP, QUIC
 or shared-memory fallback), multicast scouting off, explicit endpoints. The router
@@ -68,7 +69,8 @@ PLANNER = "planner"
 RECORDER = "recorder"
 OPERATOR = "operator"
 REPLAY = "replay"
-ROLES = (ROUTER, SIM, PLANNER, RECORDER, OPERATOR, REPLAY)
+LIVE = "live"
+ROLES = (ROUTER, SIM, PLANNER, RECORDER, OPERATOR, REPLAY, LIVE)
 CONFIG = "zenoh.json5"
 DEFAULT_LISTEN = "tls/0.0.0.0:7447"
 DEFAULT_CONNECT = "tls/localhost:7447"
@@ -124,6 +126,12 @@ def grants(
         ),
         # the planner's operator port, and take-off / land at each onboard (MAVLink link)
         OPERATOR: Grants(query=(wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*"))),
+        # the Foxglove bridge (python -m live): reads everything, relays operator requests
+        LIVE: Grants(
+            sub=(wire.ALL_KEYS,),
+            query=(wire.OPERATOR_REQUEST_KEY,),
+            token=(wire.alive_key("live", "live"),),
+        ),
     }
     for u in uavs:
         g[u] = Grants(
@@ -472,7 +480,7 @@ def init(
     )
     names = [ROUTER]
     more = [*([REPLAY] if replay else []), *(extra or {})]
-    for name in [SIM, PLANNER, RECORDER, OPERATOR, *uavs, *more]:
+    for name in [SIM, PLANNER, RECORDER, OPERATOR, LIVE, *uavs, *more]:
         cert, key = issue(ca, name, days=days)
         write_identity(root, ca, name, client_config(ca.cert, cert, key, connect), cert, key)
         names.append(name)
