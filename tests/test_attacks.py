@@ -54,6 +54,8 @@ ATTEMPTS = 1000  # per kind of attack
 # the suite tries 50 of each, PATROL_SESSION_ATTEMPTS=1000 the issue's full count.
 SESSION_ATTEMPTS = int(os.environ.get("PATROL_SESSION_ATTEMPTS", "50"))
 MARK = 77777.5  # [s] the stamp of every attack message
+MARK_BYTES = str(MARK).encode()
+PROBE_BYTES = b'"reason":"probe"'  # in the permitted status a forgery test sends after them
 UAVS = ("uav1", "uav2")
 TEAM_TOKENS = [("sim", "sim"), ("planner", "planner"), ("recorder", "recorder")] + [
     ("onboard", u) for u in UAVS
@@ -73,7 +75,9 @@ class Team:
     err: Path
     ca: secure.Authority
     spy: zenoh.Session
-    seen: list[tuple[str, bytes]] = field(default_factory=list)  # every sample the spy got
+    # the samples the spy got that a test looks at (attack-like payloads, statuses, the
+    # operator log); kept small, so the callback never waits long for the lock
+    seen: list[tuple[str, bytes]] = field(default_factory=list)
     tokens: list[str] = field(default_factory=list)  # every liveliness key the spy saw
     lock: threading.Lock = field(default_factory=threading.Lock)
     t: float = 0.0  # [s] latest sim time the spy saw
@@ -81,7 +85,7 @@ class Team:
     def marked(self) -> list[str]:
         """Keys of the attack messages the spy received."""
         with self.lock:
-            return [k for k, p in self.seen if str(MARK).encode() in p]
+            return [k for k, p in self.seen if MARK_BYTES in p]
 
     def config(self, identity: str) -> zenoh.Config:
         cfg = zenoh.Config.from_file(str(self.root / identity / secure.CONFIG))
@@ -97,8 +101,14 @@ class Team:
 
 def _on_sample(team: Team, s: zenoh.Sample) -> None:
     key, payload = str(s.key_expr), s.payload.to_bytes()
-    with team.lock:
-        team.seen.append((key, payload))
+    if (
+        MARK_BYTES in payload
+        or payload == MALFORMED
+        or key == wire.OPERATOR_LOG_KEY
+        or PROBE_BYTES in payload
+    ):
+        with team.lock:
+            team.seen.append((key, payload))
     if key == wire.CLOCK_KEY:
         with contextlib.suppress(wire.DecodeError):
             team.t = max(team.t, wire.decode(key, payload).stamp)  # type: ignore[attr-defined]
