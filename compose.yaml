@@ -163,11 +163,9 @@ services:
       - "8765"
       - --host
       - 0.0.0.0
-      - --secure
-      - /secure
+      - --mode
+      - client
       - --connect
-      - tls/router:7447
-    volumes:
-      - ./secure/live:/secure:ro
+      - tcp/router:7447
     ports:
       - "127.0.0.1:8765:8765/tcp"

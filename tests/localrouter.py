@@ -15,6 +15,7 @@ import subprocess
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -61,6 +62,18 @@ class Watch:
 @contextmanager
 def router(port: int) -> Iterator[zenoh.Session]:
     with zenoh.open(router_config(port)) as session:
+        yield session
+
+
+@contextmanager
+def secure_router(config: Path, port: int) -> Iterator[zenoh.Session]:
+    """A router from a secure profile's config (TLS, mTLS, ACL) on tls/127.0.0.1:port.
+
+    The test watches through the router's own session, which the ACL does not filter
+    (it filters what crosses a transport)."""
+    cfg = zenoh.Config.from_file(str(config))
+    cfg.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+    with zenoh.open(cfg) as session:
         yield session
 
 
