@@ -141,6 +141,31 @@ def test_onboard_services_fly_distinct_scenario_vehicles() -> None:
     assert len(set(ids)) == 2
 
 
+def test_team_override_flies_every_vehicle_of_its_scenario() -> None:
+    """deploy/compose.team4.yaml, the example of N onboards: one service per vehicle of the
+    scenario, every process on that scenario, and the sim waiting for each onboard."""
+    from patrol.wire import scenario
+
+    services = {**compose()["services"]}
+    for name, svc in dict(defaults(raw("deploy/compose.team4.yaml")))["services"].items():
+        services[name] = {**services.get(name, {}), **svc}
+    python = {n: s for n, s in services.items() if n != "router"}
+    names = {str(flag(s["command"], "--scenario")) for s in python.values()}
+    assert len(names) == 1, names
+    sc = scenario.load(names.pop())
+    onboards = {
+        flag(s["command"], "--uav"): n for n, s in python.items() if s["command"][2] == "onboard"
+    }
+    assert set(onboards) == set(sc.vehicle_ids()), onboards
+    sim = services["sim"]["command"]
+    waits = [sim[i + 1] for i, k in enumerate(sim[:-1]) if k == "--wait"]
+    assert {f"onboard/{u}" for u in sc.vehicle_ids()} <= set(waits)
+    for name in onboards.values():
+        svc = services[name]
+        assert svc["image"] == services["uav1"]["image"] and svc["init"] is True, name
+        assert flag(svc["command"], "--connect") == "tcp/router:7447", name
+
+
 def test_recorder_log_is_on_the_logs_volume() -> None:
     rec = compose()["services"]["recorder"]
     log = str(flag(rec["command"], "--log"))
