@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="this vehicle's id in the scenario (default $PATROL_UAV)",
     )
     process.scenario_args(p)
+    process.run_args(p)
     p.add_argument(
         "--link",
         choices=sorted(LINKS),
@@ -80,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     process.install_stop()
     import zenoh
 
-    inbox = process.Inbox(name, ids)
+    clock = process.follower(name, sc, args)
+    inbox = process.Inbox(name, ids, clock)  # every stamp is checked against the sim clock
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     now = 0.0
     steps = 0
@@ -95,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))
         targets = session.declare_subscriber(wire.target_key(uav), zenoh.handlers.RingChannel(8))
+        ticks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(256))
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
@@ -115,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
                 own = link.recv_state()
                 port.drain(link)
                 now = own.stamp
+                for s in process.drain(ticks):
+                    inbox.decode(s)  # moves the clock, or is rejected and counted
                 for s in process.drain(peers):
                     msg = inbox.decode(s)
                     if isinstance(msg, wire.Pose) and msg.uav != uav:
@@ -166,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{core.rejected_targets} targets and {core.rejected_peers} peer poses failed the "
                 f"input checks; dropped {inbox.dropped} bad messages",
             )
+            process.say_drops(name, inbox)
 
 
 def _mavlink_problem(args: argparse.Namespace) -> str | None:

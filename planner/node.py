@@ -30,6 +30,7 @@ NAME = "planner"
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m planner", description=__doc__.splitlines()[0])
     process.scenario_args(p)
+    process.run_args(p)
     zenoh_config.add_args(p)
     return p
 
@@ -43,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     ids = sc.vehicle_ids()
-    inbox = process.Inbox(NAME, ids)
+    clock_follower = process.follower(NAME, sc, args)
+    inbox = process.Inbox(NAME, ids, clock_follower)
     core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
     live: set[str] = set()
     poses: dict[str, Pose] = {}
@@ -56,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(session, int):
         return session
     try:
-        clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
+        # a FIFO, not a ring of one: every tick goes through the clock check (a forged tick
+        # cannot hide a real one); the planner steps once, at the newest accepted tick
+        clock = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
         pose_sub = session.declare_subscriber(
             wire.ALL_POSES, zenoh.handlers.RingChannel(8 * len(ids))
         )
@@ -79,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             while True:
                 tick = inbox.decode(clock.recv())
+                for s in process.drain(clock):
+                    tick = inbox.decode(s) or tick
                 if not isinstance(tick, wire.Clock):
                     continue
                 now = tick.stamp
@@ -113,3 +119,4 @@ def main(argv: list[str] | None = None) -> int:
             f"stopped at t={now:.2f} s after {steps} steps; {core.conflicts_started} conflicts; "
             f"dropped {inbox.dropped} bad messages",
         )
+        process.say_drops(NAME, inbox)

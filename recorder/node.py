@@ -1,40 +1,73 @@
 """The recorder process: everything on ``patrol/**`` and every liveliness change, into MCAP.
 
-``python -m recorder --scenario S --log PATH`` writes the log contract
-of patrol.log.writer (channel = key, JSON messages, jsonschema schemas, the
+``python -m recorder --scenario S --log PATH`` writes the log contract of
+patrol.log.writer (channel = key, JSON messages, jsonschema schemas, the
 resolved scenario as metadata); log_time is the message's sim-time stamp.
 Liveliness changes go on their own key (``patrol/alive/{role}/{name}``) as
-``Liveliness`` messages stamped with the latest sim time heard on the clock.
+``Liveliness`` messages stamped with the latest sim time of the clock.
 
-Durability: the writer's chunk is flushed to the file at least once per
-second of wall time, so SIGKILL loses at most about the last second; SIGTERM
-or SIGINT drains what is queued and finalises the file (summary, index).
-Payloads that fail to decode are dropped and counted, not recorded.
+Intake (recorder.intake): Zenoh's callback puts each sample into a bounded
+queue of its key and returns; a flood on one key fills that queue only, and
+what does not fit is dropped and counted per key and per publisher. The main
+loop takes from the queues in turn, decodes and writes.
+
+Time: every stamp is checked against the sim clock (patrol.runtime.clock);
+a message stamped too far from it, or a clock tick that is not the run's
+clock, is rejected and counted, never written: the log's end and the
+Foxglove scene stay where the clock is. A sector index must be one of the
+current sector list (the scenario's, or the operator's latest region).
+
+Durability: the open chunk is flushed to the file at least once per second
+of wall time and once per second of sim time (at any speed-up, SIGKILL loses
+at most about the last second of sim time); SIGTERM or SIGINT drains what is
+queued and finalises the file (summary, index). ``--rotate-size MB`` /
+``--rotate-time S`` split the log into self-contained parts
+(patrol.log.rotate). Payloads that fail to decode are dropped and counted,
+not recorded.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+from typing import Any
 
 from patrol import wire
-from patrol.log.writer import LogWriter
+from patrol.log.rotate import RotatingLog
 from patrol.runtime import process, zenoh_config
 from patrol.wire import scenario as scen
+from patrol.wire.operator import OperatorEvent
+from recorder.intake import Intake
 
 NAME = "recorder"
-FLUSH_PERIOD = 1.0  # [s] wall
-POLL = 0.01  # [s] wall sleep when both channels are empty
+FLUSH_PERIOD = 1.0  # [s] wall, and [s] sim
+POLL = 0.005  # [s] wall sleep when every queue is empty
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m recorder", description=__doc__.splitlines()[0])
     process.scenario_args(p)
+    process.run_args(p)
     p.add_argument("--duration", type=float, help="as given to the sim (kept in the metadata)")
     p.add_argument("--log", required=True, help="MCAP file to write")
+    p.add_argument(
+        "--rotate-size", type=float, metavar="MB", help="start a new part after this many MB"
+    )
+    p.add_argument(
+        "--rotate-time", type=float, metavar="S", help="start a new part every S s of sim time"
+    )
     zenoh_config.add_args(p)
     return p
+
+
+def _limits(args: argparse.Namespace) -> tuple[int | None, float | None] | str:
+    size, span = args.rotate_size, args.rotate_time
+    for flag, v in (("--rotate-size", size), ("--rotate-time", span)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            return f"error: {flag} {v} is not a finite number > 0"
+    return (None if size is None else int(size * 1e6)), span
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,57 +75,68 @@ def main(argv: list[str] | None = None) -> int:
     sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
+    limits = _limits(args)
+    if isinstance(limits, str):
+        process.say(NAME, limits)
+        return 2
     process.install_stop()
     import zenoh
 
-    inbox = process.Inbox(NAME, sc.vehicle_ids())
-    log = LogWriter(args.log, scen.to_json(sc))
-    last_stamp = 0.0
+    clock = process.follower(NAME, sc, args)
+    inbox = process.Inbox(NAME, sc.vehicle_ids(), clock, sectors=len(sc.sectors()))
+    intake = Intake()
+    log = RotatingLog(args.log, scen.to_json(sc), *limits, run=args.run)
     cfg = zenoh_config.config_or_exit(NAME, args, identity="recorder")
     session = cfg if isinstance(cfg, int) else process.open_or_exit(NAME, cfg)
     if isinstance(session, int):
         log.close()  # an empty, valid log
         return session
+    put = zenoh.SampleKind.PUT
+
+    def on_sample(s: Any) -> None:  # Zenoh's thread: hand over, never block
+        if s.kind == put:
+            intake.offer(str(s.key_expr), s.payload.to_bytes())  # drops are counted there
+
     try:
-        data = session.declare_subscriber(wire.ALL_KEYS, zenoh.handlers.FifoChannel(1 << 16))
+        data = session.declare_subscriber(wire.ALL_KEYS, on_sample)
         alive = session.liveliness().declare_subscriber(
             wire.ALL_ALIVE, zenoh.handlers.FifoChannel(1024), history=True
         )
         token = session.liveliness().declare_token(wire.alive_key("recorder", "recorder"))
 
         def record() -> int:
-            nonlocal last_stamp
             n = 0
-            for s in process.drain(data):
+            for key, payload in intake.take():
                 n += 1
-                if s.kind != zenoh.SampleKind.PUT:
-                    continue
-                msg = inbox.decode(s)
+                msg = inbox.decode_payload(key, payload)
                 if msg is None:
                     continue
-                if isinstance(msg, wire.Clock):
-                    last_stamp = msg.stamp
-                log.write(str(s.key_expr), msg)
+                if isinstance(msg, OperatorEvent) and msg.reply.accepted and msg.reply.state:
+                    inbox.sectors = len(msg.reply.state.sectors)  # the operator's region
+                log.write(key, msg)
             for role, name, is_alive in process.liveliness_events(alive):
                 n += 1
                 key = wire.alive_key(role, name)
                 ev = wire.Liveliness(
-                    stamp=last_stamp, key=key, role=role, name=name, alive=is_alive
+                    stamp=clock.latest, key=key, role=role, name=name, alive=is_alive
                 )
                 log.write(key, ev)
             return n
 
         try:
-            flushed = time.monotonic()
+            flushed, flushed_t = time.monotonic(), 0.0
             while True:
                 if record() == 0:
                     time.sleep(POLL)
-                if time.monotonic() - flushed >= FLUSH_PERIOD:
+                now = time.monotonic()
+                if now - flushed >= FLUSH_PERIOD or clock.latest - flushed_t >= FLUSH_PERIOD:
                     log.flush()
-                    flushed = time.monotonic()
+                    flushed, flushed_t = now, clock.latest
         except process.Stopped:
             process.quiet_stop()
-            record()
+            data.undeclare()
+            while record():
+                pass
         finally:
             token.undeclare()
     except process.Stopped:
@@ -101,15 +145,18 @@ def main(argv: list[str] | None = None) -> int:
         process.quiet_stop()
         session.close()
         log.close()
+        untyped = sum(intake.untyped.values())
+        parts = f" in {len(log.parts)} parts" if log.rotating else ""
         process.say(
             NAME,
-            f"stopped at t={last_stamp:.2f} s; wrote {log.count} messages to {args.log}; "
-            f"dropped {inbox.dropped} bad messages",
+            f"stopped at t={clock.latest:.2f} s; wrote {log.count} messages to {args.log}{parts}; "
+            f"dropped {inbox.dropped + untyped} bad messages",
         )
+        process.say_drops(NAME, inbox)
+        if intake.summary():
+            process.say(NAME, intake.summary())
     return 0
 
 
 if __name__ == "__main__":
-    import sys
-
     sys.exit(main())

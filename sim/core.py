@@ -1,6 +1,12 @@
 """The sim core: every vehicle's unicycle state, advanced by its latest command.
 
-A vehicle with no command yet hovers at its start pose. Pure: dt comes in.
+A vehicle with no command yet hovers at its start pose. A command beyond the
+vehicle's limits is clamped to them and counted (``clamps``): the speed to
+[0, V] (the scenario's speed, what the airframe flies); the turn rate is
+always eq 3's limit (sim.unicycle.step slews the heading at most
+``turn_rate`` dt a step). A real flight controller clamps its setpoints the
+same way; a command of 1000 m/s must not move a vehicle 100 m in one step.
+Pure: dt comes in.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from sim.unicycle import State, step, wrap
 class SimCore:
     def __init__(self, sc: Scenario) -> None:
         self.turn_rate = {v.id: v.turn_rate for v in sc.vehicles}
+        self.max_speed = {v.id: v.speed for v in sc.vehicles}  # V [m/s]
+        self.clamps: dict[str, int] = {v.id: 0 for v in sc.vehicles}  # commands clamped
         self.states: dict[str, State] = {
             v.id: State(float(v.start[0]), float(v.start[1]), wrap(v.heading), 0.0)
             for v in sc.vehicles
@@ -39,5 +47,8 @@ class SimCore:
     def advance(self, u: str, heading: float, speed: float, dt: float) -> None:
         """Advance vehicle u by dt [s] under a commanded heading [rad] and speed [m/s]."""
         s = self.states[u]
+        if speed > self.max_speed[u]:  # beyond the airframe: clamped and counted
+            speed = self.max_speed[u]
+            self.clamps[u] += 1
         ns = self.states[u] = step(s, heading, speed, dt, self.turn_rate[u])
         self.odometer[u] += math.hypot(ns.x - s.x, ns.y - s.y)

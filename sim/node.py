@@ -33,12 +33,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import secrets
 import time
 
 import msgspec
 
 from patrol import wire
 from patrol.runtime import process, zenoh_config
+from patrol.runtime.clock import OwnClock
 from sim import mavlink_vehicle
 from sim.core import SimCore
 
@@ -48,6 +50,7 @@ NAME = "sim"
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim", description=__doc__.splitlines()[0])
     process.scenario_args(p)
+    process.run_args(p)
     p.add_argument(
         "--speedup", type=float, default=1.0, help="sim time per wall time (1 = real time)"
     )
@@ -91,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     ids = sc.vehicle_ids()
-    inbox = process.Inbox(NAME, ids)
+    run = args.run or secrets.token_hex(4)  # the clock's run id (patrol.runtime.clock)
+    own = OwnClock(sc.max_skew, args.speedup, run)
+    inbox = process.Inbox(NAME, ids, own)
     core = SimCore(sc)
     dt = sc.dt
     n_steps = round(sc.duration / dt)
@@ -112,14 +117,28 @@ def main(argv: list[str] | None = None) -> int:
         )
         state_pub = {u: session.declare_publisher(wire.state_key(u), express=True) for u in ids}
         clock_pub = session.declare_publisher(wire.CLOCK_KEY, express=True)
+        # another sim's clock on this bus: two runs would mix (refused, patrol.runtime.clock)
+        other_clocks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
         if not _wait_for(session, args.wait, args.wait_timeout, state_pub):
             return 1
-        process.say(NAME, f"clock started: {len(ids)} vehicles, dt {dt} s, speedup {args.speedup}")
+        process.say(
+            NAME,
+            f"clock started: {len(ids)} vehicles, dt {dt} s, speedup {args.speedup}, run {run}",
+        )
         commands: dict[str, wire.Command] = {}
         t0 = time.perf_counter()
         while k < n_steps:
-            now = k * dt
-            clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup)))
+            now = own.now = k * dt
+            for s in process.drain(other_clocks):
+                inbox.decode(s)
+            if own.foreign:
+                process.say(
+                    NAME,
+                    f"error: another run's clock is on this bus ({own.foreign} ticks); "
+                    "two runs must not share a hub: stopping",
+                )
+                return 2
+            clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup, run=run)))
             for u, pose in core.poses(now).items():
                 state_pub[u].put(wire.encode(pose))
             deadline = t0 + (k + 1) * period
@@ -140,7 +159,10 @@ def main(argv: list[str] | None = None) -> int:
                         commands[u] = msgspec.structs.replace(c, speed=0.0)
                         failsafes += 1
                         process.say(NAME, f"{u}: no command since t={c.stamp:.2f} s, hovering")
+            clamped = sum(core.clamps.values())
             core.step(dt, commands)
+            if sum(core.clamps.values()) > clamped and not clamped:
+                process.say(NAME, "clamping commands to the vehicles' limits (speed, turn rate)")
             k += 1
         token.undeclare()
         return 0
@@ -152,9 +174,10 @@ def main(argv: list[str] | None = None) -> int:
         process.say(
             NAME,
             f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips; "
-            f"{failsafes} command-timeout hovers; "
+            f"{failsafes} command-timeout hovers; {sum(core.clamps.values())} clamped commands; "
             f"dropped {inbox.dropped} bad messages",
         )
+        process.say_drops(NAME, inbox)
 
 
 def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict) -> bool:

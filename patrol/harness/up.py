@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import secrets
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -143,6 +145,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     sc = process.scenario_from_args(args)
     if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
         raise UserError(f"--speedup: {args.speedup} is not in (0, 1e6]")
+    if not (math.isfinite(args.start_timeout) and 0 < args.start_timeout <= 86400):
+        raise UserError(f"--start-timeout: {args.start_timeout} is not in (0, 86400] s")
     hub = args.hub or (SECURE_HUB if args.secure else zenoh_config.HUB)
     if not hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
         raise UserError(f"--hub: {hub!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
@@ -159,7 +163,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             secure.identity_config(args.secure, who)  # a missing identity: one line, now
     else:
         print(INSECURE_NOTE, file=sys.stderr, flush=True)
-    common = ["--scenario", args.scenario]
+    _check_hub_free(hub)
+    run = secrets.token_hex(4)  # every process of this run shares it (patrol.runtime.clock)
+    common = ["--scenario", args.scenario, "--run", run]
     if args.seed is not None:
         common += ["--seed", str(args.seed)]
     if args.strategy is not None:
@@ -290,8 +296,6 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def _free_udp_ports(n: int) -> list[int]:
     """n distinct loopback UDP ports that were free a moment ago (the OS's ephemeral picks)."""
-    import socket
-
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
     try:
         for s in socks:
@@ -310,6 +314,27 @@ def _need_live_extra() -> None:
 
     if importlib.util.find_spec("foxglove") is None:
         raise UserError("--foxglove needs the live extra: pip install 'patrol[live]'")
+
+
+def _check_hub_free(hub: str) -> None:
+    """Refuse to start a run on a hub another run (or anything) already listens on: its
+    processes would join the other run (two runs must never exchange traffic)."""
+    from patrol.errors import UserError
+
+    proto, _, addr = hub.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return
+    host = host.strip("[]")
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is no listener
+            s.bind((host, int(port)))
+    except OSError as exc:
+        raise UserError(
+            f"--hub {hub}: cannot listen there ({exc.strerror}); another run is probably "
+            "using it: give this run its own --hub (e.g. tcp/127.0.0.1:7448)"
+        ) from None
 
 
 def _die_with_parent() -> None:

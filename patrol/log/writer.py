@@ -284,6 +284,17 @@ class LogWriter:
             stats.message_end_time = t_max
         stats.message_count += n
 
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        """An extra metadata record (e.g. a rotated part's ``patrol.part``)."""
+        self._push()
+        self._w.add_metadata(name, data)
+        if self._private is not None:
+            self._off = self._private[1].count
+
+    def size(self) -> int:
+        """Bytes written to the file so far plus those still in the open chunk (about)."""
+        return self._file.tell() + self._off
+
     def flush(self) -> None:
         """Close the current chunk and push it to disk (bounded loss on SIGKILL)."""
         self._push()

@@ -23,8 +23,9 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 
@@ -69,29 +70,53 @@ def say(name: str, text: str) -> None:
     print(f"{name}: {text}", file=sys.stderr, flush=True)
 
 
+class StampCheck(Protocol):
+    """A process's clock as the inbox sees it (patrol.runtime.clock)."""
+
+    def on_tick(self, tick: wire.Clock) -> str | None: ...
+
+    def check(self, stamp: float) -> str | None: ...
+
+
 class Inbox:
-    """Decodes samples at the edge and counts what it drops.
+    """Decodes samples at the edge and counts what it drops, per key.
 
     ``known`` is the set of UAV ids of the scenario; a message naming any
     other UAV (``uav``, ``leader`` or ``follower``) is rejected as unknown.
+    With a ``clock`` (patrol.runtime.clock), a clock tick that is not the
+    clock and a message stamped too far from it are rejected too. With
+    ``sectors`` (the length of the sector list), a sector index outside it is.
     """
 
-    def __init__(self, name: str, known: Iterable[str]) -> None:
+    def __init__(
+        self,
+        name: str,
+        known: Iterable[str],
+        clock: StampCheck | None = None,
+        sectors: int | None = None,
+    ) -> None:
         self.name = name
         self.known = frozenset(known)
+        self.clock = clock
+        self.sectors = sectors
         self.dropped = 0
+        self.by_key: Counter[str] = Counter()  # rejections per key
 
     def reject(self, key: str, reason: str) -> None:
         self.dropped += 1
+        self.by_key[key] += 1
         if self.dropped <= MAX_REPORTS or self.dropped % EVERY == 0:
             tail = "" if self.dropped <= MAX_REPORTS else f" ({self.dropped} dropped so far)"
             say(self.name, f"dropped {key}: {reason}{tail}")
 
     def decode(self, sample: Any) -> msgspec.Struct | None:
         """The message carried by a Zenoh sample, or None (rejected and counted)."""
-        key = str(sample.key_expr)
+        return self.decode_payload(str(sample.key_expr), sample.payload.to_bytes())
+
+    def decode_payload(self, key: str, payload: bytes) -> msgspec.Struct | None:
+        """The message of `payload` received on `key`, or None (rejected and counted)."""
         try:
-            msg = wire.decode(key, sample.payload.to_bytes())
+            msg = wire.decode(key, payload)
         except wire.DecodeError as exc:
             # wire.decode's message already starts with the key
             self.reject(key, str(exc).removeprefix(f"{key}: "))
@@ -101,7 +126,36 @@ class Inbox:
             if uav is not None and uav not in self.known:
                 self.reject(key, f"unknown UAV {uav!r} in field {field!r} (not in the scenario)")
                 return None
+        return self.admit(key, msg)
+
+    def admit(self, key: str, msg: msgspec.Struct) -> msgspec.Struct | None:
+        """The clock and sector checks of a decoded message: it, or None (rejected, counted)."""
+        clk = self.clock
+        if clk is not None:
+            if isinstance(msg, wire.Clock):
+                why = clk.on_tick(msg)
+            else:
+                stamp = getattr(msg, "stamp", None)
+                why = clk.check(stamp) if isinstance(stamp, float) else None
+            if why is not None:
+                self.reject(key, why)
+                return None
+        if self.sectors is not None:
+            sector = getattr(msg, "sector", None)
+            if isinstance(sector, int) and sector >= self.sectors:
+                self.reject(key, f"sector {sector} is not one of the {self.sectors} sectors")
+                return None
         return msg
+
+    def worst_keys(self, n: int = 3) -> str:
+        """The keys with the most rejections, for a process's summary line."""
+        return ", ".join(f"{k} {c}" for k, c in self.by_key.most_common(n))
+
+
+def say_drops(name: str, inbox: Inbox) -> None:
+    """After a process's summary line: where its rejections came from, if any."""
+    if inbox.dropped:
+        say(name, f"dropped by key: {inbox.worst_keys(5)}")
 
 
 def drain(handler: Any) -> Iterator[Any]:
@@ -175,6 +229,26 @@ def open_or_exit(name: str, cfg: Any) -> Any:
         return 2
     except Stopped:
         return 0
+
+
+def run_args(parser: Any) -> None:
+    """--run: the run id every process of one run shares (a clock of another run is refused)."""
+    import os
+
+    parser.add_argument(
+        "--run",
+        default=os.environ.get("PATROL_RUN", ""),
+        help="this run's id (default $PATROL_RUN; empty: follow the first clock heard)",
+    )
+
+
+def follower(name: str, sc: scen.Scenario, args: Any) -> Any:
+    """The ClockFollower of a process (patrol.runtime.clock) for its scenario and --run."""
+    from patrol.runtime.clock import ClockFollower
+
+    return ClockFollower(
+        sc.max_skew, run=getattr(args, "run", "") or None, say=lambda t: say(name, t)
+    )
 
 
 def scenario_args(parser: Any, env: bool = True) -> None:

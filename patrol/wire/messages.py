@@ -17,14 +17,30 @@ from typing import Annotated, Literal
 
 import msgspec
 
-# |coordinate| bound [m]: far beyond any indoor testbed, small enough to reject garbage.
-Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
-Angle = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]  # [rad], not necessarily wrapped
-Speed = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e3)]  # [m/s]
-Stamp = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e9)]  # sim time [s]
+# The bounds of every number that crosses a process boundary. The scenario
+# (patrol.wire.scenario) uses the same ones: whatever a scenario may say, a
+# message can carry, and a message cannot carry what no scenario allows.
+COORD_MAX = 1.0e5  # [m] |coordinate|: far beyond any indoor testbed, small enough to reject junk
+ANGLE_MAX = 100.0  # [rad] |heading|, not necessarily wrapped
+SPEED_MAX = 100.0  # [m/s] any vehicle's speed (the scenario's V is at most this)
+TURN_RATE_MAX = 100.0  # [rad/s] eq 3's |u|
+STAMP_MAX = 1.0e9  # [s] sim time
+DURATION_MAX = 1.0e7  # [s] a run's length (stamps of a run stay below STAMP_MAX)
+SPEEDUP_MAX = 1.0e6  # sim time per wall time
+SECTORS_MAX = 10_000  # sectors of a region (a 100 x 100 grid); a sector index is below this
+CONTROL_RATE_MIN, CONTROL_RATE_MAX = 1.0, 1000.0  # [Hz]
+
+Coord = Annotated[float, msgspec.Meta(ge=-COORD_MAX, le=COORD_MAX)]
+Angle = Annotated[float, msgspec.Meta(ge=-ANGLE_MAX, le=ANGLE_MAX)]  # [rad]
+Speed = Annotated[float, msgspec.Meta(ge=0.0, le=SPEED_MAX)]  # [m/s]
+Stamp = Annotated[float, msgspec.Meta(ge=0.0, le=STAMP_MAX)]  # sim time [s]
 Weight = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 UavId = Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+# An index into the sector list; a receiver that knows the list also checks it is in range.
+SectorIndex = Annotated[int, msgspec.Meta(ge=0, lt=SECTORS_MAX)]
 Point = tuple[Coord, Coord]
+# A run id (patrol up gives every process of a run the same one): a clock of another run is refused.
+RunId = Annotated[str, msgspec.Meta(max_length=64, pattern=r"^[A-Za-z0-9_-]*$")]
 
 Mode = Literal["transit", "yield", "emergency", "hold"]
 MODES: tuple[str, ...] = ("transit", "yield", "emergency", "hold")
@@ -57,7 +73,7 @@ class Status(msgspec.Struct, frozen=True, kw_only=True):
     uav: UavId
     mode: Mode
     target: Point | None = None
-    sector: int | None = None
+    sector: SectorIndex | None = None
     reason: str = ""  # why the mode was entered (e.g. "peer stale", "planner silent")
 
 
@@ -67,7 +83,7 @@ class Target(msgspec.Struct, frozen=True, kw_only=True):
     stamp: Stamp
     uav: UavId
     target: Point
-    sector: int | None = None
+    sector: SectorIndex | None = None
     mode: Mode = "transit"
     leader: UavId | None = None
 
@@ -82,7 +98,7 @@ class Assignment(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True):
 
     stamp: Stamp
     uav: UavId
-    sector: int  # index into the scenario's sector list
+    sector: SectorIndex  # index into the scenario's sector list
     waypoint: Point
     draw: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)]  # the uniform w of the roulette
     weights_before: list[Weight]
@@ -106,7 +122,8 @@ class Clock(msgspec.Struct, frozen=True, kw_only=True):
     """Sim -> everyone: the sim time and speed-up that all processes follow."""
 
     stamp: Stamp
-    speedup: Annotated[float, msgspec.Meta(gt=0.0, le=1.0e6)] = 1.0
+    speedup: Annotated[float, msgspec.Meta(gt=0.0, le=SPEEDUP_MAX)] = 1.0
+    run: RunId = ""  # the run this clock belongs to ("" in logs from before run ids)
 
 
 class Liveliness(msgspec.Struct, frozen=True, kw_only=True):

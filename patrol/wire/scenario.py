@@ -18,10 +18,25 @@ from typing import Annotated, Literal, TypeVar
 import msgspec
 
 from patrol.errors import UserError
+from patrol.wire.messages import (
+    CONTROL_RATE_MAX,
+    CONTROL_RATE_MIN,
+    COORD_MAX,
+    DURATION_MAX,
+    SECTORS_MAX,
+    SPEED_MAX,
+    TURN_RATE_MAX,
+    Angle,
+    Point,
+    UavId,
+)
 
+# Bounds shared with the wire (patrol.wire.messages): a scenario cannot say what a message
+# cannot carry (positions, speeds, rates, sector counts, durations).
 Length = Annotated[float, msgspec.Meta(gt=0.0, le=1.0e4)]
-Coord = Annotated[float, msgspec.Meta(ge=-1.0e5, le=1.0e5)]
-Point = tuple[Coord, Coord]
+# A scenario's vehicle count; what a machine can fly at the control rate is less
+# (patrol.harness.capacity checks it for `patrol up` and `patrol simulate`).
+VEHICLES_MAX = 1000
 AvoidMode = Literal["default", "paper", "emergency", "none"]
 AVOID_MODES: tuple[str, ...] = ("default", "paper", "emergency", "none")
 # How the planner draws the next sector (planner.strategies): the paper's eqs 4-8 or another.
@@ -56,12 +71,12 @@ class Region(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 
 class Vehicle(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    id: Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
+    id: UavId
     start: Point
-    heading: Annotated[float, msgspec.Meta(ge=-10.0, le=10.0)] = 0.0  # [rad]
-    speed: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 0.5  # V [m/s], eqs 1-2
+    heading: Angle = 0.0  # [rad]
+    speed: Annotated[float, msgspec.Meta(gt=0.0, le=SPEED_MAX)] = 0.5  # V [m/s], eqs 1-2
     # Turn-rate limit |u| [rad/s] of eq 3; None = the paper's instantaneous heading change.
-    turn_rate: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] | None = None
+    turn_rate: Annotated[float, msgspec.Meta(gt=0.0, le=TURN_RATE_MAX)] | None = None
 
 
 class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -73,10 +88,12 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     r_a: Length = 1.0  # avoidance radius [m]
     r_s: Length = 0.5  # safe radius [m], eq 18
     d_collision: Length = 0.3  # separation below which two airframes touch [m]
-    control_rate: Annotated[float, msgspec.Meta(gt=0.0, le=1000.0)] = 10.0  # [Hz]
+    control_rate: Annotated[float, msgspec.Meta(ge=CONTROL_RATE_MIN, le=CONTROL_RATE_MAX)] = (
+        10.0  # [Hz]
+    )
     waypoint_tolerance: Length = 0.1  # a waypoint is reached within this [m]
     seed: Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)] = 0
-    duration: Annotated[float, msgspec.Meta(gt=0.0, le=1.0e7)] = 120.0  # [s]
+    duration: Annotated[float, msgspec.Meta(gt=0.0, le=DURATION_MAX)] = 120.0  # [s]
     mode: AvoidMode = "default"
     # Per-UAV scripted waypoint lists; a scripted UAV flies its list, then patrols.
     scripted: dict[str, list[Point]] = {}
@@ -89,6 +106,9 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # A sector is seen when a UAV is within this of its waypoint [m] (patrol report's
     # idleness and capture figures; the tempo strategy's pass-over prediction). None = r_a.
     detection_radius: Length | None = None
+    # [s] of sim time: a message stamped further than this (plus half a second of wall time
+    # at the run's speed-up) from the receiver's clock is rejected (patrol.runtime.clock)
+    max_skew: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 2.0
 
     @property
     def rho(self) -> float:
@@ -133,9 +153,23 @@ def region_sectors(reg: Region) -> list[tuple[float, float]]:
         for cell in reg.grid.exclude:
             if not (0 <= cell[0] < reg.grid.rows and 0 <= cell[1] < reg.grid.cols):
                 raise ScenarioError(f"region.grid.exclude: cell {list(cell)} is outside the grid")
+    if reg.waypoints is not None and len(reg.waypoints) > SECTORS_MAX:
+        n = len(reg.waypoints)
+        raise ScenarioError(f"region.waypoints: {n} sectors, at most {SECTORS_MAX}")
     sectors = sectors_of(reg)
     if not sectors:
         raise ScenarioError("region: no visitable sectors")
+    for i, (x, y) in enumerate(sectors):
+        if not (abs(x) <= COORD_MAX and abs(y) <= COORD_MAX):
+            raise ScenarioError(
+                f"region: sector {i} at [{x:g}, {y:g}] is beyond the wire's +-{COORD_MAX:g} m "
+                "bound (no message could carry it)"
+            )
+    seen: dict[tuple[float, float], int] = {}
+    for i, p in enumerate(sectors):
+        if p in seen:
+            raise ScenarioError(f"region: sectors {seen[p]} and {i} are the same point {list(p)}")
+        seen[p] = i
     return sectors
 
 
@@ -159,12 +193,35 @@ def validate(sc: Scenario) -> Scenario:
         raise ScenarioError(
             f"r_s: need d_collision < r_s < r_a, got {sc.d_collision} < {sc.r_s} < {sc.r_a}"
         )
+    _check_starts(sc)
+    if sc.dt >= min(sc.peer_timeout, sc.target_timeout):
+        raise ScenarioError(
+            f"control_rate: {sc.control_rate} Hz gives a period of {sc.dt:g} s, not shorter than "
+            f"peer_timeout ({sc.peer_timeout} s) and target_timeout ({sc.target_timeout} s): "
+            "every pose and target would be stale"
+        )
     for uav, points in sc.scripted.items():
         if uav not in ids:
             raise ScenarioError(f"scripted: {uav!r} is not a vehicle id")
         if not points:
             raise ScenarioError(f"scripted.{uav}: empty waypoint list")
     return sc
+
+
+def _check_starts(sc: Scenario) -> None:
+    """No two vehicles start within r_s of each other (coincident starts included): such a
+    run begins with a loss of separation, and eqs 19-20 have no direction for coincident UAVs."""
+    vs = sc.vehicles
+    if len(vs) > VEHICLES_MAX:
+        raise ScenarioError(f"vehicles: {len(vs)} vehicles, at most {VEHICLES_MAX}")
+    for i, a in enumerate(vs):
+        for b in vs[i + 1 :]:
+            d = math.hypot(a.start[0] - b.start[0], a.start[1] - b.start[1])
+            if d <= sc.r_s:
+                what = "the same point" if d == 0.0 else f"{d:.3f} m apart"
+                raise ScenarioError(
+                    f"vehicles: {a.id} and {b.id} start at {what}, within r_s = {sc.r_s} m"
+                )
 
 
 def check_weights(weights: list[float], n: int, field: str) -> None:
