@@ -152,6 +152,7 @@ class OnboardCore:
         self.emergency_steps = 0  # steps flown in emergency
         self.rejected_targets = 0  # dropped by onboard/guard.py (stale or future stamp)
         self.rejected_peers = 0  # dropped by onboard/guard.py (future, out of order, jump)
+        self.last_now = -math.inf  # [s] the previous step's time (a jump back re-bases timers)
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
@@ -193,6 +194,9 @@ class OnboardCore:
     def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
         p = self.p
         pos = (own.x, own.y)
+        if now < self.last_now:
+            self._time_went_back(now)
+        self.last_now = now
         if self.departed:
             for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
                 del self.departed[pid]
@@ -217,7 +221,9 @@ class OnboardCore:
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
             min_sep = min(min_sep, sep)
             age = now - peer.stamp
-            if age > p.peer_timeout:
+            if (
+                age > p.peer_timeout or -age > p.peer_timeout
+            ):  # a pose from the future is suspect too
                 stale.append(pid)
             elif sep * sep < reach_sq:
                 vx = peer.speed * math.cos(peer.heading)
@@ -374,6 +380,15 @@ class OnboardCore:
         )
         self.heading = heading
         return speed
+
+    def _time_went_back(self, now: float) -> None:
+        """Time jumped back (a restarted sim, or a forged stamp got in): no timer may wait for
+        the old time to come back, so every saved time later than `now` becomes `now`."""
+        self.target_received = min(self.target_received, now)
+        self.emergency_since = min(self.emergency_since, now)
+        self.last_status_time = min(self.last_status_time, now)
+        for pid, t in self.departed.items():
+            self.departed[pid] = min(t, now)
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:
         t = self.target

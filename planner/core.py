@@ -121,6 +121,7 @@ class PlannerCore:
             if params.strategy == "paper"
             else Strategy(params.strategy, params.sectors, params.detection_radius)
         )
+        self.last_now = -math.inf  # [s] the previous step's time (a jump back re-bases timers)
 
     # --- membership (liveliness) ------------------------------------------
     def add_uav(self, uav: str) -> None:
@@ -138,6 +139,9 @@ class PlannerCore:
 
     # --- step ---------------------------------------------------------------
     def step(self, now: float, poses: Mapping[str, Pose]) -> list[msgspec.Struct]:
+        if now < self.last_now:
+            self._time_went_back(now)
+        self.last_now = now
         out: list[msgspec.Struct] = []
         plans = self.plans
         live = [u for u in plans if u in poses]
@@ -179,6 +183,16 @@ class PlannerCore:
                 out.extend(self._monitor(now, live, pos))
         out.extend(self._targets(now, live, pos, poses))
         return out
+
+    def _time_went_back(self, now: float) -> None:
+        """Time jumped back (a restarted sim, a forged clock tick): every saved time later than
+        `now` becomes `now`, so heartbeats, cool-downs and timeouts cannot wait for it."""
+        for plan in self.plans.values():
+            plan.last_sent_time = min(plan.last_sent_time, now)
+        for pair, t in self.released_at.items():
+            self.released_at[pair] = min(t, now)
+        for c in self.conflicts:
+            c.started = min(c.started, now)
 
     # --- patrol -------------------------------------------------------------
     def _next_waypoint(self, u: str, now: float) -> Assignment | None:

@@ -8,20 +8,28 @@ clock's stamp and publishes what it returns: ``Target`` on
 ``patrol/uav/{id}/target``, ``Assignment`` on ``patrol/planner/assignment``,
 ``Conflict`` on ``patrol/planner/conflict``.
 
-A planner that falls behind sees only the newest clock tick (a ring of one)
-and steps once for it: it never replays missed ticks. Restarted, it begins
-afresh from the scenario (weights of eq 4, seed, scripted waypoints).
+A planner that falls behind steps once, at the newest accepted clock tick:
+it never replays missed ticks.
+
+With ``--state FILE`` the planner's state (weights, exclusions, sector list,
+plans, conflicts, the Generator) is checkpointed atomically at every change,
+before anything that follows from it is published or confirmed to the
+operator (planner.checkpoint), and restored at start: a planner killed and
+restarted goes on with exactly the weights and operator changes it had.
+Without it, a restarted planner begins afresh from the scenario.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from patrol import wire
 from patrol.runtime import process, zenoh_config
 from patrol.wire import Pose
-from planner import operator_node
+from patrol.wire import scenario as scen
+from planner import checkpoint, operator_node
 from planner.core import PlannerCore, params_from
 
 NAME = "planner"
@@ -31,6 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m planner", description=__doc__.splitlines()[0])
     process.scenario_args(p)
     process.run_args(p)
+    p.add_argument(
+        "--state",
+        metavar="FILE",
+        help="checkpoint file: restored at start, rewritten atomically at every change",
+    )
     zenoh_config.add_args(p)
     return p
 
@@ -47,6 +60,38 @@ def main(argv: list[str] | None = None) -> int:
     clock_follower = process.follower(NAME, sc, args)
     inbox = process.Inbox(NAME, ids, clock_follower)
     core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
+    state = Path(args.state) if args.state else None
+    sc_hash = checkpoint.scenario_hash(scen.to_json(sc))
+    if state is not None:
+        try:
+            cp = checkpoint.load(state)
+        except checkpoint.CheckpointError as exc:
+            process.say(NAME, f"error: {exc}")
+            return 2
+        if cp is not None and cp.scenario != sc_hash:
+            process.say(NAME, f"error: {state}: checkpoint of another scenario; remove it")
+            return 2
+        if cp is not None and cp.run != args.run:
+            process.say(NAME, f"{state}: checkpoint of run {cp.run!r}, not {args.run!r}: ignored")
+        elif cp is not None:
+            checkpoint.restore(core, cp)
+            process.say(
+                NAME,
+                f"restored {state} (t={cp.stamp:.2f} s): weights {cp.weights}, "
+                f"excluded {cp.excluded}, {len(cp.plans)} plans, {len(cp.conflicts)} conflicts",
+            )
+    saved = checkpoint.fingerprint(core)
+
+    def commit(at: float) -> None:
+        """Checkpoint the core if it changed (before what follows from it goes out)."""
+        nonlocal saved
+        if state is None:
+            return
+        now_fp = checkpoint.fingerprint(core)
+        if now_fp != saved:
+            checkpoint.save(state, checkpoint.snapshot(core, at, sc_hash, args.run))
+            saved = now_fp
+
     live: set[str] = set()
     poses: dict[str, Pose] = {}
     now = 0.0
@@ -79,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                 pubs[wire.planner_key(m)].put(wire.encode(m))
 
         port = operator_node.declare(session)  # operator requests (patrol op), docs/operator.md
+        port.commit = commit
         token = session.liveliness().declare_token(wire.alive_key("planner", "planner"))
         try:
             while True:
@@ -98,14 +144,18 @@ def main(argv: list[str] | None = None) -> int:
                     elif not is_alive and uav in live:
                         live.discard(uav)
                         poses.pop(uav, None)
-                        publish(core.remove_uav(uav))
+                        out = core.remove_uav(uav)
+                        commit(now)
+                        publish(out)
                         process.say(NAME, f"{uav} left at t={now:.2f} s")
                 for s in process.drain(pose_sub):
                     msg = inbox.decode(s)
                     if isinstance(msg, Pose) and msg.uav in live:
                         poses[msg.uav] = msg
                 publish(port.drain(core, now))
-                publish(core.step(now, poses))
+                out = core.step(now, poses)
+                commit(now)
+                publish(out)
                 steps += 1
         finally:
             token.undeclare()

@@ -18,6 +18,7 @@ In planner/node.py::
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -45,8 +46,11 @@ class OperatorPort:
     """The queryable and the log publisher of the operator link, on one open session."""
 
     def __init__(self, session: Any, queue: int = QUEUE) -> None:
+        """``commit`` (set by the planner) runs after a request changed the core and before
+        the operator hears the answer: an accepted change is on disk when it is confirmed."""
         import zenoh
 
+        self.commit: Callable[[float], None] = lambda _now: None
         self._queryable = session.declare_queryable(
             wire.OPERATOR_REQUEST_KEY, zenoh.handlers.FifoChannel(queue)
         )
@@ -80,6 +84,7 @@ class OperatorPort:
             )
         else:
             rep, out = operator.apply(core, request, now)
+            self.commit(now)
             event = OperatorEvent(
                 stamp=now,
                 operator=request.operator,
