@@ -16,7 +16,7 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 from patrol import wire
-from patrol.runtime import process
+from patrol.runtime import process, zenoh_config
 
 
 class VehicleLink(ABC):
@@ -49,7 +49,7 @@ class SimLink(VehicleLink):
         self.uav = uav
         self.inbox = inbox
         self._sub = session.declare_subscriber(wire.state_key(uav), zenoh.handlers.RingChannel(1))
-        self._pub = session.declare_publisher(wire.command_key(uav), express=True)
+        self._pub = session.declare_publisher(wire.command_key(uav), **zenoh_config.control_qos())
 
     def recv_state(self) -> wire.Pose:
         while True:

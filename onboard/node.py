@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
-        pose_pub = session.declare_publisher(wire.pose_key(uav), express=True)
-        status_pub = session.declare_publisher(wire.status_key(uav))
+        pose_pub = session.declare_publisher(wire.pose_key(uav), **zenoh_config.control_qos())
+        status_pub = session.declare_publisher(wire.status_key(uav), **zenoh_config.event_qos())
         try:
             link = _open_link(args, sc, session, uav, inbox)
         except (OSError, ImportError) as exc:  # no such serial port, UDP port taken, no pyserial

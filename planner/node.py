@@ -113,11 +113,17 @@ def main(argv: list[str] | None = None) -> int:
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
         pubs: dict[str, Any] = {
-            wire.ASSIGNMENT_KEY: session.declare_publisher(wire.ASSIGNMENT_KEY),
-            wire.CONFLICT_KEY: session.declare_publisher(wire.CONFLICT_KEY),
+            wire.ASSIGNMENT_KEY: session.declare_publisher(
+                wire.ASSIGNMENT_KEY, **zenoh_config.event_qos()
+            ),
+            wire.CONFLICT_KEY: session.declare_publisher(
+                wire.CONFLICT_KEY, **zenoh_config.event_qos()
+            ),
         }
         for u in ids:
-            pubs[wire.target_key(u)] = session.declare_publisher(wire.target_key(u), express=True)
+            pubs[wire.target_key(u)] = session.declare_publisher(
+                wire.target_key(u), **zenoh_config.control_qos()
+            )
 
         def publish(msgs: list[Any]) -> None:
             for m in msgs:

@@ -33,9 +33,15 @@ from patrol import wire
 from patrol.errors import UserError
 from patrol.wire import scenario as scen
 
-# A process prints the first MAX_REPORTS rejections one per line, then every EVERY-th.
+# A process prints the first MAX_REPORTS rejections one per line, then the 200th, 500th,
+# 1000th, 2000th, ... (a flood of a million is a few dozen lines, not thousands).
 MAX_REPORTS = 100
-EVERY = 1000
+
+
+def _milestone(n: int) -> bool:
+    while n >= 10 and n % 10 == 0:
+        n //= 10
+    return n in (1, 2, 5)
 
 
 class Stopped(Exception):
@@ -105,7 +111,7 @@ class Inbox:
     def reject(self, key: str, reason: str) -> None:
         self.dropped += 1
         self.by_key[key] += 1
-        if self.dropped <= MAX_REPORTS or self.dropped % EVERY == 0:
+        if self.dropped <= MAX_REPORTS or _milestone(self.dropped):
             tail = "" if self.dropped <= MAX_REPORTS else f" ({self.dropped} dropped so far)"
             say(self.name, f"dropped {key}: {reason}{tail}")
 

@@ -161,3 +161,23 @@ def config_or_exit(
     except UserError as exc:  # SecureError: a missing or wrong profile directory
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         return 2
+
+
+def control_qos() -> dict[str, Any]:
+    """Publisher options of the control loop (clock, vehicle state, command, pose, target):
+    express, and a priority above the default, so that bulk or junk traffic at the default
+    priority queues behind them on every link and cannot make them drop."""
+    import zenoh
+
+    return {
+        "express": True,
+        "priority": zenoh.Priority.INTERACTIVE_HIGH,
+        "congestion_control": zenoh.CongestionControl.BLOCK,
+    }
+
+
+def event_qos() -> dict[str, Any]:
+    """Publisher options of the run's events (status, assignment, conflict): above default."""
+    import zenoh
+
+    return {"priority": zenoh.Priority.DATA_HIGH}

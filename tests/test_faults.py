@@ -1,0 +1,209 @@
+"""The issue's probes over real processes: forged stamps, a junk flood, two runs on one machine."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+from mcap.reader import make_reader
+
+from patrol import wire
+from patrol.log import contract, reader
+from patrol.log.writer import NS
+from patrol.runtime import process
+from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
+
+
+def _up(tmp: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "patrol.cli", "up", "--hub", hub(port), "--no-status", *extra]
+    return subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=open(tmp / "up.stdout", "wb"),
+        stderr=open(tmp / "up.stderr", "wb"),
+    )
+
+
+def test_forged_far_stamps_are_rejected_and_change_nothing(tmp_path: Path) -> None:
+    """Rows 1-3: a clock tick, a vehicle state (at the peer's position) and a pose, each
+    stamped 1e8 and of the right run: every receiver rejects them, the patrol goes on, and
+    the log ends where the clock ended."""
+    port = free_port()
+    log_path = tmp_path / "up.mcap"
+    up = _up(tmp_path, port, "--duration", "60", "--speedup", "5", "--log", str(log_path))
+    err_path = tmp_path / "up.stderr"
+
+    def reported(proc: str, key: str, what: str) -> bool:
+        text = err_path.read_text()
+        return re.search(rf"^{proc}: dropped {re.escape(key)}: .*{what}", text, re.M) is not None
+
+    try:
+        with bus(port) as b:
+            clock = b.session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
+            b.until(lambda: b.t >= 5.0 and len(b.assignments()) >= 2, "the patrol to run")
+            tick = wire.decode(wire.CLOCK_KEY, clock.recv().payload.to_bytes())
+            assert isinstance(tick, wire.Clock) and tick.run
+            p2 = b.latest["uav2"]
+            forged = {
+                wire.CLOCK_KEY: wire.Clock(stamp=1e8, speedup=tick.speedup, run=tick.run),
+                wire.state_key("uav1"): wire.Pose(
+                    stamp=1e8, uav="uav1", x=p2.x, y=p2.y, heading=0.0, speed=0.5
+                ),
+                wire.pose_key("uav1"): wire.Pose(
+                    stamp=1e8, uav="uav1", x=p2.x, y=p2.y, heading=0.0, speed=0.5
+                ),
+            }
+            must = [
+                ("planner", wire.CLOCK_KEY, "ahead of the clock"),
+                ("onboard uav1", wire.CLOCK_KEY, "ahead of the clock"),
+                ("recorder", wire.CLOCK_KEY, "ahead of the clock"),
+                ("onboard uav1", wire.state_key("uav1"), "ahead of the clock"),
+                ("onboard uav2", wire.pose_key("uav1"), "ahead of the clock"),
+                ("recorder", wire.pose_key("uav1"), "ahead of the clock"),
+                ("sim", wire.CLOCK_KEY, "ahead of the clock|foreign"),
+            ]
+            t_inject = b.t
+            for proc, key, what in must:
+                if proc == "sim":
+                    continue  # the sim hears its own clock only as a foreign-run check
+
+                def seen(proc: str = proc, key: str = key, what: str = what) -> bool:
+                    if reported(proc, key, what):
+                        return True
+                    b.put_matched(key, wire.encode(forged[key]))
+                    return False
+
+                wait_for(seen, f"{proc} to reject a forged {key}")
+            t_done = b.t
+            b.until(lambda: b.t >= t_done + 5.0, "five more seconds of patrol")
+            # uav1 neither held as 'planner silent' nor escaped from its forged self
+            late = [s for s in b.statuses if s.uav == "uav1" and s.stamp > t_inject]
+            assert late and not [s for s in late if s.reason == "planner silent"]
+            assert not [s for s in late if s.mode == "emergency"]
+            assert all(s.stamp < 100.0 for s in b.statuses)
+        rc = up.wait(DEADLINE * 2)
+    finally:
+        if up.poll() is None:
+            up.kill()
+    err = err_path.read_text()
+    assert rc == 0, err
+    assert "Traceback" not in err
+    assert contract.check(log_path) == []
+    log = reader.read(log_path)
+    assert max(r.log_time for r in log.records) < 61.0
+    # the Foxglove scene goes on after the injection (a 1e8 stamp used to end it)
+    with open(log_path, "rb") as f:
+        scene = [
+            m.log_time / NS
+            for _s, ch, m in make_reader(f).iter_messages()
+            if ch.topic == "foxglove/scene"
+        ]
+    assert max(scene) > t_done + 4.0
+
+
+FLOOD = """
+import sys, time, zenoh
+from patrol.runtime import zenoh_config
+import argparse
+ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=[sys.argv[1]], listen=None)
+with zenoh.open(zenoh_config.config(ns)) as s:
+    pub = s.declare_publisher(sys.argv[2])
+    token = s.liveliness().declare_token("patrol/alive/flood/flood")
+    junk = b"x" * 100
+    n = 0
+    end = time.monotonic() + float(sys.argv[3])
+    while time.monotonic() < end:
+        for _ in range(1000):
+            pub.put(junk)
+        n += 1000
+    print(n, flush=True)
+"""
+
+
+def test_a_junk_flood_on_one_key_loses_no_real_message(tmp_path: Path) -> None:
+    """Row 7: junk at full speed on one key while the sim runs; the log holds every clock
+    tick and every vehicle state, and the recorder counts the junk per key."""
+    port = free_port()
+    scenario = "paper"
+    log_path = tmp_path / "flood.mcap"
+    flood_key = wire.status_key("uav1")
+    waits = ["--wait", "recorder/recorder", "--wait", "flood/flood"]
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, scenario, "--speedup", "5", "--duration", "30", *waits),
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, scenario, "--log", str(log_path)))
+    flood = subprocess.Popen(
+        [sys.executable, "-c", FLOOD, hub(port), flood_key, "12"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        assert sim.wait(DEADLINE * 2) == 0, sim.stderr()
+        sent = int(flood.communicate(timeout=DEADLINE)[0].split()[-1])
+    finally:
+        if flood.poll() is None:
+            flood.kill()
+        rec.stop()
+        sim.stop()
+    err = rec.stderr()
+    n = round(30.0 / 0.1)
+    log = reader.read(log_path)
+    clocks = sorted(round(r.log_time, 1) for r in log.records if r.topic == wire.CLOCK_KEY)
+    missing = sorted({round(0.1 * k, 1) for k in range(n)} - set(clocks))
+    assert missing == [], err[-3000:]
+    for u in ("uav1", "uav2"):
+        assert len([r for r in log.records if r.topic == wire.state_key(u)]) == n, err[-3000:]
+    assert sent > 100_000
+    m = re.search(r"dropped (\d+) bad messages", err)
+    assert m is not None and int(m.group(1)) > 0
+    assert flood_key in err  # the junk is reported with its key
+
+
+def test_two_runs_on_one_hub_are_refused(tmp_path: Path) -> None:
+    """Row 9: a second `patrol up` on a hub in use exits at once with one line; two sims
+    of different runs on one bus both refuse the other's clock and stop."""
+    port = free_port()
+    first = _up(tmp_path, port, "--duration", "600", "--log", str(tmp_path / "a.mcap"))
+    try:
+        with bus(port) as b:
+            b.until(lambda: b.t > 0.5, "the first run's clock")
+            t0 = time.monotonic()
+            r = subprocess.run(
+                [sys.executable, "-m", "patrol.cli", "up", "--hub", hub(port), "--no-status"],
+                capture_output=True,
+                text=True,
+                timeout=DEADLINE,
+            )
+            assert time.monotonic() - t0 < 30.0
+            assert r.returncode == 2
+            lines = r.stderr.strip().splitlines()
+            assert len(lines) == 1 and "cannot listen there" in lines[0], r.stderr
+            n_before = b.t
+            b.until(lambda: b.t > n_before + 0.5, "the first run to go on")
+    finally:
+        first.terminate()
+        first.wait(DEADLINE)
+    p1, p2 = free_port(), free_port()
+    s1 = Proc(tmp_path, "sim1", "sim", *sim_args(p1, "paper", "--run", "a", "--duration", "600"))
+    s2 = Proc(
+        tmp_path,
+        "sim2",
+        "sim",
+        *sim_args(p2, "paper", "--run", "b", "--duration", "600", "--connect", hub(p1)),
+    )
+    try:
+        assert s2.wait(DEADLINE) == 2
+        assert s1.wait(DEADLINE) == 2
+    finally:
+        s1.stop()
+        s2.stop()
+    for s in (s1, s2):
+        assert "another run's clock is on this bus" in s.stderr()
+    assert process.MAX_REPORTS > 0

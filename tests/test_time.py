@@ -1,0 +1,150 @@
+"""Time cannot be forged: the clock follower, the stamp check, and cores that survive a jump."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from onboard.core import OnboardCore, params_from
+from patrol import wire
+from patrol.runtime.clock import RESYNC_TICKS, ClockFollower, OwnClock
+from patrol.runtime.process import Inbox
+from patrol.wire import scenario as scen
+from planner.core import PlannerCore
+from planner.core import params_from as planner_params
+
+
+class Wall:
+    """A wall clock the test moves by hand [s]."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _tick(stamp: float, speedup: float = 1.0, run: str = "r") -> wire.Clock:
+    return wire.Clock(stamp=stamp, speedup=speedup, run=run)
+
+
+def test_a_far_future_clock_tick_is_rejected_and_the_clock_goes_on() -> None:
+    wall = Wall()
+    said: list[str] = []
+    c = ClockFollower(2.0, run="r", wall=wall, say=said.append)
+    for k in range(20):
+        assert c.on_tick(_tick(0.1 * k)) is None
+        wall.t += 0.1
+    why = c.on_tick(_tick(1e8))
+    assert why is not None and "ahead of the clock" in why
+    assert c.latest < 2.1
+    assert c.on_tick(_tick(2.0)) is None  # the real clock is still followed
+    assert c.check(1e8) is not None and "ahead" in c.check(1e8)  # type: ignore[operator]
+    assert c.check(0.0) is None  # 2 s behind: within max_skew + wall jitter
+    assert c.check(2.1) is None
+    assert said == []
+
+
+def test_a_late_sim_is_never_ahead_and_a_slow_reader_keeps_up() -> None:
+    wall = Wall()
+    c = ClockFollower(2.0, run="r", wall=wall)
+    assert c.on_tick(_tick(0.0, speedup=10.0)) is None
+    wall.t += 5.0  # the reader stalled 5 s of wall: 50 s of sim were published meanwhile
+    for k in range(1, 501):
+        assert c.on_tick(_tick(0.1 * k, speedup=10.0)) is None  # read in one burst
+
+
+def test_a_restarted_sim_is_followed_after_agreeing_ticks_said_once() -> None:
+    wall = Wall()
+    said: list[str] = []
+    c = ClockFollower(2.0, run="r", wall=wall, say=said.append)
+    for k in range(100):
+        c.on_tick(_tick(0.1 * k))
+        wall.t += 0.1
+    rejected = 0
+    for k in range(RESYNC_TICKS):
+        rejected += c.on_tick(_tick(0.1 * k)) is not None
+        wall.t += 0.1
+    assert rejected == RESYNC_TICKS - 1
+    assert c.latest < 1.0 and c.resyncs == 1
+    assert len(said) == 1 and "went back" in said[0]
+
+
+def test_a_forged_first_tick_is_outvoted_by_the_real_clock() -> None:
+    wall = Wall()
+    c = ClockFollower(2.0, run="r", wall=wall)
+    assert c.on_tick(_tick(1e8)) is None  # nothing to compare with yet
+    for k in range(RESYNC_TICKS):
+        c.on_tick(_tick(0.1 * k))
+        wall.t += 0.1
+    assert c.latest < 1.0
+
+
+def test_a_foreign_clock_is_refused_and_the_first_run_is_locked_in() -> None:
+    said: list[str] = []
+    c = ClockFollower(2.0, run=None, wall=Wall(), say=said.append)
+    assert c.on_tick(_tick(0.0, run="a")) is None
+    why = c.on_tick(_tick(0.1, run="b"))
+    assert why is not None and "foreign clock of run 'b'" in why
+    assert c.foreign == 1 and len(said) == 1
+    own = OwnClock(2.0, 1.0, "a")
+    assert own.on_tick(_tick(0.0, run="a")) is None
+    assert own.on_tick(_tick(0.0, run="b")) is not None and own.foreign == 1
+
+
+def test_inbox_rejects_far_stamps_and_unknown_sectors_and_counts_per_key() -> None:
+    wall = Wall()
+    c = ClockFollower(2.0, run="r", wall=wall)
+    inbox = Inbox("t", ["uav1", "uav2"], c, sectors=8)
+    assert inbox.decode_payload(wire.CLOCK_KEY, wire.encode(_tick(5.0))) is not None
+    far = wire.Pose(stamp=1e8, uav="uav2", x=1, y=1, heading=0, speed=0)
+    assert inbox.decode_payload(wire.pose_key("uav2"), wire.encode(far)) is None
+    tgt = wire.Target(stamp=5.0, uav="uav1", target=(1, 1), sector=8)
+    assert inbox.decode_payload(wire.target_key("uav1"), wire.encode(tgt)) is None
+    ok = wire.Target(stamp=5.0, uav="uav1", target=(1, 1), sector=7)
+    assert inbox.decode_payload(wire.target_key("uav1"), wire.encode(ok)) == ok
+    assert inbox.by_key == {wire.pose_key("uav2"): 1, wire.target_key("uav1"): 1}
+    huge = b'{"stamp":5.0,"uav":"uav1","target":[1,1],"sector":' + b"1" + b"0" * 30 + b"}"
+    assert inbox.decode_payload(wire.target_key("uav1"), huge) is None  # the wire's bound
+
+
+def test_onboard_emergency_ends_after_a_forged_jump_of_its_own_time() -> None:
+    """The issue's probe: one own state stamped 1e8 at the peer's position. Even if it got
+    past the inbox, the emergency it starts must end when time comes back."""
+    sc = scen.load("paper")
+    core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
+    peer = wire.Pose(stamp=1.0, uav="uav2", x=5.0, y=5.0, heading=0.0, speed=0.0)
+    core.on_peer(peer)
+    core.on_target(wire.Target(stamp=1.0, uav="uav1", target=(1.0, 5.0)), 1.0)
+    forged = wire.Pose(stamp=1e8, uav="uav1", x=5.0, y=5.0, heading=0.0, speed=0.5)
+    core.step(1e8, forged)
+    assert core.mode == "emergency"
+    t = 1.1
+    for _ in range(30):
+        own = wire.Pose(stamp=t, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+        core.on_peer(wire.Pose(stamp=t, uav="uav2", x=5.0, y=5.0, heading=0.0, speed=0.0))
+        core.on_target(wire.Target(stamp=t, uav="uav1", target=(1.0, 5.0)), t)
+        core.step(t, own)
+        t += 0.1
+    assert core.mode == "transit"
+
+
+def test_planner_heartbeats_go_on_after_a_forged_clock_tick() -> None:
+    """The issue's probe: a clock tick at 1e8 froze the target heartbeat (uav1 held with
+    'planner silent'); after time comes back the targets are sent every target_period."""
+    sc = scen.load("paper")
+    core = PlannerCore(["uav1", "uav2"], planner_params(sc, "default"), sc.seed)
+    poses = {
+        v.id: wire.Pose(stamp=0.0, uav=v.id, x=v.start[0], y=v.start[1], heading=0.0, speed=0.0)
+        for v in sc.vehicles
+    }
+    core.step(0.0, poses)
+    core.step(1e8, poses)
+    sent = [
+        m.stamp
+        for k in range(1, 40)
+        for m in core.step(0.1 * k, poses)
+        if isinstance(m, wire.Target) and m.uav == "uav1"
+    ]
+    assert len(sent) >= 6 and max(b - a for a, b in itertools.pairwise(sent)) <= 0.61
+    assert not math.isinf(core.last_now)
