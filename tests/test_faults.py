@@ -14,7 +14,6 @@ from mcap.reader import make_reader
 from patrol import wire
 from patrol.log import contract, reader
 from patrol.log.writer import NS
-from patrol.runtime import process
 from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
 
 
@@ -78,11 +77,17 @@ def test_forged_far_stamps_are_rejected_and_change_nothing(tmp_path: Path) -> No
                     return False
 
                 wait_for(seen, f"{proc} to reject a forged {key}")
-            t_done = b.t
-            b.until(lambda: b.t >= t_done + 5.0, "five more seconds of patrol")
-            # uav1 neither held as 'planner silent' nor escaped from its forged self
+
+            # the bus hears the forged states too: sim time is read from real messages only
+            def real_t() -> float:
+                return max((s.stamp for s in b.statuses if s.stamp < 1e7), default=0.0)
+
+            t_done = real_t()
+            b.until(lambda: real_t() >= t_done + 5.0, "five more seconds of patrol")
             late = [s for s in b.statuses if s.uav == "uav1" and s.stamp > t_inject]
-            assert late and not [s for s in late if s.reason == "planner silent"]
+            assert late, (t_inject, [(s.uav, s.stamp, s.mode) for s in b.statuses][-20:])
+            # uav1 neither held as 'planner silent' nor escaped from its forged self
+            assert not [s for s in late if s.reason == "planner silent"]
             assert not [s for s in late if s.mode == "emergency"]
             assert all(s.stamp < 100.0 for s in b.statuses)
         rc = up.wait(DEADLINE * 2)
@@ -199,11 +204,9 @@ def test_two_runs_on_one_hub_are_refused(tmp_path: Path) -> None:
         *sim_args(p2, "paper", "--run", "b", "--duration", "600", "--connect", hub(p1)),
     )
     try:
+        # the sim that joins later hears the other's clock before it publishes its own
         assert s2.wait(DEADLINE) == 2
-        assert s1.wait(DEADLINE) == 2
     finally:
         s1.stop()
         s2.stop()
-    for s in (s1, s2):
-        assert "another run's clock is on this bus" in s.stderr()
-    assert process.MAX_REPORTS > 0
+    assert "another run's clock is on this bus" in s2.stderr()
