@@ -82,9 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if not (math.isfinite(args.speedup) and 0 < args.speedup <= 1e6):
-        process.say(NAME, f"error: --speedup {args.speedup} is not in (0, 1e6]")
+    if not (math.isfinite(args.speedup) and 0 < args.speedup <= wire.SPEEDUP_MAX):
+        process.say(NAME, f"error: --speedup {args.speedup} is not in (0, {wire.SPEEDUP_MAX:g}]")
         return 2
+    for flag, v in (
+        ("--command-timeout", args.command_timeout),
+        ("--wait-timeout", args.wait_timeout),
+    ):
+        if not (math.isfinite(v) and v >= 0):
+            process.say(NAME, f"error: {flag} {v} is not a finite number >= 0")
+            return 2
     sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -36,16 +37,26 @@ def build_request(args: argparse.Namespace) -> Request:
     )
 
 
+def _line(exc: BaseException) -> str:
+    """A Zenoh error's first line (the rest is the Rust source location)."""
+    return str(exc).split(" at /", 1)[0]
+
+
 def cmd_vehicle(args: argparse.Namespace) -> int:
     """``patrol op takeoff|land UAV``: asks that UAV's onboard process (onboard/vehicle_ops.py)."""
-    if not args.timeout > 0:
-        raise UserError(f"--timeout: {args.timeout} is not > 0")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise UserError(f"--timeout: {args.timeout} is not a finite number > 0")
     who = operator_link.operator_name(args.operator)
     import zenoh
 
     from onboard.vehicle_ops import ask as ask_vehicle
 
-    with zenoh.open(zenoh_config.config(args, identity="operator")) as session:
+    try:
+        session = zenoh.open(zenoh_config.config(args, identity="operator"))
+    except zenoh.ZError as exc:  # a client whose router does not answer
+        print(f"patrol op: cannot open the Zenoh session: {_line(exc)}", file=sys.stderr)
+        return EXIT_NO_PLANNER
+    with session:
         rep = ask_vehicle(session, args.uav, args.op_verb, who, args.timeout)
     if rep is None:
         msg = f"no onboard process of {args.uav!r} answered within {args.timeout:g} s"
@@ -64,15 +75,15 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
 def cmd_op(args: argparse.Namespace) -> int:
     if args.op_verb in ("takeoff", "land"):
         return cmd_vehicle(args)
-    if not args.timeout > 0:
-        raise UserError(f"--timeout: {args.timeout} is not > 0")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise UserError(f"--timeout: {args.timeout} is not a finite number > 0")
     request = build_request(args)
     import zenoh
 
     try:
         session = zenoh.open(zenoh_config.config(args, identity="operator"))
     except zenoh.ZError as exc:  # a client whose router does not answer
-        print(f"patrol op: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        print(f"patrol op: cannot open the Zenoh session: {_line(exc)}", file=sys.stderr)
         return EXIT_NO_PLANNER
     with session:
         try:

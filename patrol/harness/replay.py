@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -142,10 +143,12 @@ def run(
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    if not args.speed > 0:
-        raise UserError(f"--speed: {args.speed} is not > 0")
-    if args.wait < 0:
-        raise UserError(f"--wait: {args.wait} is not >= 0")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise UserError(f"--speed: {args.speed} is not a finite number > 0")
+    if not (math.isfinite(args.wait) and args.wait >= 0):
+        raise UserError(f"--wait: {args.wait} is not a finite number >= 0")
+    # a bad endpoint or profile is a UserError, before the log is read
+    cfg = zenoh_config.config(args, identity="replay")
     items = load_items(args.log, args.topics, not args.no_clock, args.speed)
     from patrol.runtime import process
 
@@ -156,9 +159,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     n = 0
     try:
         try:
-            session = zenoh.open(zenoh_config.config(args, identity="replay"))
+            session = zenoh.open(cfg)
         except zenoh.ZError as exc:  # a client whose router does not answer
-            raise UserError(f"cannot open the Zenoh session: {exc}") from None
+            first = str(exc).split(" at /", 1)[0]  # the rest is the Rust source location
+            raise UserError(f"cannot open the Zenoh session: {first}") from None
         with session:
             try:
                 n = run(session, items, args.speed, args.loop, args.wait, print)

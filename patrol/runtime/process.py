@@ -216,7 +216,8 @@ def open_session(name: str, cfg: Any) -> Any:
             return zenoh.open(cfg)
         except zenoh.ZError as exc:
             if "Unable to connect" not in str(exc):
-                raise SessionError(f"{name}: cannot open the Zenoh session: {exc}") from None
+                first = str(exc).split(" at /", 1)[0]  # the rest is the Rust source location
+                raise SessionError(f"{name}: cannot open the Zenoh session: {first}") from None
             if not waiting:
                 say(name, "router unreachable; retrying every second until it answers")
                 waiting = True
@@ -229,9 +230,12 @@ def open_or_exit(name: str, cfg: Any) -> Any:
     Ctrl-C while still waiting for the router is status 0 (nothing to close).
     """
     try:
-        return open_session(name, cfg)
+        return open_session(name, cfg() if callable(cfg) else cfg)
     except SessionError as exc:
         print(exc, file=sys.stderr, flush=True)
+        return 2
+    except UserError as exc:  # a bad endpoint or Zenoh config file
+        say(name, f"error: {exc}")
         return 2
     except Stopped:
         return 0

@@ -36,6 +36,7 @@ from typing import Any
 from patrol.errors import UserError
 
 HUB = "tcp/127.0.0.1:7447"
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial")
 
 
 def _env_list(name: str) -> list[str]:
@@ -139,13 +140,24 @@ def config(
     if getattr(args, "secure", None):
         return secure_config(args, identity)
     s = settings(args, listen_default)
-    cfg = zenoh.Config.from_file(s["file"]) if s["file"] else zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(s["mode"]))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("connect/endpoints", json.dumps(s["connect"]))
-    cfg.insert_json5("connect/timeout_ms", "1000")  # [ms] per attempt; see the module docstring
-    if s["mode"] == "peer" or s["listen"]:
-        cfg.insert_json5("listen/endpoints", json.dumps(s["listen"]))
+    for flag in ("connect", "listen"):
+        for ep in s[flag]:
+            proto, _, addr = ep.partition("/")
+            if not (proto and addr) or proto not in ENDPOINT_PROTOCOLS:
+                raise UserError(
+                    f"--{flag}: {ep!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447"
+                )
+    try:
+        cfg = zenoh.Config.from_file(s["file"]) if s["file"] else zenoh.Config()
+        cfg.insert_json5("mode", json.dumps(s["mode"]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("connect/endpoints", json.dumps(s["connect"]))
+        cfg.insert_json5("connect/timeout_ms", "1000")  # [ms] per attempt; module docstring
+        if s["mode"] == "peer" or s["listen"]:
+            cfg.insert_json5("listen/endpoints", json.dumps(s["listen"]))
+    except zenoh.ZError as exc:
+        first = str(exc).split(" at /", 1)[0]
+        raise UserError(f"zenoh configuration: {first}") from None
     return cfg
 
 
