@@ -22,6 +22,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from patrol.harness.inprocess import simulate, simulate_to_log
 
     sc = process.scenario_from_args(args)
+    from patrol.harness import capacity
+
+    too_long = capacity.check_simulate(len(sc.vehicles), round(sc.duration * sc.control_rate))
+    if too_long is not None:
+        raise UserError(f"scenario {sc.name!r}: {too_long}")
     t0 = time.perf_counter()
     # a bar (sim seconds, time left) on a terminal once the run has taken a second
     fmt = "{l_bar}{bar}| {n:.0f}/{total:.0f} s of sim time [{elapsed}<{remaining}, {rate_fmt}]"

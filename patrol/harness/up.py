@@ -150,6 +150,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     hub = args.hub or (SECURE_HUB if args.secure else zenoh_config.HUB)
     if not hub.startswith(("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/")):
         raise UserError(f"--hub: {hub!r} is not a Zenoh endpoint such as tcp/127.0.0.1:7447")
+    from patrol.harness import capacity
+
+    too_many = capacity.check_realtime(len(sc.vehicles), sc.control_rate, args.speedup)
+    if too_many is not None:
+        raise UserError(f"scenario {sc.name!r}: {too_many}")
+    _check_hub_free(hub)
     ids = sc.vehicle_ids()
     router_cfg = None
     if args.secure:
@@ -163,7 +169,6 @@ def cmd_up(args: argparse.Namespace) -> int:
             secure.identity_config(args.secure, who)  # a missing identity: one line, now
     else:
         print(INSECURE_NOTE, file=sys.stderr, flush=True)
-    _check_hub_free(hub)
     run = secrets.token_hex(4)  # every process of this run shares it (patrol.runtime.clock)
     common = ["--scenario", args.scenario, "--run", run]
     if args.seed is not None:
