@@ -1,0 +1,119 @@
+"""Recorder throughput: N ~100-byte messages at a paced rate into a real recorder process.
+
+    .venv/bin/python benchmarks/bench_recorder.py --rate 50000 --seconds 10 [--keys 4]
+
+Starts ``python -m recorder`` on a free loopback port, publishes Pose messages
+(~100 bytes of JSON each) on ``--keys`` keys at ``--rate`` messages per second
+of wall time for ``--seconds`` (publisher congestion control BLOCK, so the
+transport loses nothing and any loss is the recorder's), stops the recorder
+with SIGTERM and counts the messages in its log. Prints the offered rate, the
+achieved publishing rate, the recorded count and the loss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import zenoh
+
+from patrol import wire
+from patrol.log.recover import read_complete
+from patrol.runtime import process, zenoh_config
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def hub(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rate", type=float, default=50_000.0, help="messages per second")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--keys", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp())
+    port = free_port()
+    log = tmp / "bench.mcap"
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "recorder", "--log", str(log), "--listen", hub(port)],
+        stderr=open(tmp / "recorder.stderr", "wb"),
+    )
+    ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=[hub(port)], listen=None)
+    uavs = [f"uav{i % 2 + 1}" for i in range(a.keys)]
+    keys = [f"{wire.PREFIX}/uav/{u}/pose" if i < 2 else wire.state_key(u) for i, u in enumerate(uavs)]
+    with zenoh.open(zenoh_config.config(ns)) as s:
+        alive = s.liveliness().declare_subscriber(
+            wire.ALL_ALIVE, zenoh.handlers.FifoChannel(64), history=True
+        )
+        seen: set[str] = set()
+
+        def ready() -> bool:
+            for role, name, up in process.liveliness_events(alive):
+                if up:
+                    seen.add(f"{role}/{name}")
+            return "recorder/recorder" in seen
+
+        assert process.wait_until(ready, 60.0), "no recorder"
+        pubs = [
+            s.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in keys
+        ]
+        assert process.wait_until(lambda: all(p.matching_status.matching for p in pubs), 60.0)
+        n_total = int(a.rate * a.seconds)
+        payloads = [
+            wire.encode(
+                wire.Pose(
+                    stamp=round(1.0 + i * 1e-5, 5),
+                    uav=uavs[i % len(uavs)],
+                    x=1.2345678912345,
+                    y=2.3456789123456,
+                    heading=0.123456789,
+                    speed=0.5,
+                )
+            )
+            for i in range(1000)
+        ]
+        size = sum(len(p) for p in payloads) / len(payloads)
+        t0 = time.perf_counter()
+        batch = 500
+        for i in range(0, n_total, batch):
+            for j in range(i, min(i + batch, n_total)):
+                pubs[j % len(pubs)].put(payloads[j % 1000])
+            ahead = t0 + (i + batch) / a.rate - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
+        wall = time.perf_counter() - t0
+    time.sleep(0.5)  # the last samples in flight (the recorder drains on SIGTERM anyway)
+    rec.send_signal(signal.SIGTERM)
+    rec.wait(120)
+    got = sum(1 for k, _t, _d in read_complete(log) if k in keys)
+    out = {
+        "offered_rate": a.rate,
+        "published": n_total,
+        "publish_rate": round(n_total / wall),
+        "mean_bytes": round(size, 1),
+        "recorded": got,
+        "lost": n_total - got,
+        "keys": a.keys,
+        "recorder": (tmp / "recorder.stderr").read_text().strip().splitlines()[-3:],
+    }
+    print(json.dumps(out) if a.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0 if got == n_total else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

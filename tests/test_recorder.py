@@ -1,0 +1,108 @@
+"""The recorder: self-contained rotated parts, at most a second of sim time lost on SIGKILL."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import zenoh
+from mcap.reader import make_reader
+
+from patrol import wire
+from patrol.log import reader
+from patrol.log.recover import read_complete
+from patrol.log.rotate import PART_METADATA, part_path
+from patrol.log.writer import SCENARIO_METADATA
+from recorder.intake import Intake
+from tests.procs import DEADLINE, Proc, bus, free_port, node_args, sim_args
+
+
+def test_intake_keeps_a_flooded_key_from_crowding_out_the_others() -> None:
+    intake = Intake(per_key=10)
+    for _ in range(1000):
+        intake.offer(wire.status_key("uav1"), b"junk")
+    intake.offer(wire.CLOCK_KEY, b"tick")
+    intake.offer("patrol/not/a/key", b"?")
+    assert intake.dropped == {wire.status_key("uav1"): 990}
+    assert intake.untyped == {"patrol/not/a/key": 1}
+    first_round = list(intake.take(batch=3))
+    assert (wire.CLOCK_KEY, b"tick") in first_round  # in the first round, not after the junk
+    assert len(first_round) == 4
+    assert "queue full: dropped 990" in intake.summary()
+
+
+def test_rotated_parts_are_each_a_complete_log(tmp_path: Path) -> None:
+    port = free_port()
+    log = tmp_path / "rot.mcap"
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, "paper", "--speedup", "20", "--duration", "30"),
+        "--wait",
+        "recorder/recorder",
+    )
+    rec = Proc(
+        tmp_path,
+        "recorder",
+        "recorder",
+        *node_args(port, "paper", "--log", str(log), "--rotate-time", "10"),
+    )
+    try:
+        assert sim.wait(DEADLINE * 2) == 0, sim.stderr()
+    finally:
+        assert rec.stop() == 0
+        sim.stop()
+    parts = sorted(tmp_path.glob("rot.*.mcap"))
+    assert parts == [part_path(log, i) for i in range(len(parts))] and len(parts) >= 3
+    ticks: list[float] = []
+    for i, part in enumerate(parts):
+        with open(part, "rb") as f:
+            r = make_reader(f)
+            md = {m.name: m.metadata for m in r.iter_metadata()}
+            summary = r.get_summary()
+        assert summary is not None  # finalised: summary and index
+        assert SCENARIO_METADATA in md and md[PART_METADATA]["index"] == str(i)
+        topics = {ch.topic for ch in summary.channels.values()}
+        assert wire.CLOCK_KEY in topics  # its own channels and schemas
+        assert all(
+            ch.schema_id in summary.schemas for ch in summary.channels.values() if ch.schema_id
+        )
+        part_ticks = [
+            rec.log_time for rec in reader.read(part).records if rec.topic == wire.CLOCK_KEY
+        ]
+        assert part_ticks and max(part_ticks) - min(part_ticks) < 10.0
+        ticks += part_ticks
+    assert sorted(round(t, 1) for t in ticks) == [round(0.1 * k, 1) for k in range(300)]
+    assert f"in {len(parts)} parts" in rec.stderr()
+
+
+def test_sigkill_loses_at_most_a_second_of_sim_time_at_speedup_20(tmp_path: Path) -> None:
+    """At 20x, one second of wall time is 20 s of sim: the recorder flushes every second of
+    sim time too, so a SIGKILL costs at most about one second of the run."""
+    port = free_port()
+    log = tmp_path / "killed.mcap"
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, "paper", "--speedup", "20", "--duration", "600"),
+        "--wait",
+        "recorder/recorder",
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    try:
+        with bus(port) as b:
+            clock = b.session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
+            b.until(lambda: b.t >= 15.0, "15 s of sim time")
+            rec.kill()
+            last = clock.try_recv()
+            assert last is not None
+            t_kill = wire.decode(wire.CLOCK_KEY, last.payload.to_bytes()).stamp  # type: ignore[attr-defined]
+    finally:
+        sim.stop()
+        rec.stop()
+    clocks = [t for k, t, _ in read_complete(log) if k == wire.CLOCK_KEY]
+    assert clocks
+    lost = t_kill - max(clocks)
+    # one second of sim time, plus the ticks in flight when the kill landed (two periods)
+    assert lost <= 1.0 + 0.2, (t_kill, max(clocks))
