@@ -43,19 +43,20 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rate", type=float, default=50_000.0, help="messages per second")
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--keys", type=int, default=1)
+    ap.add_argument("--keys", type=int, default=1, choices=(1, 2, 3, 4))
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     port = free_port()
     log = tmp / "bench.mcap"
+    err = open(tmp / "recorder.stderr", "wb")  # noqa: SIM115 - the recorder's lifetime
     rec = subprocess.Popen(
-        [sys.executable, "-m", "recorder", "--log", str(log), "--listen", hub(port)],
-        stderr=open(tmp / "recorder.stderr", "wb"),
+        [sys.executable, "-m", "recorder", "--log", str(log), "--listen", hub(port)], stderr=err
     )
     ns = argparse.Namespace(zenoh_config=None, zenoh_mode="peer", connect=[hub(port)], listen=None)
     uavs = [f"uav{i % 2 + 1}" for i in range(a.keys)]
-    keys = [f"{wire.PREFIX}/uav/{u}/pose" if i < 2 else wire.state_key(u) for i, u in enumerate(uavs)]
+    # up to 4 keys: the two UAVs' pose keys, then their state keys
+    keys = [wire.pose_key(u) if i < 2 else wire.state_key(u) for i, u in enumerate(uavs)]
     with zenoh.open(zenoh_config.config(ns)) as s:
         alive = s.liveliness().declare_subscriber(
             wire.ALL_ALIVE, zenoh.handlers.FifoChannel(64), history=True
@@ -100,6 +101,7 @@ def main() -> int:
     time.sleep(0.5)  # the last samples in flight (the recorder drains on SIGTERM anyway)
     rec.send_signal(signal.SIGTERM)
     rec.wait(120)
+    err.close()
     got = sum(1 for k, _t, _d in read_complete(log) if k in keys)
     out = {
         "offered_rate": a.rate,
