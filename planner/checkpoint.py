@@ -58,7 +58,6 @@ class ConflictState(msgspec.Struct, frozen=True, kw_only=True):
     r_l0: Vec
     r_f0: Vec
     wp_l: Vec
-    undefined: bool
 
 
 class Checkpoint(msgspec.Struct, frozen=True, kw_only=True):
@@ -114,7 +113,6 @@ def snapshot(core: PlannerCore, now: float, scenario: str, run: str) -> Checkpoi
                 r_l0=c.r_l0,
                 r_f0=c.r_f0,
                 wp_l=c.wp_l,
-                undefined=c.undefined,
             )
             for c in core.conflicts
         ],
@@ -147,9 +145,7 @@ def restore(core: PlannerCore, cp: Checkpoint) -> None:
         for p in cp.plans
     }
     core.conflicts = [
-        _Conflict(
-            c.leader, c.follower, c.r_int, c.kind, c.started, c.r_l0, c.r_f0, c.wp_l, c.undefined
-        )
+        _Conflict(c.leader, c.follower, c.r_int, c.kind, c.started, c.r_l0, c.r_f0, c.wp_l)
         for c in cp.conflicts
     ]
     core.released_at = {(a, b): t for a, b, t in cp.released_at}
