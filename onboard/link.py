@@ -34,6 +34,9 @@ class VehicleLink(ABC):
     def close(self) -> None: ...
 
     fault: str | None = None
+    # True if the link drains patrol/sim/clock itself (through the onboard's inbox, whose
+    # ClockFollower checks every tick): the onboard then does not read the clock a second time
+    reads_clock: bool = False
 
     def request(self, action: str) -> tuple[bool, str]:
         """An operator's life-cycle request: (accepted, reason)."""

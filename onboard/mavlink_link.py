@@ -23,7 +23,17 @@ Frames, converted here and nowhere else
 - Stamps: the team's clock (``patrol/sim/clock``, the sim's or ``python -m sim
   --clock-only``), extrapolated from its last tick at its speed-up, so that
   poses of different vehicles compare (each autopilot's time_boot_ms starts at
-  its own boot).
+  its own boot). Every tick goes through the onboard's inbox, so its
+  ClockFollower (patrol.runtime.clock) decides what the clock is, as for any
+  other process: a tick of another run, of another speed-up or stamped too far
+  from the clock is rejected and counted, and never reaches ``TeamClock``; when
+  the follower takes a new timeline (a restarted clock, said once) the
+  extrapolation is re-based on it, so the stamps go back with the clock
+  instead of staying ahead of it (where every peer would reject them).
+- Telemetry bounds: a LOCAL_POSITION_NED or ATTITUDE with a value that is not
+  finite, or a position or speed beyond the wire's bounds (patrol.wire:
+  ``COORD_MAX``, ``SPEED_MAX``), is rejected and counted like a bad message
+  (one line, the onboard's drop count) and changes nothing.
 
 Commands out: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED at the
 control rate (one per pose, and LOCAL_POSITION_NED is requested at the control
@@ -179,8 +189,12 @@ class TeamClock:
         self.arrival = 0.0  # [s] monotonic wall time of the last tick
         self.last = 0.0
 
-    def on_tick(self, tick: wire.Clock, mono: float) -> None:
+    def on_tick(self, tick: wire.Clock, mono: float, rebase: bool = False) -> None:
+        """An accepted tick read at monotonic `mono` [s]; `rebase`: it starts a new timeline
+        (the clock went back or jumped), which the stamps then follow, backwards too."""
         self.stamp, self.speedup, self.arrival = tick.stamp, tick.speedup, mono
+        if rebase:
+            self.last = tick.stamp
 
     def now(self, mono: float) -> float | None:
         if self.stamp is None:
@@ -252,6 +266,8 @@ def parse_origin(text: str) -> tuple[float, float]:
 class MavlinkLink(VehicleLink):
     """A VehicleLink over pymavlink to one autopilot (``--link mavlink``)."""
 
+    reads_clock = True  # it drains patrol/sim/clock itself, through the onboard's inbox
+
     def __init__(
         self,
         session: Any,
@@ -287,8 +303,13 @@ class MavlinkLink(VehicleLink):
             autoreconnect=True,
         )
         self.mav = self.conn.mav
-        self._clock_sub = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
+        # a FIFO, not a ring of one: every tick goes through the ClockFollower (a flood of
+        # forged ticks in a ring of one would hide the real ones)
+        self._clock_sub = session.declare_subscriber(
+            wire.CLOCK_KEY, zenoh.handlers.FifoChannel(256)
+        )
         self.clock = TeamClock()
+        self._resyncs = 0  # the follower's, when last seen
         self.t0 = time.monotonic()
         # the autopilot, as its messages tell
         self.target_system: int | None = None
@@ -328,9 +349,11 @@ class MavlinkLink(VehicleLink):
                 msg = self.conn.recv_match(blocking=False)
             mono = time.monotonic()
             for s in process.drain(self._clock_sub):
-                tick = self.inbox.decode(s)
+                tick = self.inbox.decode(s)  # None: not the clock (rejected and counted)
                 if isinstance(tick, wire.Clock):
-                    self.clock.on_tick(tick, mono)
+                    resyncs = getattr(self.inbox.clock, "resyncs", 0)
+                    self.clock.on_tick(tick, mono, rebase=resyncs != self._resyncs)
+                    self._resyncs = resyncs
             self._evaluate(mono)
             if self.new_pose and self.local is not None:
                 now = self.clock.now(mono)
@@ -405,11 +428,18 @@ class MavlinkLink(VehicleLink):
         if src != self.target_system:
             return
         if kind == "LOCAL_POSITION_NED":
+            why = self._bad_position(msg)
+            if why is not None:
+                self.inbox.reject(f"{self.device} LOCAL_POSITION_NED", why)
+                return
             self.local = (msg.x, msg.y, msg.z)
             self.velocity = (msg.vx, msg.vy)
             self.pose_at = mono
             self.new_pose = True
         elif kind == "ATTITUDE":
+            if not math.isfinite(msg.yaw):
+                self.inbox.reject(f"{self.device} ATTITUDE", f"yaw {msg.yaw} is not finite")
+                return
             self.yaw = msg.yaw
             self.attitude_at = mono
         elif kind == "COMMAND_ACK":
@@ -426,6 +456,19 @@ class MavlinkLink(VehicleLink):
                     process.say(self.name, "take-off abandoned")
         elif kind == "STATUSTEXT":
             process.say(self.name, f"autopilot: {msg.text}")
+
+    def _bad_position(self, msg: Any) -> str | None:
+        """Why a LOCAL_POSITION_NED cannot be this vehicle's pose (the wire's bounds), or None."""
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy)
+        if not all(math.isfinite(v) for v in values):
+            return f"not finite: x {msg.x}, y {msg.y}, z {msg.z}, vx {msg.vx}, vy {msg.vy}"
+        x, y = self.frame.to_project(msg.x, msg.y)
+        if max(abs(x), abs(y), abs(msg.z)) > wire.COORD_MAX:
+            return f"position ({x:.6g}, {y:.6g}, {msg.z:.6g}) m is beyond +-{wire.COORD_MAX:g} m"
+        speed = math.hypot(msg.vx, msg.vy)
+        if speed > wire.SPEED_MAX:
+            return f"speed {speed:.6g} m/s is beyond {wire.SPEED_MAX:g} m/s"
+        return None
 
     # --- outgoing ------------------------------------------------------------
     def _service(self, mono: float) -> None:

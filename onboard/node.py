@@ -15,6 +15,11 @@ peers, and the status is ``hold`` with the link's reason. Take-off and landing
 requests (``patrol op takeoff|land UAV``) are answered on
 ``patrol/uav/{id}/vehicle`` between two steps (onboard/vehicle_ops.py).
 
+Every stamp is checked against the sim clock (patrol.runtime.clock, through
+the inbox). The MAVLink link stamps its poses with the team clock and reads
+the clock ticks itself, through the same inbox, so the onboard does not read
+them a second time (``VehicleLink.reads_clock``).
+
 Emergency avoidance runs here from peer poses alone: with no planner the UAV
 still escapes (eqs 18-22). Staleness bounds are the core's (scenario
 ``peer_timeout``: a peer pose older than that makes the UAV hold;
@@ -97,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))
         targets = session.declare_subscriber(wire.target_key(uav), zenoh.handlers.RingChannel(8))
-        ticks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(256))
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
@@ -109,6 +113,13 @@ def main(argv: list[str] | None = None) -> int:
             process.say(name, f"error: cannot open the vehicle link {args.device!r}: {exc}")
             link_failed = True
             return 2
+        # the sim clock, every tick through the inbox's ClockFollower; a link that reads the
+        # clock itself (MAVLink: its pose stamps are the team clock) does it through the inbox
+        ticks = (
+            None
+            if link.reads_clock
+            else session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(256))
+        )
         port = VehiclePort(session, uav)
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
         last_fault: str | None = None
@@ -118,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                 own = link.recv_state()
                 port.drain(link)
                 now = own.stamp
-                for s in process.drain(ticks):
+                for s in process.drain(ticks) if ticks is not None else ():
                     inbox.decode(s)  # moves the clock, or is rejected and counted
                 for s in process.drain(peers):
                     msg = inbox.decode(s)

@@ -9,6 +9,9 @@ sim/unicycle.py) at the vehicle's speed V, stepped in lockstep with the team
 clock that this process also publishes on Zenoh (``patrol/sim/clock``), with
 the true state on ``patrol/sim/{uav}/state`` (the log's ground truth).
 ``python -m sim --clock-only`` publishes the clock alone (real vehicles, SITL).
+As in sim/node.py, the clock carries the run id (``--run``, else a fresh one,
+printed at start) and a clock of another run on the bus stops this process
+(exit 2: two runs must not share a hub; patrol.runtime.clock).
 
 What each simulated autopilot does, as ArduCopter does (for tests and demos;
 not a flight model):
@@ -41,6 +44,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import secrets
 import select
 import signal
 import time
@@ -98,6 +102,7 @@ class Autopilot:
     intervals: dict[int, float] = field(default_factory=dict)  # msg id -> period [s] sim time
     sent_at: dict[int, float] = field(default_factory=dict)
     setpoints: int = 0
+    clamps: int = 0  # setpoints whose velocity was beyond V (limited to V, as WPNAV_SPEED does)
     timeouts: int = 0  # guided timeouts that fired
     texts: list[str] = field(default_factory=list)  # STATUSTEXTs to send
 
@@ -173,6 +178,8 @@ class Autopilot:
             self.z_ref = -msg.z
         self.target_at, self.timed_out = now, False
         self.setpoints += 1
+        if use_vel and math.hypot(msg.vx, msg.vy) > self.speed:
+            self.clamps += 1  # step() limits it to V; counted as sim/core.py counts its clamps
 
     # --- motion ------------------------------------------------------------------
     def step(self, dt: float, now: float) -> None:
@@ -302,6 +309,7 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
     ``_wait_for`` (the --wait tokens) in."""
     from patrol import wire
     from patrol.runtime import process, zenoh_config
+    from patrol.runtime.clock import OwnClock
 
     name = "sim"
     ids = [] if args.clock_only else sc.vehicle_ids()
@@ -323,12 +331,18 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
             process.say(name, "error: --mavlink needs pymavlink: pip install 'patrol[mavlink]'")
             return 2
     process.install_stop()
+    import zenoh
+
     quiet = [False]
 
     def toggle(_sig: int, _frame: object) -> None:
         quiet[0] = not quiet[0]
 
     signal.signal(signal.SIGUSR1, toggle)
+    # the clock's run id and the foreign-clock check, as in sim/node.py (patrol.runtime.clock)
+    run = args.run or secrets.token_hex(4)
+    own = OwnClock(sc.max_skew, args.speedup, run)
+    inbox = process.Inbox(name, sc.vehicle_ids(), own)
     aps: dict[str, Autopilot] = {}
     conns: dict[str, Any] = {}
     for i, v in enumerate(sc.vehicles if ids else []):
@@ -350,26 +364,41 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
     period = dt / args.speedup
     k = 0
     slips = 0
-    session = process.open_or_exit(
-        name, zenoh_config.config(args, listen_default=[zenoh_config.HUB], identity="sim")
-    )
+    cfg = zenoh_config.config_or_exit(name, args, "sim", listen_default=[zenoh_config.HUB])
+    if isinstance(cfg, int):
+        return cfg
+    session = process.open_or_exit(name, cfg)
     if isinstance(session, int):
         return session
     fds = {c.port.fileno(): u for u, c in conns.items()}
     try:
         token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
-        state_pub = {u: session.declare_publisher(wire.state_key(u), express=True) for u in ids}
-        clock_pub = session.declare_publisher(wire.CLOCK_KEY, express=True)
+        state_pub = {
+            u: session.declare_publisher(wire.state_key(u), **zenoh_config.control_qos())
+            for u in ids
+        }
+        clock_pub = session.declare_publisher(wire.CLOCK_KEY, **zenoh_config.control_qos())
+        # another sim's clock on this bus: two runs would mix (refused, patrol.runtime.clock)
+        other_clocks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
         beat_at = -math.inf
         # heartbeats before the clock, so the onboards can find their autopilots
         if not wait_for(session, args.wait, args.wait_timeout, {}):
             return 1
         what = f"{len(ids)} MAVLink vehicles on UDP {args.mavlink_port}" if ids else "clock only"
-        process.say(name, f"clock started: {what}, dt {dt} s, speedup {args.speedup}")
+        process.say(name, f"clock started: {what}, dt {dt} s, speedup {args.speedup}, run {run}")
         t0 = time.perf_counter()
         while k < n_steps:
-            now = k * dt
-            clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup)))
+            now = own.now = k * dt
+            for s in process.drain(other_clocks):
+                inbox.decode(s)
+            if own.foreign:
+                process.say(
+                    name,
+                    f"error: another run's clock is on this bus ({own.foreign} ticks); "
+                    "two runs must not share a hub: stopping",
+                )
+                return 2
+            clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup, run=run)))
             for u, ap in aps.items():
                 for m in ap.telemetry(conns[u].mav, now):
                     conns[u].mav.send(m)
@@ -412,12 +441,16 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
         session.close()
         for c in conns.values():
             c.close()
-        counts = ", ".join(
-            f"{u}: {ap.setpoints} setpoints, {ap.timeouts} guided timeouts" for u, ap in aps.items()
+        counts = "".join(
+            f"; {u}: {ap.setpoints} setpoints, {ap.timeouts} guided timeouts, {ap.clamps} clamped"
+            for u, ap in aps.items()
         )
         process.say(
-            name, f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips; {counts}"
+            name,
+            f"stopped at t={k * dt:.2f} s after {k} steps; {slips} schedule slips{counts}; "
+            f"dropped {inbox.dropped} bad messages",
         )
+        process.say_drops(name, inbox)
 
 
 def _serve(conn: Any, ap: Autopilot, now: float) -> None:

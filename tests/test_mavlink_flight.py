@@ -186,3 +186,24 @@ def test_patrol_up_link_mavlink_passes_the_contract_check(tmp_path: Path) -> Non
         assert flown > 5.0, (u, flown)  # took off and patrolled
     assert any(isinstance(r.msg, wire.Assignment) for r in rec.records)
     assert "airborne at" in res.stderr and "setpoints" in res.stderr
+
+
+def test_a_clock_only_sim_refuses_another_runs_clock(tmp_path: Path) -> None:
+    """The MAVLink team clock carries the run id as sim/node.py's does: a `sim --clock-only`
+    of run b joining the bus of a sim of run a hears the other clock and stops, exit 2."""
+    p1, p2 = free_port(), free_port()
+    s1 = Proc(tmp_path, "sim1", "sim", *sim_args(p1, "paper", "--run", "a", "--duration", "600"))
+    s2 = Proc(
+        tmp_path,
+        "sim2",
+        "sim",
+        *sim_args(p2, "paper", "--clock-only", "--run", "b", "--duration", "600"),
+        *("--connect", hub(p1)),
+    )
+    try:
+        assert s2.wait(DEADLINE) == 2, s2.stderr()
+    finally:
+        s1.stop()
+        s2.stop()
+    assert "another run's clock is on this bus" in s2.stderr()
+    assert "Traceback" not in s2.stderr()

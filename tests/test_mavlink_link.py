@@ -44,6 +44,7 @@ class Autopilot:
     clock_pub: Any
     local: tuple[float, float] = (0.5, 0.5)
     heartbeats: bool = True
+    clock_offset: float = 0.0  # [s] added to the team clock it publishes (a jump, a restart)
     received: list[tuple[float, Any]] = field(default_factory=list)  # (monotonic, msg)
     intervals: dict[int, float] = field(default_factory=dict)
     stop: threading.Event = field(default_factory=threading.Event)
@@ -57,7 +58,8 @@ class Autopilot:
             if self.heartbeats and now - beat >= 0.5:
                 beat = now
                 self.conn.mav.heartbeat_send(4, 3, 1 | 8 | 16 | 128, 4, 4)  # heli, ArduPilot
-            self.clock_pub.put(wire.encode(wire.Clock(stamp=now - t0, speedup=1.0)))
+            tick = wire.Clock(stamp=now - t0 + self.clock_offset, speedup=1.0)
+            self.clock_pub.put(wire.encode(tick))
             ms = int((now - t0) * 1000)
             for msg_id, period in list(self.intervals.items()):
                 if now - sent.get(msg_id, -math.inf) >= period:
@@ -167,6 +169,41 @@ def test_wire_messages_type_masks_and_heartbeat_failsafe(
     # never implicit: the only commands it sent were the telemetry requests
     assert {m.command for m in ap.of("COMMAND_LONG")} == {ml.MAV_CMD_SET_MESSAGE_INTERVAL}
     assert "not commanding: no autopilot heartbeat for 2 s" in onboard.stderr()
+
+
+def test_clock_ticks_and_telemetry_are_checked_on_the_mavlink_path(
+    rig: tuple[Autopilot, Any, Proc],
+) -> None:
+    """The link's pose stamps are the team clock as the onboard's ClockFollower has it: a
+    forged tick never moves them, a restarted clock (back 500 s) takes them back with it;
+    a LOCAL_POSITION_NED that is not finite is one line, counted, and no pose."""
+    ap, b, onboard = rig
+    own = OwnPoses(b.session)
+    wait_for(lambda: own.poll() is not None, "the onboard's own pose")
+
+    # a forged tick far ahead: rejected (counted), and no pose is stamped near it
+    forged = b.session.declare_publisher(wire.CLOCK_KEY)
+    n0 = len(own.poses)
+    forged.put(wire.encode(wire.Clock(stamp=1.0e8, speedup=1.0)))
+    wait_for(lambda: "dropped patrol/sim/clock: clock stamp 1e+08" in onboard.stderr(), "reject")
+    wait_for(lambda: own.poll() is not None and len(own.poses) > n0 + 5, "poses after it")
+    assert all(p.stamp < 1.0e3 for p in own.poses)
+    forged.undeclare()
+
+    # the clock jumps ahead 500 s, then goes back (a restarted sim): followed both ways
+    ap.clock_offset = 500.0
+    wait_for(lambda: (p := own.poll()) is not None and p.stamp > 400.0, "stamps jump ahead")
+    ap.clock_offset = 0.0
+    wait_for(lambda: (p := own.poll()) is not None and p.stamp < 100.0, "stamps go back")
+    assert "the sim clock went back" in onboard.stderr()
+
+    # telemetry that is not a position: one line, counted, no pose from it (OwnPoses checks
+    # every pose it reads is at the autopilot's real position)
+    ap.local = (math.nan, 0.5)
+    wait_for(lambda: "LOCAL_POSITION_NED: not finite" in onboard.stderr(), "a NaN rejected")
+    ap.local = (0.5, 0.5)
+    n1 = len(own.poses)
+    wait_for(lambda: own.poll() is not None and len(own.poses) > n1 + 5, "poses again")
 
 
 class OwnPoses:

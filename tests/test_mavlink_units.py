@@ -64,6 +64,10 @@ def test_team_clock_extrapolates_at_its_speedup_and_never_goes_back() -> None:
     assert c.now(100.5) == pytest.approx(12.0)
     c.on_tick(wire.Clock(stamp=11.9, speedup=4.0), 100.5)  # a tick behind the extrapolation
     assert c.now(100.5) == pytest.approx(12.0)
+    # the onboard's ClockFollower took a new timeline (a restarted sim): the stamps follow it
+    c.on_tick(wire.Clock(stamp=1.0, speedup=4.0), 101.0, rebase=True)
+    assert c.now(101.0) == pytest.approx(1.0)
+    assert c.now(101.5) == pytest.approx(3.0)
 
 
 class _Sp:
@@ -104,6 +108,17 @@ def test_position_velocity_setpoints_fly_the_commanded_velocity() -> None:
         ap.step(0.1, t)
     assert ap.state.y == pytest.approx(2.5, abs=0.06) and abs(ap.state.x) < 1e-9
     assert ap.state.v == pytest.approx(0.5)
+
+
+def test_a_setpoint_beyond_the_vehicles_speed_is_limited_to_it_and_counted() -> None:
+    ap = flying()
+    fast = ml.setpoint(cmd(0.0, 50.0), "emergency", (0.0, 0.0), (0.0, 0.0), FRAME, 0.1)
+    ap.on_setpoint(_Sp(fast), 2.0)
+    ap.step(0.1, 2.1)
+    assert ap.clamps == 1 and ap.state.v == pytest.approx(0.5)  # V, not 50 m/s
+    ok = ml.setpoint(cmd(0.0, 0.5), "emergency", (0.0, 0.0), (0.0, 0.0), FRAME, 0.1)
+    ap.on_setpoint(_Sp(ok), 2.1)
+    assert ap.clamps == 1
 
 
 def test_guided_timeout_stops_the_vehicle_after_3_s_without_setpoints() -> None:
