@@ -172,8 +172,8 @@ def test_a_junk_flood_on_one_key_loses_no_real_message(tmp_path: Path) -> None:
 
 
 def test_two_runs_on_one_hub_are_refused(tmp_path: Path) -> None:
-    """Row 9: a second `patrol up` on a hub in use exits at once with one line; two sims
-    of different runs on one bus both refuse the other's clock and stop."""
+    """Row 9: a second `patrol up` on a hub in use exits at once with one line; of two sims
+    of different runs on one bus, the one that hears the other's clock stops (exit 2)."""
     port = free_port()
     first = _up(tmp_path, port, "--duration", "600", "--log", str(tmp_path / "a.mcap"))
     try:
@@ -204,9 +204,11 @@ def test_two_runs_on_one_hub_are_refused(tmp_path: Path) -> None:
         *sim_args(p2, "paper", "--run", "b", "--duration", "600", "--connect", hub(p1)),
     )
     try:
-        # the sim that joins later hears the other's clock before it publishes its own
-        assert s2.wait(DEADLINE) == 2
+        # whichever hears the other's clock first stops; the other may then never hear one
+        # (a sim checks before it publishes), so wait for the first to stop
+        wait_for(lambda: s1.p.poll() is not None or s2.p.poll() is not None, "a sim to stop")
+        first_out = s1 if s1.p.poll() is not None else s2
     finally:
-        s1.stop()
-        s2.stop()
-    assert "another run's clock is on this bus" in s2.stderr()
+        codes = {s1.name: s1.stop(), s2.name: s2.stop()}
+    assert codes[first_out.name] == 2, first_out.stderr()
+    assert "another run's clock is on this bus" in first_out.stderr()

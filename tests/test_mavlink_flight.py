@@ -16,7 +16,7 @@ from pathlib import Path
 
 from patrol import wire
 from patrol.log import contract, reader
-from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args
+from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
 
 # Nearly head-on along x = 3 with no deconfliction (mode "emergency"): only the
 # onboard emergency layer keeps them apart; then they patrol.
@@ -190,20 +190,28 @@ def test_patrol_up_link_mavlink_passes_the_contract_check(tmp_path: Path) -> Non
 
 def test_a_clock_only_sim_refuses_another_runs_clock(tmp_path: Path) -> None:
     """The MAVLink team clock carries the run id as sim/node.py's does: a `sim --clock-only`
-    of run b joining the bus of a sim of run a hears the other clock and stops, exit 2."""
-    p1, p2 = free_port(), free_port()
-    s1 = Proc(tmp_path, "sim1", "sim", *sim_args(p1, "paper", "--run", "a", "--duration", "600"))
-    s2 = Proc(
+    of run b that hears a clock of run a on its bus stops, exit 2, with one line."""
+    port = free_port()
+    sim = Proc(
         tmp_path,
-        "sim2",
         "sim",
-        *sim_args(p2, "paper", "--clock-only", "--run", "b", "--duration", "600"),
-        *("--connect", hub(p1)),
+        "sim",
+        *sim_args(port, "paper", "--clock-only", "--run", "b", "--duration", "600"),
     )
     try:
-        assert s2.wait(DEADLINE) == 2, s2.stderr()
+        with bus(port) as b:
+            other = b.session.declare_publisher(wire.CLOCK_KEY)
+
+            def stopped() -> bool:  # the other run's clock goes on until the sim stops
+                if sim.p.poll() is not None:
+                    return True
+                other.put(wire.encode(wire.Clock(stamp=1.0, speedup=1.0, run="a")))
+                return False
+
+            wait_for(stopped, "the clock-only sim to refuse run a's clock")
+            other.undeclare()
     finally:
-        s1.stop()
-        s2.stop()
-    assert "another run's clock is on this bus" in s2.stderr()
-    assert "Traceback" not in s2.stderr()
+        rc = sim.stop()
+    assert rc == 2, sim.stderr()
+    assert "another run's clock is on this bus" in sim.stderr()
+    assert "Traceback" not in sim.stderr()
