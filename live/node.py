@@ -8,6 +8,12 @@ and serves them with ``foxglove-sdk``'s WebSocket server (subprotocol
 ``foxglove.sdk.v1``; Foxglove: Open connection, Foxglove WebSocket,
 ``ws://localhost:8765``). The server's time follows the sim clock.
 
+As the recorder does, the bridge follows the sim clock of its run (``--run``,
+patrol.runtime.clock): a clock tick that is not the clock (another run's, or
+forged) and a message stamped too far from it are rejected and counted, so
+they never move the server's time or the scene; a sector index must exist in
+the region (the operator's, once one is set).
+
 Operator requests are Foxglove services (live.services): each call is
 turned into the request ``patrol op`` would send
 (patrol.runtime.operator_link), with the same checks, sent to the planner's
@@ -31,6 +37,7 @@ reply; no Zenoh callback ever blocks).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 import time
@@ -42,7 +49,7 @@ from patrol import wire
 from patrol.errors import UserError
 from patrol.runtime import operator_link, process, zenoh_config
 from patrol.wire import scenario as scen
-from patrol.wire.operator import RequestError
+from patrol.wire.operator import OperatorEvent, RequestError
 
 NAME = "live"
 DEFAULT_PORT = 8765
@@ -53,6 +60,7 @@ POLL = 0.005  # [s] wall sleep when the channel is empty
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m live", description=__doc__.splitlines()[0])
     process.scenario_args(p)
+    process.run_args(p)
     p.add_argument(
         "--port", type=int, default=DEFAULT_PORT, help=f"WebSocket port (default {DEFAULT_PORT})"
     )
@@ -158,8 +166,8 @@ def _check(args: argparse.Namespace) -> str:
         raise UserError(f"--port: {args.port} is not in 0..65535")
     if not args.host:
         raise UserError("--host: empty address")
-    if not args.timeout > 0:
-        raise UserError(f"--timeout: {args.timeout} is not > 0")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise UserError(f"--timeout: {args.timeout} is not a finite number > 0")
     return operator_link.operator_name(args.operator)
 
 
@@ -183,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     ids = sc.vehicle_ids()
-    inbox = process.Inbox(NAME, ids)
+    clock = process.follower(NAME, sc, args)  # every stamp checked against the sim clock
+    inbox = process.Inbox(NAME, ids, clock, sectors=len(sc.sectors()))
     view = LiveView(scen.to_json(sc), ids)
     ctx = foxglove.Context()
     channels: dict[str, Any] = {}
@@ -235,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
                     msg = inbox.decode(s)
                     if msg is None:
                         continue
+                    if isinstance(msg, OperatorEvent) and msg.reply.accepted and msg.reply.state:
+                        inbox.sectors = len(msg.reply.state.sectors)  # the operator's region
                     for topic, payload, t_ns in view.feed(str(s.key_expr), msg):
                         ch = channels.get(topic)
                         if ch is None:
@@ -265,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{op.calls} operator calls ({op.bad} malformed, {op.rejected} rejected); "
             f"dropped {inbox.dropped} bad messages",
         )
+        process.say_drops(NAME, inbox)
     return 0
 
 

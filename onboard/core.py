@@ -362,7 +362,8 @@ class OnboardCore:
         rows = []
         for peer in self.peers.values():
             age = now - peer.stamp
-            if age > p.peer_timeout:  # stale: unknown motion, its last known position
+            # stale, or from the future (suspect, as in step): unknown motion, its last position
+            if age > p.peer_timeout or -age > p.peer_timeout:
                 rows.append((peer.x, peer.y, 0.0, 0.0))
                 continue
             vx = peer.speed * math.cos(peer.heading)

@@ -3,10 +3,13 @@
 What a restarted planner must not lose: the shared weights (eqs 5-6), the
 excluded sectors and the sector list (the operator's changes), every UAV's
 plan (sector, waypoint, script left, hold / pause / home), the active
-conflicts and release cool-downs, and the Generator's state (so the draws
-go on as one seeded stream). ``snapshot`` takes them from a PlannerCore,
-``restore`` puts them back; the JSON round trip of a float is exact, so the
-weights after a restart are bit for bit those before.
+conflicts and release cool-downs, the Generator's state (so the draws
+go on as one seeded stream), and for a strategy other than the paper's
+(planner.strategies) the operator's long-run shares and the strategy's
+last visits, sightings and visit counts (its draws depend on them).
+``snapshot`` takes them from a PlannerCore, ``restore`` puts them back; the
+JSON round trip of a float is exact, so the weights after a restart are bit
+for bit those before.
 
 ``save`` is atomic: the file is written beside the target, fsync'ed, renamed
 over it and the directory fsync'ed, so a kill at any instant leaves either
@@ -30,6 +33,7 @@ import msgspec
 
 from patrol.errors import UserError
 from planner.core import PlannerCore, _Conflict, _Plan
+from planner.strategies import Strategy
 
 VERSION = 1
 Vec = tuple[float, float]
@@ -60,6 +64,16 @@ class ConflictState(msgspec.Struct, frozen=True, kw_only=True):
     wp_l: Vec
 
 
+class StrategyState(msgspec.Struct, frozen=True, kw_only=True):
+    """planner.strategies.Strategy's state (the geometry follows from the sector list)."""
+
+    name: str
+    last_visit: list[float]
+    last_seen: list[float]
+    visits: list[int]
+    share_key: list[float]  # the shares its visit counts were started for
+
+
 class Checkpoint(msgspec.Struct, frozen=True, kw_only=True):
     version: int = VERSION
     scenario: str  # sha256 of the resolved scenario JSON
@@ -76,6 +90,8 @@ class Checkpoint(msgspec.Struct, frozen=True, kw_only=True):
     conflicts_started: int
     undefined_geometry: int
     speeds: dict[str, float]
+    share: list[float] | None = None  # the operator's long-run shares (PlannerCore.share)
+    strategy: StrategyState | None = None  # None: the paper's rule (no state but the weights)
 
 
 def scenario_hash(scenario_json: bytes) -> str:
@@ -121,6 +137,21 @@ def snapshot(core: PlannerCore, now: float, scenario: str, run: str) -> Checkpoi
         conflicts_started=core.conflicts_started,
         undefined_geometry=core.undefined_geometry,
         speeds=dict(core.speeds),
+        share=list(core.share),
+        strategy=_strategy_state(core),
+    )
+
+
+def _strategy_state(core: PlannerCore) -> StrategyState | None:
+    st = core.strategy
+    if st is None:
+        return None
+    return StrategyState(
+        name=st.name,
+        last_visit=list(st.last_visit),
+        last_seen=list(st.last_seen),
+        visits=list(st.visits),
+        share_key=list(st._share),
     )
 
 
@@ -153,6 +184,16 @@ def restore(core: PlannerCore, cp: Checkpoint) -> None:
     core.conflicts_started = cp.conflicts_started
     core.undefined_geometry = cp.undefined_geometry
     core.speeds = dict(cp.speeds)
+    if cp.share is not None:
+        core.share = list(cp.share)
+    st, saved = core.strategy, cp.strategy
+    if st is not None and saved is not None and saved.name == st.name:
+        # the geometry of the restored sector list (the operator's region, if any)
+        core.strategy = st = Strategy(st.name, cp.sectors, st.rho)
+        st.last_visit = list(saved.last_visit)
+        st.last_seen = list(saved.last_seen)
+        st.visits = list(saved.visits)
+        st._share = tuple(saved.share_key)
     core.last_now = -math.inf
 
 
@@ -160,6 +201,7 @@ def fingerprint(core: PlannerCore) -> tuple[object, ...]:
     """What a checkpoint holds, cheaply comparable: a change means a new checkpoint is due."""
     return (
         tuple(core.weights),
+        tuple(core.share),
         core.p.sectors,
         frozenset(core.excluded),
         tuple(

@@ -193,6 +193,10 @@ class PlannerCore:
             self.released_at[pair] = min(t, now)
         for c in self.conflicts:
             c.started = min(c.started, now)
+        st = self.strategy
+        if st is not None:  # planner.strategies: visits and (predicted) sightings
+            st.last_visit = [min(t, now) for t in st.last_visit]
+            st.last_seen = [min(t, now) for t in st.last_seen]
 
     # --- patrol -------------------------------------------------------------
     def _next_waypoint(self, u: str, now: float) -> Assignment | None:

@@ -51,6 +51,7 @@ class FoxgloveClient:
         self.services: dict[str, dict[str, Any]] = {}  # name -> advertised service
         self.messages: dict[int, list[tuple[int, bytes]]] = {}  # subscription -> [(ns, payload)]
         self.time_ns: int | None = None
+        self.times: list[int] = []  # every time message [ns], in order
         self.calls: dict[int, tuple[str, Any]] = {}  # call id -> ("ok", bytes) | ("fail", str)
         self._subs: dict[str, int] = {}
         self._next = 1
@@ -91,6 +92,7 @@ class FoxgloveClient:
             self.messages.setdefault(sub, []).append((t, bytes(b[13:])))
         elif op == OP_TIME:
             (self.time_ns,) = struct.unpack_from("<Q", b, 1)
+            self.times.append(self.time_ns)
         elif op == OP_SERVICE_CALL_RESPONSE:
             _sid, call, n = struct.unpack_from("<III", b, 1)
             self.calls[call] = ("ok", bytes(b[13 + n :]))

@@ -29,17 +29,37 @@ def _drive(core: PlannerCore, poses_at: list[dict[str, wire.Pose]], t0: float) -
     return out
 
 
-def test_a_restored_core_decides_exactly_as_the_original(tmp_path: Path) -> None:
+def _arrivals(core: PlannerCore, t0: float, n: int) -> list[bytes]:
+    """The decisions of `core` over n steps at which every UAV is at its own waypoint."""
+    out = []
+    for i in range(n):
+        now = t0 + 0.1 * i
+        poses = {}
+        for u, plan in sorted(core.plans.items()):
+            x, y = plan.waypoint if plan.waypoint is not None else core.positions[u]
+            poses[u] = wire.Pose(stamp=now, uav=u, x=x, y=y, heading=0.0, speed=0.0)
+        msgs = core.step(now, poses)
+        out += [wire.encode(m) for m in msgs if not isinstance(m, wire.Target)]
+    return out
+
+
+@pytest.mark.parametrize("strategy", ["paper", "tempo", "reactive", "cyclic"])
+def test_a_restored_core_decides_exactly_as_the_original(tmp_path: Path, strategy: str) -> None:
     """Run the paper scenario in process, checkpoint the planner mid-patrol, restore it into
-    a fresh core: given the same poses, both make the same draws with the same weights."""
-    sc = scen.load("paper")
+    a fresh core: given the same poses, both make the same draws with the same weights. A
+    strategy other than the paper's draws from its own state too (planner.strategies: last
+    visits, sightings, visit counts), which the checkpoint keeps."""
+    sc = scen.override(scen.load("paper"), strategy=strategy)
     sim = InProcess(sc)
     poses_log: list[dict[str, wire.Pose]] = []
     for _ in range(400):
         poses_log.append(dict(sim.sim.poses(sim.now)))
         sim.tick()
     core = sim.planner
-    assert core.weights != list(sc.initial_weights())  # draws happened
+    if core.strategy is None:  # draws happened
+        assert core.weights != list(sc.initial_weights())
+    else:  # (the weights are the operator's shares; the strategy counts the arrivals)
+        assert sum(core.strategy.visits) > 0
     path = tmp_path / "planner.json"
     checkpoint.save(path, checkpoint.snapshot(core, sim.now, "h", ""))
     cp = checkpoint.load(path)
@@ -52,8 +72,12 @@ def test_a_restored_core_decides_exactly_as_the_original(tmp_path: Path) -> None
     future = list(reversed(poses_log[-300:]))
     a = _drive(core, future, sim.now)
     b = _drive(fresh, future, sim.now)
+    # then every UAV at its waypoint, step after step: an arrival and a draw each time
+    t1 = sim.now + 0.1 * len(future)
+    a += _arrivals(core, t1, 20)
+    b += _arrivals(fresh, t1, 20)
     assert a == b
-    assert any(b'"weights_after"' in m for m in a)
+    assert sum(b'"weights_after"' in m for m in a) >= 20
 
 
 def test_save_is_atomic_and_a_torn_file_is_a_one_line_error(tmp_path: Path) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgspec
@@ -154,3 +155,53 @@ def test_patrol_up_foxglove_serves_the_log_and_the_operator(tmp_path: Path) -> N
     assert ops == [("exclude", True), ("exclude", False), ("status", True)]
     # the requests carry the bridge's operator name (the login name, as `patrol op`'s default)
     assert {e.operator for e in events} == {operator_link.operator_name(None)}  # type: ignore[attr-defined]
+
+
+def test_the_bridge_follows_its_runs_clock_and_refuses_forged_and_foreign_ticks(
+    tmp_path: Path,
+) -> None:
+    """As the recorder does (patrol.runtime.clock): a tick stamped 1e8 s and a tick of another
+    run are rejected and counted, and the server's time never jumps to them."""
+    hub, port = procs.free_port(), procs.free_port()
+    live = procs.Proc(
+        tmp_path,
+        "live",
+        "live",
+        *("--listen", procs.hub(hub), "--port", str(port), "--run", "r1"),
+    )
+    client = None
+    try:
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        with procs.bus(hub) as b:
+            pub = b.session.declare_publisher(wire.CLOCK_KEY)
+            t0 = time.monotonic()
+
+            def tick(stamp: float | None = None, run: str = "r1") -> None:
+                now = time.monotonic() - t0 if stamp is None else stamp
+                pub.put(wire.encode(wire.Clock(stamp=now, speedup=1.0, run=run)))
+
+            def served() -> bool:
+                tick()
+                return client is not None and bool(client.times)
+
+            procs.wait_for(served, "the server's time from the real clock")
+            bad = [(1.0e8, "r1", "clock stamp 1e+08 s"), (1.0, "other", "foreign clock")]
+            for stamp, run, says in bad:
+
+                def rejected(stamp: float = stamp, run: str = run, says: str = says) -> bool:
+                    tick(stamp, run)
+                    tick()
+                    return f"dropped patrol/sim/clock: {says}" in live.stderr()
+
+                procs.wait_for(rejected, f"the bridge to reject a tick ({says})")
+            n = len(client.times)
+            procs.wait_for(lambda: (tick(), len(client.times) > n + 5)[1], "more real ticks")
+            pub.undeclare()
+    finally:
+        if client is not None:
+            client.close()
+        rc = live.stop()
+    assert rc == 0, live.stderr()
+    assert client is not None and max(client.times) < 1e3 * 1e9, max(client.times)
+    assert "refusing a foreign clock: run 'other', this run is 'r1'" in live.stderr()
+    assert "Traceback" not in live.stderr()

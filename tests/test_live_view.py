@@ -217,7 +217,8 @@ def test_live_refuses_a_taken_port_in_one_line() -> None:
     ("args", "words"),
     [
         (["--port", "70000"], "--port: 70000 is not in 0..65535"),
-        (["--timeout", "0"], "--timeout: 0.0 is not > 0"),
+        (["--timeout", "0"], "--timeout: 0.0 is not a finite number > 0"),
+        (["--timeout", "inf"], "--timeout: inf is not a finite number > 0"),
         (["--operator", "a b"], "--operator: 'a b' is not"),
         (["--scenario", "nope.toml"], "nope.toml"),
     ],

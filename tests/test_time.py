@@ -129,6 +129,26 @@ def test_onboard_emergency_ends_after_a_forged_jump_of_its_own_time() -> None:
     assert core.mode == "transit"
 
 
+def test_the_escape_search_takes_a_pose_from_the_future_as_a_stale_one() -> None:
+    """A peer pose stamped beyond peer_timeout ahead of the onboard's time is suspect (step
+    counts it stale); the escape search (onboard.escape) then uses its last position only,
+    as for a stale pose, and not the velocity it claims."""
+    sc = scen.load("paper")
+    own = wire.Pose(stamp=10.0, uav="uav1", x=3.0, y=3.0, heading=0.0, speed=0.5)
+
+    def command(peer_speed: float) -> wire.Command:
+        core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
+        core.on_target(wire.Target(stamp=10.0, uav="uav1", target=(5.0, 3.0)), 10.0)
+        ahead = 10.0 + 10.0 * sc.peer_timeout
+        peer = wire.Pose(stamp=ahead, uav="uav2", x=3.3, y=3.0, heading=-1.5, speed=peer_speed)
+        core.on_peer(peer)
+        cmd, _ = core.step(10.0, own)
+        assert core.mode == "emergency"
+        return cmd
+
+    assert command(0.5) == command(0.0)
+
+
 def test_planner_heartbeats_go_on_after_a_forged_clock_tick() -> None:
     """The issue's probe: a clock tick at 1e8 froze the target heartbeat (uav1 held with
     'planner silent'); after time comes back the targets are sent every target_period."""
