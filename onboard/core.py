@@ -152,7 +152,10 @@ class OnboardCore:
         self.emergency_steps = 0  # steps flown in emergency
         self.rejected_targets = 0  # dropped by onboard/guard.py (stale or future stamp)
         self.rejected_peers = 0  # dropped by onboard/guard.py (future, out of order, jump)
-        self.last_now = -math.inf  # [s] the previous step's time (a jump back re-bases timers)
+        self.last_now = -math.inf  # [s] the latest time seen (a jump back re-bases timers)
+        # peers last heard on a timeline that went back: their next pose is not compared
+        # with the old one (onboard/guard.py's order and jump checks)
+        self._old_timeline: set[str] = set()
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
@@ -164,10 +167,14 @@ class OnboardCore:
         """
         if pose.uav != self.uav:
             if now is not None:
-                why = peer_problem(self.peers.get(pose.uav), pose, now, self.p)
+                self._see(now)
+                old = pose.uav in self._old_timeline
+                last = None if old else self.peers.get(pose.uav)
+                why = peer_problem(last, pose, now, self.p)
                 if why is not None:
                     self.rejected_peers += 1
                     return why
+                self._old_timeline.discard(pose.uav)
             if pose.uav not in self.peers:
                 self._order = []  # re-sorted at the next step
             self.peers[pose.uav] = pose
@@ -194,9 +201,7 @@ class OnboardCore:
     def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
         p = self.p
         pos = (own.x, own.y)
-        if now < self.last_now:
-            self._time_went_back(now)
-        self.last_now = now
+        self._see(now)
         if self.departed:
             for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
                 del self.departed[pid]
@@ -382,14 +387,24 @@ class OnboardCore:
         self.heading = heading
         return speed
 
+    def _see(self, now: float) -> None:
+        """The UAV's time [s] as the latest input or step gives it; a jump back re-bases."""
+        if now < self.last_now:
+            self._time_went_back(now)
+        self.last_now = now
+
     def _time_went_back(self, now: float) -> None:
         """Time jumped back (a restarted sim, or a forged stamp got in): no timer may wait for
-        the old time to come back, so every saved time later than `now` becomes `now`."""
+        the old time to come back, so every saved time later than `now` becomes `now`. A peer
+        pose stamped later than `now` stays (hold: it counts as stale) until that peer's
+        next pose, which is then not checked against it: a restarted sim's poses are all
+        "older than the last" and may be far from the old positions."""
         self.target_received = min(self.target_received, now)
         self.emergency_since = min(self.emergency_since, now)
         self.last_status_time = min(self.last_status_time, now)
         for pid, t in self.departed.items():
             self.departed[pid] = min(t, now)
+        self._old_timeline.update(pid for pid, q in self.peers.items() if q.stamp > now)
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:
         t = self.target

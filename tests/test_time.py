@@ -149,6 +149,29 @@ def test_the_escape_search_takes_a_pose_from_the_future_as_a_stale_one() -> None
     assert command(0.5) == command(0.0)
 
 
+def test_a_restarted_sim_s_peer_poses_pass_the_input_checks() -> None:
+    """onboard/guard.py drops a peer pose older than the last one heard, or farther from it
+    than a vehicle flies: after the clock went back (a restarted sim) every new pose would
+    be both until the new time caught up, and the UAV would hold on a stale peer. The
+    old-timeline pose is not compared with the new ones; the UAV patrols on."""
+    sc = scen.load("paper")
+    core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
+    t = 100.0
+    for _ in range(5):
+        assert core.on_peer(wire.Pose(stamp=t, uav="uav2", x=5, y=5, heading=0, speed=0), t) is None
+        core.on_target(wire.Target(stamp=t, uav="uav1", target=(1.0, 5.0)), t)
+        core.step(t, wire.Pose(stamp=t, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5))
+        t += 0.1
+    t = 0.5  # the sim restarted: uav2 back at its start, far from where it was
+    for _ in range(5):
+        why = core.on_peer(wire.Pose(stamp=t, uav="uav2", x=0.2, y=3.8, heading=0, speed=0), t)
+        assert why is None
+        core.on_target(wire.Target(stamp=t, uav="uav1", target=(1.0, 5.0)), t)
+        core.step(t, wire.Pose(stamp=t, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5))
+        t += 0.1
+    assert core.mode == "transit" and core.rejected_peers == 0
+
+
 def test_planner_heartbeats_go_on_after_a_forged_clock_tick() -> None:
     """The issue's probe: a clock tick at 1e8 froze the target heartbeat (uav1 held with
     'planner silent'); after time comes back the targets are sent every target_period."""
