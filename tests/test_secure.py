@@ -91,7 +91,7 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
     for u in UAVS:  # its own pose, status and sim command, nothing else
         assert put[u] == {wire.pose_key(u), wire.status_key(u), wire.command_key(u)}
         subs = _allowed(acl, u, "ingress", "declare_subscriber")
-        assert subs == {wire.ALL_POSES, wire.target_key(u), wire.state_key(u)}
+        assert subs == {wire.ALL_POSES, wire.target_key(u), wire.state_key(u), wire.CLOCK_KEY}
     assert put["planner"] == {
         wire.ALL_TARGETS,
         wire.ASSIGNMENT_KEY,
@@ -99,6 +99,8 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
         wire.OPERATOR_LOG_KEY,
     }
     assert put["sim"] == {wire.state_key("*"), wire.CLOCK_KEY}
+    sim_subs = _allowed(acl, "sim", "ingress", "declare_subscriber")
+    assert sim_subs == {wire.command_key("*"), wire.CLOCK_KEY}
     assert put["recorder"] == set() and put["operator"] == set()
     assert _allowed(acl, "recorder", "ingress", "declare_subscriber") == {wire.ALL_KEYS}
     # the operator port: only the planner declares it, only the operator queries it
@@ -206,3 +208,57 @@ def test_insecure_patrol_up_says_so_in_one_line_at_start(tmp_path: Path) -> None
     assert res.returncode == 0, res.stderr
     assert res.stderr.splitlines()[0] == INSECURE_NOTE
     assert res.stderr.count("insecure development profile") == 1
+
+
+def test_every_process_that_follows_the_clock_hears_it_through_the_router(profile: Path) -> None:
+    """Through a real secure router (mTLS, the ACL): the onboards (whose stamp checks and
+    MAVLink pose stamps follow the clock, patrol.runtime.clock) and the sim (which stops on
+    another run's tick) receive the sim's clock; the UAVs had no grant for it."""
+    import time
+
+    import zenoh
+
+    from tests import localrouter
+
+    port = localrouter.free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+
+    def client(who: str) -> zenoh.Session:
+        cfg = zenoh.Config.from_file(str(secure.identity_config(profile, who)))
+        cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        deadline = time.monotonic() + 60.0
+        while True:  # the router may not listen yet on a loaded machine: retry to a deadline
+            try:
+                return zenoh.open(cfg)
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+
+    with localrouter.secure_router(profile / "router" / secure.CONFIG, port):
+        sim = client("sim")
+        listeners = {who: client(who) for who in ["planner", "sim", *UAVS]}
+        heard: dict[str, int] = dict.fromkeys(listeners, 0)
+        subs = [
+            s.declare_subscriber(
+                wire.CLOCK_KEY, lambda _s, w=who: heard.__setitem__(w, heard[w] + 1)
+            )
+            for who, s in listeners.items()
+        ]
+        pub = sim.declare_publisher(wire.CLOCK_KEY)
+        k = 0
+
+        def everyone() -> bool:
+            nonlocal k
+            pub.put(wire.encode(wire.Clock(stamp=0.1 * k)))
+            k += 1
+            return all(n > 0 for n in heard.values())
+
+        try:
+            localrouter.until(
+                everyone, 60.0, "the clock at every follower", logs=lambda: f"heard {heard}"
+            )
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            for s in [sim, *listeners.values()]:
+                s.close()

@@ -107,7 +107,8 @@ def grants(
     g: dict[str, Grants] = {
         SIM: Grants(
             put=(wire.state_key("*"), wire.CLOCK_KEY),
-            sub=(wire.command_key("*"),),
+            # the clock too: a tick of another run (same profile, same router) stops it
+            sub=(wire.command_key("*"), wire.CLOCK_KEY),
             token=(wire.alive_key("sim", "sim"),),
             alive=(wire.ALL_ALIVE,),
         ),
@@ -136,7 +137,9 @@ def grants(
     for u in uavs:
         g[u] = Grants(
             put=(wire.pose_key(u), wire.status_key(u), wire.command_key(u)),
-            sub=(wire.ALL_POSES, wire.target_key(u), wire.state_key(u)),
+            # the clock: every stamp is checked against it (patrol.runtime.clock), and the
+            # MAVLink link stamps its poses with it (without it the link never commands)
+            sub=(wire.ALL_POSES, wire.target_key(u), wire.state_key(u), wire.CLOCK_KEY),
             token=(wire.alive_key("onboard", u),),
             alive=(wire.alive_key("onboard", "*"),),
             queryable=(wire.vehicle_key(u),),  # take-off / land requests (onboard/vehicle_ops.py)
