@@ -178,6 +178,8 @@ def test_clock_ticks_and_telemetry_are_checked_on_the_mavlink_path(
     forged tick never moves them, a restarted clock (back 500 s) takes them back with it;
     a LOCAL_POSITION_NED that is not finite is one line, counted, and no pose."""
     ap, b, onboard = rig
+    # commanding (so ATTITUDE is in: OwnPoses checks every pose's heading is its yaw)
+    wait_for(lambda: len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 5, "hover setpoints")
     own = OwnPoses(b.session)
     wait_for(lambda: own.poll() is not None, "the onboard's own pose")
 
