@@ -306,16 +306,10 @@ def batch(args: argparse.Namespace) -> BatchReport:
     cluster_timeout = getattr(args, "cluster_timeout", 30.0)
     if not (math.isfinite(cluster_timeout) and cluster_timeout > 0):
         raise UserError(f"--cluster-timeout: {cluster_timeout} is not > 0")
-    if not (math.isfinite(args.pose_noise) and args.pose_noise >= 0.0):
-        raise UserError(f"--pose-noise: {args.pose_noise} is not a number >= 0")
-    if not (math.isfinite(args.latency) and 0.0 <= args.latency <= 10.0):
-        raise UserError(f"--latency: {args.latency} is not within [0, 10] s")
-    if not (0.0 <= args.drop < 1.0):
-        raise UserError(f"--drop: {args.drop} is not within [0, 1)")
     sc = scen.load(args.scenario)
     if len(sc.vehicles) < 2:
         raise UserError(f"--scenario {args.scenario}: needs two vehicles for pairwise encounters")
-    perturb = Perturb(pose_noise=args.pose_noise, latency=args.latency, drop=args.drop)
+    perturb = Perturb.from_args(args)
     speeds = (sc.vehicles[0].speed, sc.vehicles[1].speed)
     if args.encounters_file:
         items = load_encounters(args.encounters_file)

@@ -29,6 +29,7 @@ from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
 from patrol import wire
+from patrol.errors import UserError
 from patrol.log.writer import LogWriter
 from patrol.wire import Pose, Target
 from patrol.wire.scenario import Scenario
@@ -59,6 +60,17 @@ class Perturb:
     @property
     def active(self) -> bool:
         return self.pose_noise > 0 or self.latency > 0 or self.drop > 0
+
+    @classmethod
+    def from_args(cls, args: Any) -> Perturb:
+        """--pose-noise, --latency, --drop of a command line; UserError naming a bad one."""
+        if not (math.isfinite(args.pose_noise) and args.pose_noise >= 0.0):
+            raise UserError(f"--pose-noise: {args.pose_noise} is not a number >= 0")
+        if not (math.isfinite(args.latency) and 0.0 <= args.latency <= 10.0):
+            raise UserError(f"--latency: {args.latency} is not within [0, 10] s")
+        if not (0.0 <= args.drop < 1.0):
+            raise UserError(f"--drop: {args.drop} is not within [0, 1)")
+        return cls(pose_noise=args.pose_noise, latency=args.latency, drop=args.drop)
 
 
 @dataclass(slots=True)

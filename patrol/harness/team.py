@@ -323,14 +323,8 @@ def cmd_team(args: Any) -> int:
         raise UserError(f"--workers: {args.workers} is not >= 1")
     if not (math.isfinite(args.turn_rate) and 0.0 <= args.turn_rate <= 100.0):
         raise UserError(f"--turn-rate: {args.turn_rate} is not within [0, 100] rad/s")
-    if not (math.isfinite(args.pose_noise) and args.pose_noise >= 0.0):
-        raise UserError(f"--pose-noise: {args.pose_noise} is not a number >= 0")
-    if not (math.isfinite(args.latency) and 0.0 <= args.latency <= 10.0):
-        raise UserError(f"--latency: {args.latency} is not within [0, 10] s")
-    if not (0.0 <= args.drop < 1.0):
-        raise UserError(f"--drop: {args.drop} is not within [0, 1)")
     sc = scen.load(args.scenario)
-    perturb = Perturb(pose_noise=args.pose_noise, latency=args.latency, drop=args.drop)
+    perturb = Perturb.from_args(args)
     doc = batch(args, sc, perturb, args.workers or _cpus())
     if args.json:
         sys.stdout.write(json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
