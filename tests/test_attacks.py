@@ -1,4 +1,4 @@
-"""Attacks on a running secure team (issue 13): real processes, a real router, loopback.
+"""Attacks on a running secure team: real processes, a real router, loopback.
 
 One ``patrol up --secure`` run (router process with mTLS and the ACL, sim, planner,
 two onboards, recorder) flies the paper scenario while every test below attacks it

@@ -2,7 +2,7 @@
 
 Pure functions of pose samples, sector waypoints and the planner's draws (numpy; no
 I/O, no clock). ``patrol report --json`` puts their result in its ``patrol`` object
-and ``patrol evaluate`` averages it over seeds. Definitions (issue 12, so that any
+and ``patrol evaluate`` averages it over seeds. Definitions (fixed, so that any
 two implementations agree; times are sim time [s], distances [m]):
 
 - Sector k is *seen* at pose sample i (time t_i) when some UAV is within rho

@@ -102,7 +102,7 @@ class Grants:
 def grants(
     uavs: Sequence[str], replay: bool = False, extra: dict[str, Grants] | None = None
 ) -> dict[str, Grants]:
-    """Who may do what (issue 13): the team's data flow, nothing more."""
+    """Who may do what: the team's data flow, nothing more."""
     p = wire.PREFIX
     g: dict[str, Grants] = {
         SIM: Grants(
