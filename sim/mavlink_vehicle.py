@@ -389,14 +389,7 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
         t0 = time.perf_counter()
         while k < n_steps:
             now = own.now = k * dt
-            for s in process.drain(other_clocks):
-                inbox.decode(s)
-            if own.foreign:
-                process.say(
-                    name,
-                    f"error: another run's clock is on this bus ({own.foreign} ticks); "
-                    "two runs must not share a hub: stopping",
-                )
+            if process.foreign_clock(name, own, other_clocks, inbox):
                 return 2
             clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup, run=run)))
             for u, ap in aps.items():

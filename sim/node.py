@@ -139,14 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         while k < n_steps:
             now = own.now = k * dt
-            for s in process.drain(other_clocks):
-                inbox.decode(s)
-            if own.foreign:
-                process.say(
-                    NAME,
-                    f"error: another run's clock is on this bus ({own.foreign} ticks); "
-                    "two runs must not share a hub: stopping",
-                )
+            if process.foreign_clock(NAME, own, other_clocks, inbox):
                 return 2
             clock_pub.put(wire.encode(wire.Clock(stamp=now, speedup=args.speedup, run=run)))
             for u, pose in core.poses(now).items():

@@ -25,13 +25,16 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import msgspec
 
 from patrol import wire
 from patrol.errors import UserError
 from patrol.wire import scenario as scen
+
+if TYPE_CHECKING:
+    from patrol.runtime.clock import OwnClock
 
 # A process prints the first MAX_REPORTS rejections one per line, then the 200th, 500th,
 # 1000th, 2000th, ... (a flood of a million is a few dozen lines, not thousands).
@@ -301,3 +304,18 @@ def load_or_exit(name: str, args: Any) -> scen.Scenario | int:
     except UserError as exc:
         say(name, f"error: {exc}")
         return 2
+
+
+def foreign_clock(name: str, own: OwnClock, other_clocks: Any, inbox: Inbox) -> bool:
+    """The sim's check that it is alone on its bus: decode every clock tick heard (the inbox
+    hands each to ``own``); True, after one line on stderr, once another run's tick came."""
+    for s in drain(other_clocks):
+        inbox.decode(s)
+    if not own.foreign:
+        return False
+    say(
+        name,
+        f"error: another run's clock is on this bus ({own.foreign} ticks); "
+        "two runs must not share a hub: stopping",
+    )
+    return True
