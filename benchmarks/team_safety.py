@@ -1,21 +1,26 @@
 """Team safety and patrol figures (the long versions of tests/test_team.py). Not a test.
 
-1. Patrol runs: scenarios/team{4,8,16}.toml for ``--duration`` s (600) over ``--seeds``
-   seeds, unperturbed and with each perturbation (200 ms latency, 2 cm pose noise,
-   30 % drop): minimum separation over all pairs, emergencies, sector visits.
-2. Antipodal swaps of 4 to 16 UAVs (and 16 UAVs converging off-centre): every UAV
-   arrives? minimum separation.
+1. Patrol runs of N = ``--sizes`` UAVs (4, 8, 16) for ``--duration`` s (600) over
+   ``--seeds`` seeds, unperturbed and with each perturbation (200 ms latency, 2 cm pose
+   noise, 30 % drop): minimum separation over all pairs, emergencies, sector visits.
+   N = 4, 8, 16 fly the shipped scenarios team{4,8,16}.toml; any other N flies random
+   starts (one per cell of a g x g grid of 2 m cells, as the team issue tried them),
+   drawn from the seed.
+2. Antipodal swaps of 4 to 16 UAVs (and converging off-centre): every UAV arrives?
+   minimum separation. ``--swap-perturb`` flies them under each perturbation too.
 3. Coverage per team size N = 2 (the paper scenario with the team turn rate), 4, 8,
    16: a logged run of ``--duration`` s read back by ``patrol report`` (revisit gaps,
    time in yield / emergency per UAV) plus the share of control periods in which the
    onboard velocity filter changed the command.
 
     .venv/bin/python benchmarks/team_safety.py [--seeds 3] [--duration 600] [--json]
+        [--sizes 3,6,12] [--swap-perturb] [--skip-coverage]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import statistics
@@ -25,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from patrol.analysis import report
 from patrol.harness import team
@@ -60,18 +66,59 @@ def patrol_run(
     }
 
 
+# Grid side g for a random-start team of N (the team issue's table: 4 on 4x4, 6 and 8 on
+# 5x5, 12 on 6x6); at least N + 1 cells so sectors >= vehicles + 1 holds.
+GRID_SIDE = {3: 4, 4: 4, 5: 4, 6: 5, 7: 5, 8: 5, 10: 6, 12: 6, 16: 6}
+
+
+def patrol_scenario(n: int, seed: int, duration: float) -> scenario.Scenario:
+    """The shipped team{n} scenario, or random starts one per cell of a g x g grid."""
+    if n in (4, 8, 16):
+        return msgspec.structs.replace(scenario.load(f"team{n}"), seed=seed, duration=duration)
+    base = scenario.load("team4")
+    side = GRID_SIDE.get(n, math.ceil(math.sqrt(n + 1)))
+    cell = 2.0
+    rng = np.random.default_rng(1000 * n + seed)
+    cells = rng.choice(side * side, size=n, replace=False)
+    vehicles = []
+    for i, k in enumerate(cells):
+        row, col = divmod(int(k), side)
+        dx, dy = rng.uniform(-0.5, 0.5, size=2)
+        start = ((row + 0.5) * cell + float(dx), (col + 0.5) * cell + float(dy))
+        heading = float(rng.uniform(-math.pi, math.pi))
+        vehicles.append(
+            msgspec.structs.replace(
+                base.vehicles[0], id=f"uav{i + 1}", start=start, heading=heading
+            )
+        )
+    assert base.region.grid is not None  # team4 is a grid
+    grid = msgspec.structs.replace(base.region.grid, rows=side, cols=side, cell=cell)
+    return msgspec.structs.replace(
+        base,
+        name=f"random{n}",
+        region=msgspec.structs.replace(base.region, grid=grid),
+        vehicles=vehicles,
+        seed=seed,
+        duration=duration,
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--sizes", default="4,8,16", help="patrol team sizes, comma separated")
+    ap.add_argument("--swap-perturb", action="store_true", help="swaps under each perturbation")
+    ap.add_argument("--skip-swaps", action="store_true")
+    ap.add_argument("--skip-coverage", action="store_true")
     args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
     doc: dict[str, Any] = {"patrol": [], "swaps": [], "coverage": []}
-    for n in (4, 8, 16):
-        base = scenario.load(f"team{n}")
+    for n in sizes:
         for name, perturb in PERTURBATIONS.items():
             for seed in range(1, args.seeds + 1):
-                sc = msgspec.structs.replace(base, seed=seed, duration=args.duration)
+                sc = patrol_scenario(n, seed, args.duration)
                 t0 = time.perf_counter()
                 r = patrol_run(sc, perturb)
                 r.update(n=n, perturbation=name, seed=seed, wall_s=time.perf_counter() - t0)
@@ -83,16 +130,19 @@ def main() -> None:
                     flush=True,
                 )
     paper = scenario.load("paper")
-    for n in (4, 6, 8, 10, 12, 16):
-        for enc in (team.swap(n, paper.r_a), team.swap(n, paper.r_a, 0.2, math.radians(25.0))):
-            r = team.fly(paper, enc, "default", Perturb(), 1, 3.0)
-            row = {"n": n, "kind": enc.kind, "min_sep": r.min_sep, "arrived": not r.stuck}
-            row |= {"time_s": r.ticks * paper.dt, "extra_path": r.extra_path}
+    swap_perturbs = PERTURBATIONS if args.swap_perturb else {"none": Perturb()}
+    for n in () if args.skip_swaps else (4, 6, 8, 10, 12, 16):
+        encs = (team.swap(n, paper.r_a), team.swap(n, paper.r_a, 0.2, math.radians(25.0)))
+        for (name, perturb), enc in itertools.product(swap_perturbs.items(), encs):
+            res = team.fly(paper, enc, "default", perturb, 1, 3.0)
+            row = {"n": n, "kind": enc.kind, "min_sep": res.min_sep, "arrived": not res.stuck}
+            row |= {"time_s": res.ticks * paper.dt, "extra_path": res.extra_path}
+            row |= {"perturbation": name}
             doc["swaps"].append(row)
             print(
-                f"{enc.kind:<8} N={n:2d}: every UAV arrived {not r.stuck}, in "
-                f"{r.ticks * paper.dt:.1f} s, min sep {r.min_sep:.3f} m, "
-                f"extra path {100 * r.extra_path:.1f} %",
+                f"{enc.kind:<8} N={n:2d} {name:<15}: every UAV arrived {not res.stuck}, in "
+                f"{res.ticks * paper.dt:.1f} s, min sep {res.min_sep:.3f} m, "
+                f"extra path {100 * res.extra_path:.1f} %",
                 flush=True,
             )
     two = scenario.load("paper")
@@ -101,7 +151,7 @@ def main() -> None:
     )
     cases = {2: two} | {n: scenario.load(f"team{n}") for n in (4, 8, 16)}
     with tempfile.TemporaryDirectory() as tmp:
-        for n, sc in cases.items():
+        for n, sc in {} if args.skip_coverage else cases.items():
             sc = msgspec.structs.replace(sc, duration=args.duration, seed=1)
             path = Path(tmp) / f"team{n}.mcap"
             with LogWriter(path, scenario.to_json(sc)) as log:
