@@ -67,8 +67,9 @@ def patrol_run(
 
 
 # Grid side g for a random-start team of N (the team issue's table: 4 on 4x4, 6 and 8 on
-# 5x5, 12 on 6x6); at least N + 1 cells so sectors >= vehicles + 1 holds.
-GRID_SIDE = {3: 4, 4: 4, 5: 4, 6: 5, 7: 5, 8: 5, 10: 6, 12: 6, 16: 6}
+# 5x5, 12 on 6x6; up to 9 on 5x5, 10-16 on 6x6); at least N + 1 cells so that
+# sectors >= vehicles + 1 holds.
+GRID_SIDE = {3: 4, 4: 4, 5: 4, 6: 5, 7: 5, 8: 5, 9: 5} | dict.fromkeys(range(10, 17), 6)
 
 
 def patrol_scenario(n: int, seed: int, duration: float) -> scenario.Scenario:
