@@ -57,15 +57,29 @@ separation <= r_s and holds until every known peer is back at >= r_a, and for
 at least ``emergency_dwell`` seconds (0 in ``paper`` mode, the paper's plain
 band), so the mode cannot chatter at the r_s boundary.
 
-Staleness bounds (documented in the README):
-- a peer pose older than ``peer_timeout`` is *unknown*: the UAV cannot know
-  where that peer is, so it is conservative and hovers (hold) until the peer
-  is heard again. When its liveliness token goes away (``on_peer_left``) it
-  stays an unknown peer for ``peer_forget`` more seconds and is then
-  forgotten: a token also vanishes when the router crashes or the link
-  drops, while the peer may still be flying close by, so losing the token
-  must not make the UAV *less* careful than losing the pose stream does.
-  In emergency it keeps escaping from the last known position.
+Silent peers (default, ``emergency`` and ``none``: ``silent_cap`` > 0; the README's
+"A vehicle is never forgotten"):
+- a peer pose older than ``peer_timeout`` makes that peer *silent*: an obstacle
+  hovering at its last known position, with an uncertainty radius
+  ``min(peer_speed * age, silent_cap)`` [m] that grows with the age of its last pose
+  (it may have flown on at up to the fastest vehicle's speed until its failsafe
+  stopped it; ``silent_cap`` bounds that flight, see ``SILENT_FLIGHT``). Eq 18 is
+  tested on the separation less that radius, the emergency holds until it is back
+  at r_a, the escape search scores it (onboard.escape, ``radii``), and the velocity
+  filter keeps ``orca_radius`` plus the radius from it, taking the whole avoiding
+  change itself (a silent peer does not reciprocate). The UAV does not hold for
+  it: it patrols on round it.
+- it ends only on something positive: a pose of that peer again (``on_peer``), a
+  status from it saying it has landed (``on_status``), or the operator's removal
+  (``on_removed``, published by the planner). Its liveliness token going away
+  (``on_peer_left``) ends nothing: a token also vanishes when the router crashes,
+  the link drops or the onboard process dies, while the vehicle may still be
+  flying close by.
+- ``paper`` mode (``silent_cap`` = 0; the paper says nothing of lost poses) keeps
+  the earlier rule: a stale peer is *unknown* and the UAV hovers (hold) until it
+  is heard again; once its token went away it stays unknown for ``peer_forget``
+  more seconds and is then forgotten. In emergency it keeps escaping from the
+  last known position.
 - no planner target for ``target_timeout`` means hold (hover in place): a
   miniature helicopter can hover, so hold is a zero-speed loiter.
 
@@ -82,7 +96,7 @@ import numpy as np
 from onboard import escape, orca
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
 from onboard.guard import peer_problem, target_problem
-from patrol.geometry import QUIET_MARGIN, Vec, first_within
+from patrol.geometry import QUIET_MARGIN, Vec, first_within, silent_radius
 from patrol.wire import Command, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
@@ -99,6 +113,13 @@ ORCA_BIAS = math.radians(
     30.0
 )  # [rad] right-hand side preference (roundabout; 10 deg jammed a 12-UAV swap)
 ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
+# [s] how long a vehicle whose pose stream stopped may fly on before its own failsafe
+# hovers it: the longest of the sim's command timeout (1 s), the onboard's own hold when
+# the planner falls silent (target_timeout, 1.5 s) and ArduPilot's guided-mode command
+# timeout (GUID_TIMEOUT, 3 s). A silent peer's uncertainty radius is capped at the
+# fastest vehicle's speed times this (1.5 m = 1.5 r_a in the paper scenario): past it
+# the vehicle hovers. A larger cap blocks more of a small region for nothing.
+SILENT_FLIGHT = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,7 +132,9 @@ class OnboardParams:
     emergency_dwell: float = 0.5  # [s]
     emergency_enabled: bool = True  # False for the `none` configuration
     arrive_tolerance: float = 0.05  # [m] closer than this to the target: keep heading
-    peer_forget: float = 5.0  # [s] a peer whose token went away is forgotten after this
+    peer_forget: float = 5.0  # [s] paper rule: a peer whose token went away is forgotten after
+    # [m] cap of a silent peer's uncertainty radius (module docstring); 0 = the paper's rule
+    silent_cap: float = 0.0
     reaction_time: float = 0.0  # [s] eq 18 look-ahead (module docstring); 0 = the paper's test
     escape_bias: float = 0.0  # [rad] escape turned this much to the right; 0 = eqs 19-20
     control_period: float = 0.1  # [s] dt of the control loop
@@ -137,8 +160,12 @@ class OnboardCore:
         self.uav = uav
         self.p = params
         self.peers: dict[str, Pose] = {}
-        self._order: list[str] = []  # the peers' ids, sorted (step iterates in id order)
-        self.departed: dict[str, float] = {}  # peer -> sim time [s] its token went away
+        # the obstacle peers' ids (not landed), sorted (step iterates in id order); None: redo
+        self._order: list[str] | None = None
+        self.departed: dict[str, float] = {}  # paper rule: peer -> sim time [s] its token went
+        self.landed: set[str] = set()  # peers whose latest status says they landed: no obstacle
+        # peer -> stamp [s] the operator removed it at: older poses do not bring it back
+        self.removed: dict[str, float] = {}
         self.target: Target | None = None
         self.target_received = -math.inf  # [s] sim time the target arrived
         self.mode = "hold"
@@ -175,16 +202,44 @@ class OnboardCore:
                     self.rejected_peers += 1
                     return why
                 self._old_timeline.discard(pose.uav)
+            if self.removed and pose.uav in self.removed:
+                if pose.stamp <= self.removed[pose.uav]:
+                    return None  # sent before the operator removed it
+                del self.removed[pose.uav]  # a newer pose: it is there after all
             if pose.uav not in self.peers:
-                self._order = []  # re-sorted at the next step
+                self._order = None  # re-sorted at the next step
             self.peers[pose.uav] = pose
             self.departed.pop(pose.uav, None)  # heard again: it is back
         return None
 
     def on_peer_left(self, uav: str, now: float) -> None:
-        """The peer's liveliness token went away at sim time `now` [s] (see module docstring)."""
-        if uav in self.peers:
+        """The peer's liveliness token went away at sim time `now` [s] (see module docstring):
+        the paper's rule forgets it ``peer_forget`` later; a silent peer stays."""
+        if uav in self.peers and self.p.silent_cap <= 0.0:
             self.departed.setdefault(uav, now)
+
+    def on_status(self, status: Status) -> None:
+        """A peer's status: one that says it landed takes it out of the obstacles until a
+        status says it flies again (a positive end of a silent peer, module docstring)."""
+        uav = status.uav
+        if uav == self.uav:
+            return
+        if status.landed and uav not in self.landed:
+            self.landed.add(uav)
+            self._order = None
+        elif not status.landed and uav in self.landed:
+            self.landed.discard(uav)
+            self._order = None
+
+    def on_removed(self, uav: str, stamp: float) -> None:
+        """The operator removed peer `uav` (the planner's ``Removed`` stamped `stamp` [s]): it
+        is no obstacle any more, until a pose newer than the removal brings it back."""
+        if uav == self.uav:
+            return
+        self.removed[uav] = stamp
+        if self.peers.pop(uav, None) is not None:
+            self._order = None
+        self.departed.pop(uav, None)
 
     def on_target(self, target: Target, now: float) -> str | None:
         """The planner's target at sim time `now` [s]; the reason it was dropped, or None."""
@@ -197,6 +252,18 @@ class OnboardCore:
             self.target_received = now
         return None
 
+    def silent(self, now: float) -> dict[str, float]:
+        """The silent peers at sim time `now` [s] and their uncertainty radii [m] (module
+        docstring); empty under the paper's rule."""
+        p = self.p
+        if p.silent_cap <= 0.0:
+            return {}
+        return {
+            pid: silent_radius(now - q.stamp, p.peer_speed, p.silent_cap)
+            for pid, q in sorted(self.peers.items())
+            if pid not in self.landed and now - q.stamp > p.peer_timeout
+        }
+
     # --- step ---------------------------------------------------------------
     def step(self, now: float, own: Pose) -> tuple[Command, Status | None]:
         p = self.p
@@ -206,7 +273,7 @@ class OnboardCore:
             for pid in [d for d, t in self.departed.items() if now - t >= p.peer_forget]:
                 del self.departed[pid]
                 self.peers.pop(pid, None)
-                self._order = []
+                self._order = None
         stale = []
         soon = math.inf  # smallest separation expected within the reaction time [m]
         min_sep = math.inf  # smallest present separation [m]
@@ -214,18 +281,35 @@ class OnboardCore:
         reaction_time = p.reaction_time
         peers = self.peers
         order = self._order
-        if len(order) != len(peers):  # a peer came or went (_order emptied): id order again
-            order = self._order = sorted(peers)
+        if order is None:  # a peer came, went or landed: id order again
+            landed = self.landed
+            order = self._order = sorted(q for q in peers if q not in landed)
         # velocity filter: fresh peers within reach of the ORCA horizon, extrapolated to
         # now from their stamps (latency compensation): (x, y, vx, vy)
         orca_r = p.orca_radius
-        reach_sq = (orca_r + p.orca_horizon * 2.0 * p.speed) ** 2 if orca_r > 0.0 else -1.0
+        reach = orca_r + p.orca_horizon * 2.0 * p.speed
+        reach_sq = reach**2 if orca_r > 0.0 else -1.0
         near: list[tuple[float, float, float, float]] = []
+        # silent peers (module docstring): uncertainty radius [m] per peer, and for the
+        # filter (x, y, radius) of those within its reach
+        silent_cap = p.silent_cap
+        radii: dict[str, float] = {}
+        silent_near: list[tuple[float, float, float]] = []
         for pid in order:
             peer = peers[pid]
             sep = math.hypot(peer.x - own.x, peer.y - own.y)
-            min_sep = min(min_sep, sep)
             age = now - peer.stamp
+            if silent_cap > 0.0 and age > p.peer_timeout:
+                # silent: hovering at its last position, somewhere within r of it
+                r = radii[pid] = silent_radius(age, p.peer_speed, silent_cap)
+                min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
+                if orca_r > 0.0 and sep < reach + r:
+                    silent_near.append((peer.x, peer.y, r))
+                if reaction_time > 0.0:
+                    them = (peer.x, peer.y, peer.heading, 0.0)
+                    soon = min(soon, trigger_separation(me, them, reaction_time) - r)
+                continue
+            min_sep = min(min_sep, sep)
             if (
                 age > p.peer_timeout or -age > p.peer_timeout
             ):  # a pose from the future is suspect too
@@ -269,7 +353,8 @@ class OnboardCore:
                     pid,
                     peers[pid].x,
                     peers[pid].y,
-                    math.hypot(peers[pid].x - own.x, peers[pid].y - own.y),
+                    math.hypot(peers[pid].x - own.x, peers[pid].y - own.y)
+                    - (radii.get(pid, 0.0) if radii else 0.0),  # a silent peer's radius
                 )
                 for pid in order
             ]
@@ -280,7 +365,7 @@ class OnboardCore:
             self.heading = escape_heading(self.uav, pos, close) + p.escape_bias
             if p.escape_search:
                 # maximin over candidate commands against every known peer (onboard.escape)
-                speed = self._escape(now, own)
+                speed = self._escape(now, own, order, radii)
             target_pt = escape_target(pos, self.heading, p.r_a)  # eqs 21-22
             self.emergency_steps += 1
         else:
@@ -298,8 +383,8 @@ class OnboardCore:
         if self.mode == "hold":
             self.heading = own.heading
             target_pt = None
-        if orca_r > 0.0 and self.mode != "emergency" and near:
-            speed = self._filter(own, near, speed)
+        if orca_r > 0.0 and self.mode != "emergency" and (near or silent_near):
+            speed = self._filter(own, near, speed, silent_near)
 
         cmd = Command(stamp=now, uav=self.uav, heading=self.heading, speed=speed)
         if not self._status_due(now, sector, target_pt):
@@ -316,10 +401,15 @@ class OnboardCore:
         return cmd, status
 
     def _filter(
-        self, own: Pose, near: list[tuple[float, float, float, float]], speed: float
+        self,
+        own: Pose,
+        near: list[tuple[float, float, float, float]],
+        speed: float,
+        silent: list[tuple[float, float, float]] = [],  # noqa: B006 - read only
     ) -> float:
         """The velocity filter (onboard.orca) on the nominal command (self.heading, speed);
-        sets self.heading, returns the speed [m/s]."""
+        sets self.heading, returns the speed [m/s]. ``silent``: (x, y, radius) of silent
+        peers, hovering obstacles kept ``orca_radius`` + radius away (module docstring)."""
         p = self.p
         pref = (speed * math.cos(self.heading), speed * math.sin(self.heading))
         # the velocity the nominal command flies next period (heading after the turn limit)
@@ -335,6 +425,7 @@ class OnboardCore:
         if not (
             orca.in_obstacle(pref, near, here, r, tau)
             or orca.in_obstacle(flown, near, here, r, tau)
+            or (silent and _in_silent(pref, flown, silent, here, r, tau))
         ):
             return speed  # on no collision course at the filter's radius: the nominal command
         vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
@@ -349,6 +440,13 @@ class OnboardCore:
             )
             for qx, qy, qvx, qvy in near
         ]
+        for qx, qy, rq in silent:
+            # the combined radius grows with the silent peer's uncertainty; it does not
+            # reciprocate, so this UAV takes the whole change u: own_v + u = 2 p - own_v
+            px, py, dx, dy = orca.orca_line(
+                (qx - own.x, qy - own.y), (vx, vy), (vx, vy), r + rq, tau, p.control_period
+            )
+            lines.append((2.0 * px - vx, 2.0 * py - vy, dx, dy))
         if orca.satisfies(lines, pref) and orca.satisfies(lines, flown):
             return speed  # inside every half-plane: the nominal command, unchanged
         if not orca.satisfies(lines, pref):
@@ -360,12 +458,14 @@ class OnboardCore:
         self.filtered += 1
         return s
 
-    def _escape(self, now: float, own: Pose) -> float:
+    def _escape(self, now: float, own: Pose, order: list[str], radii: dict[str, float]) -> float:
         """Emergency command by the maximin search (onboard.escape) against every known
-        peer, extrapolated to now; sets self.heading, returns the speed [m/s]."""
+        peer (``order``), extrapolated to now, a silent one scored less its radius
+        (``radii``); sets self.heading, returns the speed [m/s]."""
         p = self.p
         rows = []
-        for peer in self.peers.values():
+        for pid in order:
+            peer = self.peers[pid]
             age = now - peer.stamp
             # stale, or from the future (suspect, as in step): unknown motion, its last position
             if age > p.peer_timeout or -age > p.peer_timeout:
@@ -383,6 +483,7 @@ class OnboardCore:
             p.turn_rate,
             p.control_period,
             p.escape_horizon,
+            radii=np.array([radii.get(q, 0.0) for q in order]) if radii else None,
         )
         self.heading = heading
         return speed
@@ -476,6 +577,8 @@ class OnboardCore:
             return until
         vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
         for peer in self.peers.values():
+            if p.silent_cap > 0.0 and now - peer.stamp > p.peer_timeout:
+                return now  # a silent peer: its radius grows every step (module docstring)
             age = max(0.0, now - peer.stamp)
             lookahead = p.reaction_time + age if p.reaction_time > 0.0 else 0.0
             d = (peer.x - own.x, peer.y - own.y)
@@ -488,6 +591,25 @@ class OnboardCore:
                 reach = p.orca_radius + QUIET_MARGIN + peer.speed * age
                 until = min(until, now + first_within(d, w, reach) - p.orca_horizon)
         return until
+
+
+def _in_silent(
+    pref: Vec,
+    flown: Vec,
+    silent: list[tuple[float, float, float]],
+    here: Vec,
+    r: float,
+    tau: float,
+) -> bool:
+    """True if velocity `pref` or `flown` [m/s] brings the UAV within r + a silent peer's
+    radius of it (hovering at (x, y)) inside tau [s] (orca.in_obstacle, one radius each)."""
+    for qx, qy, rq in silent:
+        at = [(qx, qy, 0.0, 0.0)]
+        if orca.in_obstacle(pref, at, here, r + rq, tau) or orca.in_obstacle(
+            flown, at, here, r + rq, tau
+        ):
+            return True
+    return False
 
 
 def track_heading(x: float, y: float, heading: float, target: Vec, tolerance: float) -> float:
@@ -526,4 +648,7 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         escape_search=mode in ("default", "emergency"),
         escape_horizon=ESCAPE_HORIZON,
         peer_speed=max(v.speed for v in sc.vehicles),
+        # paper: silent on lost poses, so the earlier rule (stale -> hold, forget after
+        # peer_forget once the token went); else a silent peer stays an obstacle
+        silent_cap=0.0 if mode == "paper" else max(v.speed for v in sc.vehicles) * SILENT_FLIGHT,
     )

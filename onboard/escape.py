@@ -53,12 +53,14 @@ def predicted_min_separation(
     turn_rate: float | None,
     dt: float,
     steps: int,
+    radii: Arr | None = None,
 ) -> Arr:
     """Smallest separation [m] from any peer over control periods 1..steps, per command.
 
     ``own`` = (x, y, heading); ``headings``, ``speeds`` the C commands, each held;
     ``peers`` a (P, 4) array of x, y, vx, vy at the present time. Returns shape (C,);
-    +inf with no peers.
+    +inf with no peers. ``radii`` (P,): each peer's separation counted less its radius
+    [m] (a silent peer's uncertainty, onboard.core); None = 0 for all.
     """
     x0, y0, psi0 = own
     c = headings.shape[0]
@@ -81,6 +83,8 @@ def predicted_min_separation(
     dx = xs[:, None, :] - px[None, :, :]  # (C, P, K)
     dy = ys[:, None, :] - py[None, :, :]
     d2 = dx * dx + dy * dy
+    if radii is not None:  # silent peers: the nearest point each may be at
+        return (np.sqrt(d2) - radii[None, :, None]).reshape(c, -1).min(axis=1)
     return np.sqrt(d2.reshape(c, -1).min(axis=1))
 
 
@@ -93,14 +97,15 @@ def choose(
     dt: float,
     horizon: float,
     n_headings: int = 24,
+    radii: Arr | None = None,
 ) -> tuple[float, float, float, float]:
     """(heading, speed, its predicted min separation, holding course's) of the escape.
 
     ``own`` = (x, y, heading, speed); ``away`` [rad] the first ring heading (straight
-    away and right); ``v`` = V [m/s].
+    away and right); ``v`` = V [m/s]; ``radii`` as in predicted_min_separation.
     """
     heads, speeds = candidates(own[2], own[3], v, away, n_headings)
     steps = max(1, round(horizon / dt))
-    score = predicted_min_separation(own[:3], heads, speeds, peers, turn_rate, dt, steps)
+    score = predicted_min_separation(own[:3], heads, speeds, peers, turn_rate, dt, steps, radii)
     i = int(np.argmax(score))  # first of equal scores: deterministic
     return float(heads[i]), float(speeds[i]), float(score[i]), float(score[0])

@@ -34,6 +34,13 @@ class VehicleLink(ABC):
     def close(self) -> None: ...
 
     fault: str | None = None
+
+    @property
+    def landed(self) -> bool:
+        """True while the vehicle is on the ground (its peers then stop avoiding it,
+        onboard.core): the sim's vehicles never land."""
+        return False
+
     # True if the link drains patrol/sim/clock itself (through the onboard's inbox, whose
     # ClockFollower checks every tick): the onboard then does not read the clock a second time
     reads_clock: bool = False

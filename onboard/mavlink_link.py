@@ -579,6 +579,16 @@ class MavlinkLink(VehicleLink):
         heading = math.atan2(ve, vn) if speed > COURSE_SPEED else self.yaw
         return wire.Pose(stamp=now, uav=self.uav, x=x, y=y, heading=heading, speed=speed)
 
+    @property
+    def landed(self) -> bool:
+        """On the ground: disarmed below the airborne altitude, the autopilot heard."""
+        return (
+            self.target_system is not None
+            and not self.armed
+            and self.local is not None
+            and not self._airborne()
+        )
+
     def _airborne(self) -> bool:
         return self.local is not None and -self.local[2] >= AIRBORNE_ALT
 

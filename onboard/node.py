@@ -1,8 +1,11 @@
 """The onboard process of one UAV: OnboardCore between its vehicle link and the bus.
 
 Driven by the vehicle: on each state from the link (stamp = sim time t) it
-takes every peer pose heard since the last step (``patrol/uav/*/pose``, the
-latest per peer), the planner's latest target (``patrol/uav/{id}/target``)
+takes every peer pose heard since the last step (``patrol/uav/*/pose``, and the
+vehicles' own telemetry ``patrol/sim/*/state``, a pose source that does not die
+with a peer's onboard: patrol.runtime.pose_sources), the peers' statuses (one
+saying it landed), the planner's removals (``patrol/planner/removed``), the
+planner's latest target (``patrol/uav/{id}/target``)
 and liveliness changes (a peer's token gone -> ``on_peer_left``), steps the
 core at t, sends the command to the link, then publishes its own pose
 (``patrol/uav/{id}/pose``, at the control rate) and its status when it
@@ -42,6 +45,7 @@ from onboard.vehicle_ops import VehiclePort
 from patrol import wire
 from patrol.errors import UserError
 from patrol.runtime import process, zenoh_config
+from patrol.runtime.pose_sources import ONBOARD, TELEMETRY, PoseSources
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,6 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))
+        # silent peers (onboard.core): their telemetry, their statuses, the operator's removals
+        telemetry = session.declare_subscriber(wire.ALL_STATES, zenoh.handlers.RingChannel(8 * n))
+        news = [
+            session.declare_subscriber(key, zenoh.handlers.FifoChannel(64 * n))
+            for key in (wire.ALL_STATUS, wire.REMOVED_KEY)
+        ]
+        sources = PoseSources()
         targets = session.declare_subscriber(wire.target_key(uav), zenoh.handlers.RingChannel(8))
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
@@ -131,12 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                 now = own.stamp
                 for s in process.drain(ticks) if ticks is not None else ():
                     inbox.decode(s)  # moves the clock, or is rejected and counted
-                for s in process.drain(peers):
-                    msg = inbox.decode(s)
-                    if isinstance(msg, wire.Pose) and msg.uav != uav:
-                        why = core.on_peer(msg, now)
-                        if why is not None:
-                            inbox.reject(str(s.key_expr), why)
+                _peer_news(core, inbox, sources, now, peers, telemetry, news)
                 for _role, peer, is_alive in process.liveliness_events(alive):
                     if not is_alive and peer != uav:
                         core.on_peer_left(peer, now)
@@ -154,7 +160,11 @@ def main(argv: list[str] | None = None) -> int:
                     # left to its autopilot, whose guided timeout stops it)
                     if fault != last_fault or now - fault_status_at >= 1.0:
                         status = wire.Status(
-                            stamp=now, uav=uav, mode="hold", reason=f"vehicle link: {fault}"
+                            stamp=now,
+                            uav=uav,
+                            mode="hold",
+                            reason=f"vehicle link: {fault}",
+                            landed=link.landed,
                         )
                         fault_status_at = now
                     else:
@@ -183,6 +193,36 @@ def main(argv: list[str] | None = None) -> int:
                 f"input checks; dropped {inbox.dropped} bad messages",
             )
             process.say_drops(name, inbox)
+
+
+def _peer_news(
+    core: OnboardCore,
+    inbox: process.Inbox,
+    sources: PoseSources,
+    now: float,
+    peers: Any,
+    telemetry: Any,
+    news: list[Any],
+) -> None:
+    """Peer poses from both sources (a late copy of one is skipped), statuses and removals."""
+    uav = core.uav
+    for sub, source in ((peers, ONBOARD), (telemetry, TELEMETRY)):
+        for s in process.drain(sub):
+            msg = inbox.decode(s)
+            if isinstance(msg, wire.Pose) and msg.uav != uav:
+                last = core.peers.get(msg.uav)
+                if sources.late_copy(source, msg, None if last is None else last.stamp):
+                    continue
+                why = core.on_peer(msg, now)
+                if why is not None:
+                    inbox.reject(str(s.key_expr), why)
+    for sub in news:
+        for s in process.drain(sub):
+            msg = inbox.decode(s)
+            if isinstance(msg, wire.Status):
+                core.on_status(msg)
+            elif isinstance(msg, wire.Removed):
+                core.on_removed(msg.uav, msg.stamp)
 
 
 def _mavlink_problem(args: argparse.Namespace) -> str | None:

@@ -27,3 +27,10 @@ def first_within(d: Vec, w: Vec, radius: float) -> float:
     if disc < 0.0:
         return math.inf  # passes wide
     return (-b - math.sqrt(disc)) / a
+
+
+def silent_radius(age: float, speed: float, cap: float) -> float:
+    """Uncertainty radius [m] of a vehicle whose last pose is `age` [s] old (a silent peer):
+    how far it can have flown at `speed` [m/s] (the fastest vehicle's), at most `cap` [m]
+    (its failsafe hovers it by then; onboard.core.SILENT_FLIGHT)."""
+    return min(speed * max(age, 0.0), cap)

@@ -92,6 +92,9 @@ class Checkpoint(msgspec.Struct, frozen=True, kw_only=True):
     speeds: dict[str, float]
     share: list[float] | None = None  # the operator's long-run shares (PlannerCore.share)
     strategy: StrategyState | None = None  # None: the paper's rule (no state but the weights)
+    # silent UAVs (planner.core): uav -> sim time [s] it fell silent; a restarted planner
+    # keeps their sectors reserved until they are heard again
+    silent: dict[str, float] = {}
 
 
 def scenario_hash(scenario_json: bytes) -> str:
@@ -139,6 +142,7 @@ def snapshot(core: PlannerCore, now: float, scenario: str, run: str) -> Checkpoi
         speeds=dict(core.speeds),
         share=list(core.share),
         strategy=_strategy_state(core),
+        silent=dict(sorted(core.silent.items())),
     )
 
 
@@ -194,6 +198,7 @@ def restore(core: PlannerCore, cp: Checkpoint) -> None:
         st.last_seen = list(saved.last_seen)
         st.visits = list(saved.visits)
         st._share = tuple(saved.share_key)
+    core.silent = {u: t for u, t in cp.silent.items() if u in core.plans}
     core.last_now = -math.inf
 
 
@@ -210,6 +215,7 @@ def fingerprint(core: PlannerCore) -> tuple[object, ...]:
         ),
         tuple((c.leader, c.follower, c.started) for c in core.conflicts),
         core.conflicts_started,
+        tuple(sorted(core.silent)),
     )
 
 

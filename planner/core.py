@@ -21,6 +21,18 @@ Outputs are wire messages: a ``Target`` per UAV (sent when it changes and at
 least every ``target_period``), ``Assignment`` on every draw, ``Conflict`` on
 start and release.
 
+Silent UAVs (every mode but ``paper``, the README's "A vehicle is never forgotten"):
+a UAV whose onboard stops (its token goes, ``silence``, or its onboard's poses are
+older than ``peer_timeout``, ``heard``) may still be flying, so it is not removed. Its
+plan keeps its sector, which no other UAV may draw, and it is not re-assigned; it is
+a hovering UAV at its last known position (the freshest of its onboard's pose and the
+vehicle's own telemetry, which the planner process merges) for the deconfliction, with
+the uncertainty radius of patrol.geometry.silent_radius once that position is stale too
+(a waypoint it may cover counts as reached at r_a + that radius, as a hovering peer's
+does at r_a), and its Target is a hold at that position. It ends only on its onboard's
+pose again (``heard``), a status saying it landed (``landed``) or the operator's removal
+(``forget``). In ``paper`` mode a UAV whose token goes is removed (``remove_uav``).
+
 Modes (``mode``): ``default`` and ``paper`` (see planner.deconfliction), or
 ``none`` (no deconfliction: the `none` and `emergency` batch configurations).
 
@@ -37,7 +49,7 @@ from dataclasses import dataclass, field, replace
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
 
-from patrol.geometry import QUIET_MARGIN, first_within
+from patrol.geometry import QUIET_MARGIN, first_within, silent_radius
 from patrol.wire import Assignment, Conflict, Mode, Pose, Target
 from patrol.wire.scenario import Scenario
 from planner import deconfliction as dc
@@ -66,6 +78,11 @@ class PlannerParams:
     # Pairwise deconfliction (eqs 23-31 and the default monitor) runs only while at most
     # this many UAVs are live; larger teams rely on the onboard velocity filter.
     pairwise_max: int = 1 << 30
+    # silent UAVs (module docstring); False = paper mode: a UAV whose token goes is removed
+    silent_rule: bool = False
+    peer_timeout: float = 0.5  # [s] an onboard pose older than this: the UAV is silent
+    peer_speed: float = 0.0  # [m/s] the fastest vehicle (a silent UAV's radius grows so)
+    silent_cap: float = 0.0  # [m] cap of that radius (onboard.core.SILENT_FLIGHT)
 
 
 @dataclass(slots=True)
@@ -92,6 +109,9 @@ class _Conflict:
     wp_l: Vec  # leader waypoint at the start [m]
 
 
+# [s] a silent UAV may fly on this long before its failsafe hovers it (the same bound as
+# onboard.core.SILENT_FLIGHT, which this layer cannot import: the roles do not import each other)
+SILENT_FLIGHT = 3.0
 TEAM_PAIRWISE_MAX = 2  # default mode: pairwise deconfliction for teams of at most this size
 
 _NO_CONFLICTS: Mapping[str, _Conflict] = {}  # read only: _targets with no active conflict
@@ -122,6 +142,9 @@ class PlannerCore:
             else Strategy(params.strategy, params.sectors, params.detection_radius)
         )
         self.last_now = -math.inf  # [s] the previous step's time (a jump back re-bases timers)
+        # silent UAVs (module docstring): uav -> sim time [s] it fell silent
+        self.silent: dict[str, float] = {}
+        self.heard_at: dict[str, float] = {}  # uav -> stamp [s] of its onboard's latest pose
 
     # --- membership (liveliness) ------------------------------------------
     def add_uav(self, uav: str) -> None:
@@ -131,11 +154,55 @@ class PlannerCore:
     def remove_uav(self, uav: str) -> list[msgspec.Struct]:
         """A UAV left: free its sector and release its conflicts."""
         out: list[msgspec.Struct] = []
+        self.silent.pop(uav, None)
+        self.heard_at.pop(uav, None)
         if self.plans.pop(uav, None) is None:
             return out
         for c in [c for c in self.conflicts if uav in (c.leader, c.follower)]:
             out.append(self._release(c, math.nan, "uav left"))
         return out
+
+    # --- silent UAVs (module docstring) -----------------------------------------
+    def silence(self, uav: str, now: float) -> list[msgspec.Struct]:
+        """`uav`'s onboard went quiet at sim time `now` [s] (its token went away, or its poses
+        stopped): under the silent rule it stays, holding its sector; paper mode removes it."""
+        if not self.p.silent_rule:
+            return self.remove_uav(uav)
+        plan = self.plans.get(uav)
+        if plan is not None and uav not in self.silent:
+            self.silent[uav] = now
+            plan.last_sent = None  # its hold target goes out at the next step
+        return []
+
+    def heard(self, uav: str, stamp: float) -> bool:
+        """A pose from `uav`'s onboard, stamped `stamp` [s]; True if it ended its silence (one
+        sent before the silence began does not)."""
+        if uav not in self.plans:
+            return False
+        self.heard_at[uav] = max(stamp, self.heard_at.get(uav, -math.inf))
+        since = self.silent.get(uav)
+        if since is None or stamp < since:
+            return False
+        del self.silent[uav]
+        self.plans[uav].last_sent = None  # its target again at the next step
+        return True
+
+    def landed(self, uav: str, now: float) -> list[msgspec.Struct]:
+        """`uav` says it is on the ground: no longer an obstacle, its sector is free."""
+        return self.remove_uav(uav)
+
+    def forget(self, uav: str) -> list[msgspec.Struct]:
+        """The operator removed `uav` (planner.operator): its sector is free."""
+        return self.remove_uav(uav)
+
+    def _radius(self, u: str, now: float, pose: Pose) -> float:
+        """[m] the uncertainty of a silent UAV's position: 0 while its pose is fresh (the
+        vehicle's own telemetry may still come when its onboard is gone)."""
+        p = self.p
+        age = now - pose.stamp
+        if u not in self.silent or age <= p.peer_timeout:
+            return 0.0
+        return silent_radius(age, p.peer_speed, p.silent_cap)
 
     # --- step ---------------------------------------------------------------
     def step(self, now: float, poses: Mapping[str, Pose]) -> list[msgspec.Struct]:
@@ -144,6 +211,12 @@ class PlannerCore:
         self.last_now = now
         out: list[msgspec.Struct] = []
         plans = self.plans
+        if self.heard_at:  # onboard poses that stopped: silent (module docstring)
+            timeout = self.p.peer_timeout
+            for u, t in self.heard_at.items():
+                if now - t > timeout and u not in self.silent:
+                    self.silence(u, now)
+        silent = self.silent
         live = [u for u in plans if u in poses]
         live.sort()
         pos: dict[str, Vec] = {}
@@ -157,7 +230,11 @@ class PlannerCore:
         fresh: list[str] = []
         for u in live:
             plan = plans[u]
-            if plan.waypoint is None or (not plan.holding and self._arrived(u, plan, pos, poses)):
+            if silent and u in silent:
+                continue  # not re-assigned while silent: its sector stays reserved
+            if plan.waypoint is None or (
+                not plan.holding and self._arrived(u, plan, pos, poses, now)
+            ):
                 if plan.waypoint is not None:
                     plan.visits += 1
                 msg = self._next_waypoint(u, now)
@@ -237,7 +314,12 @@ class PlannerCore:
         )
 
     def _arrived(
-        self, u: str, plan: _Plan, pos: Mapping[str, Vec], poses: Mapping[str, Pose]
+        self,
+        u: str,
+        plan: _Plan,
+        pos: Mapping[str, Vec],
+        poses: Mapping[str, Pose],
+        now: float = 0.0,
     ) -> bool:
         wp = plan.waypoint
         assert wp is not None
@@ -249,19 +331,30 @@ class PlannerCore:
             return False
         # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
         # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
+        # A silent peer hovers, within its uncertainty radius (module docstring).
+        silent = self.silent
         for v, rv in pos.items():
-            if v == u or poses[v].speed > 0.0:
+            if v == u:
+                continue
+            reach = self.p.r_a
+            if silent and v in silent:
+                reach += self._radius(v, now, poses[v])
+            elif poses[v].speed > 0.0:
                 continue
             if (
-                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
-                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
+                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < reach
+                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + self.p.waypoint_tolerance
             ):
                 return True
         return False
 
     # --- deconfliction ------------------------------------------------------
+    def _hovers(self, u: str) -> bool:
+        """Holding (script end, operator) or silent: a hovering UAV to the deconfliction."""
+        return self.plans[u].holding or (bool(self.silent) and u in self.silent)
+
     def _speed(self, u: str) -> float:
-        if self.plans[u].holding:
+        if self._hovers(u):
             return 0.0
         return self.speeds.get(u, 0.0)
 
@@ -363,7 +456,7 @@ class PlannerCore:
             if now - c.started > self.p.conflict_timeout:
                 out.append(self._release(c, now, "timeout"))
                 continue
-            hovering = self.plans[c.leader].holding  # no path to cross, no point to pass
+            hovering = self._hovers(c.leader)  # no path to cross, no point to pass
             if not (crossed or passed or hovering):
                 continue
             wf = self.plans[c.follower].waypoint
@@ -413,7 +506,7 @@ class PlannerCore:
                 assert wf is not None
                 return wf
             return tp
-        if self.plans[c.leader].holding:  # hovering leader: walk round its r_a circle
+        if self._hovers(c.leader):  # hovering leader: walk round its r_a circle
             wf = self.plans[c.follower].waypoint
             assert wf is not None
             return dc.detour_point(r_l, r_f, wf, self.p.r_a)
@@ -438,11 +531,14 @@ class PlannerCore:
         follow = {c.follower: c for c in self.conflicts} if self.conflicts else _NO_CONFLICTS
         period = self.p.target_period
         plans = self.plans
+        silent = self.silent
         for u in live:
             plan = plans[u]
             if plan.waypoint is None:
                 continue
-            if plan.holding:
+            if silent and u in silent:  # hold where it is (if its onboard still hears us)
+                point, mode, leader = pos[u], "hold", None
+            elif plan.holding:
                 point, mode, leader = plan.waypoint, "hold", None
             elif u in follow:
                 c = follow[u]
@@ -492,8 +588,8 @@ class PlannerCore:
         Returns ``now`` when not quiet (an active conflict, a UAV without a
         waypoint or pose). Conservative: an earlier time is always safe.
         """
-        if self.conflicts:
-            return now
+        if self.conflicts or self.silent:
+            return now  # a silent UAV's radius grows every step
         p = self.p
         live = sorted(u for u in self.plans if u in poses)
         until = math.inf
@@ -591,8 +687,8 @@ class PlannerCore:
             plan = self.plans[u]
             if plan.sector != s:
                 continue
-            if plan.operator == "pause" or plan.holding:
-                plan.sector = None  # keeps holding; draws afresh when resumed
+            if plan.operator == "pause" or plan.holding or u in self.silent:
+                plan.sector = None  # keeps holding (or silent); draws afresh when back
                 continue
             moved.append(u)
             out.extend(self.redirect(u, now))
@@ -620,8 +716,8 @@ class PlannerCore:
             if plan.sector is None:
                 continue  # scripted, homing, paused: no sector of the old list to drop
             plan.sector = None
-            if plan.holding:
-                continue
+            if plan.holding or u in self.silent:
+                continue  # a silent UAV draws afresh once heard again (its waypoint stays)
             plan.waypoint = None
             moved.append(u)
             out.extend(self.redirect(u, now))
@@ -681,4 +777,8 @@ def params_from(sc: Scenario, mode: str, after_script: str = "patrol") -> Planne
         # yields into a third); from three on the onboard velocity filter deconflicts
         # (README "Team": measured safer for neither, 4-14 % more visits without it)
         pairwise_max=TEAM_PAIRWISE_MAX if mode == "default" else 1 << 30,
+        silent_rule=mode != "paper",
+        peer_timeout=sc.peer_timeout,
+        peer_speed=max(v.speed for v in sc.vehicles),
+        silent_cap=max(v.speed for v in sc.vehicles) * SILENT_FLIGHT,
     )

@@ -2,11 +2,16 @@
 
 On every clock tick (``patrol/sim/clock``, the control rate of sim time) the
 planner applies liveliness changes (an onboard token appearing ->
-``add_uav``, disappearing -> ``remove_uav``, whose conflict releases are
-published), takes the latest pose of every live UAV, steps the core at the
+``add_uav``, disappearing -> ``silence``: the UAV may still fly, so it keeps its
+sector; in ``paper`` mode ``remove_uav``, whose conflict releases are
+published), takes the latest pose of every UAV it plans for (the freshest of its
+onboard's ``patrol/uav/{id}/pose``, which also tells the core the onboard is heard,
+and the vehicle's own telemetry ``patrol/sim/{id}/state``, which does not die with
+the onboard), applies statuses saying a UAV landed (``landed``), steps the core at the
 clock's stamp and publishes what it returns: ``Target`` on
 ``patrol/uav/{id}/target``, ``Assignment`` on ``patrol/planner/assignment``,
-``Conflict`` on ``patrol/planner/conflict``.
+``Conflict`` on ``patrol/planner/conflict``, ``Removed`` (the operator's ``remove``)
+on ``patrol/planner/removed``.
 
 A planner that falls behind steps once, at the newest accepted clock tick:
 it never replays missed ticks.
@@ -75,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
             process.say(NAME, f"{state}: checkpoint of run {cp.run!r}, not {args.run!r}: ignored")
         elif cp is not None:
             checkpoint.restore(core, cp)
+            # every planned UAV counts as heard at the checkpoint: one whose onboard died
+            # while the planner was down (no token left to lose) falls silent (planner.core)
+            # once its onboard's poses stay away
+            core.heard_at = {u: cp.stamp for u in core.plans}
             process.say(
                 NAME,
                 f"restored {state} (t={cp.stamp:.2f} s): weights {cp.weights}, "
@@ -109,6 +118,14 @@ def main(argv: list[str] | None = None) -> int:
         pose_sub = session.declare_subscriber(
             wire.ALL_POSES, zenoh.handlers.RingChannel(8 * len(ids))
         )
+        # silent UAVs (planner.core): their own telemetry, and statuses saying they landed
+        telemetry = session.declare_subscriber(
+            wire.ALL_STATES, zenoh.handlers.RingChannel(8 * len(ids))
+        )
+        status_sub = session.declare_subscriber(
+            wire.ALL_STATUS, zenoh.handlers.FifoChannel(64 * len(ids))
+        )
+        gone: dict[str, float] = {}  # uav -> sim time [s] it landed or was removed
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
@@ -118,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
             ),
             wire.CONFLICT_KEY: session.declare_publisher(
                 wire.CONFLICT_KEY, **zenoh_config.event_qos()
+            ),
+            wire.REMOVED_KEY: session.declare_publisher(
+                wire.REMOVED_KEY, **zenoh_config.event_qos()
             ),
         }
         for u in ids:
@@ -149,16 +169,30 @@ def main(argv: list[str] | None = None) -> int:
                         process.say(NAME, f"{uav} joined at t={now:.2f} s")
                     elif not is_alive and uav in live:
                         live.discard(uav)
-                        poses.pop(uav, None)
-                        out = core.remove_uav(uav)
+                        out = core.silence(uav, now)  # paper mode: removed
                         commit(now)
                         publish(out)
-                        process.say(NAME, f"{uav} left at t={now:.2f} s")
-                for s in process.drain(pose_sub):
-                    msg = inbox.decode(s)
-                    if isinstance(msg, Pose) and msg.uav in live:
-                        poses[msg.uav] = msg
-                publish(port.drain(core, now))
+                        if uav in core.plans:
+                            process.say(NAME, f"{uav} left at t={now:.2f} s: silent, sector kept")
+                        else:
+                            poses.pop(uav, None)
+                            process.say(NAME, f"{uav} left at t={now:.2f} s")
+                _poses(core, inbox, now, pose_sub, telemetry, poses, live, gone)
+                for s in process.drain(status_sub):
+                    st = inbox.decode(s)
+                    if isinstance(st, wire.Status) and st.landed and st.uav in core.plans:
+                        gone[st.uav] = now
+                        poses.pop(st.uav, None)
+                        publish(core.landed(st.uav, now))
+                        commit(now)
+                        process.say(NAME, f"{st.uav} landed at t={now:.2f} s: sector free")
+                ops = port.drain(core, now)
+                for m in ops:
+                    if isinstance(m, wire.Removed):
+                        gone[m.uav] = now
+                        poses.pop(m.uav, None)
+                        process.say(NAME, f"{m.uav} removed by {m.operator} at t={now:.2f} s")
+                publish(ops)
                 out = core.step(now, poses)
                 commit(now)
                 publish(out)
@@ -176,3 +210,35 @@ def main(argv: list[str] | None = None) -> int:
             f"dropped {inbox.dropped} bad messages",
         )
         process.say_drops(NAME, inbox)
+
+
+def _poses(
+    core: PlannerCore,
+    inbox: process.Inbox,
+    now: float,
+    pose_sub: Any,
+    telemetry: Any,
+    poses: dict[str, Pose],
+    live: set[str],
+    gone: dict[str, float],
+) -> None:
+    """The freshest pose of every planned UAV from both sources; an onboard's own pose also
+    says it is heard (ends a silence), and brings back a UAV that landed or was removed
+    if its token is there (a pose sent after that)."""
+    for sub, onboard in ((pose_sub, True), (telemetry, False)):
+        for s in process.drain(sub):
+            msg = inbox.decode(s)
+            if not isinstance(msg, Pose):
+                continue
+            u = msg.uav
+            if u not in core.plans:
+                if not (onboard and u in live and msg.stamp > gone.get(u, -1.0)):
+                    continue
+                core.add_uav(u)
+                gone.pop(u, None)
+                process.say(NAME, f"{u} heard again at t={now:.2f} s")
+            if onboard and core.heard(u, msg.stamp):
+                process.say(NAME, f"{u} heard again at t={now:.2f} s: patrols on")
+            last = poses.get(u)
+            if last is None or msg.stamp >= last.stamp:
+                poses[u] = msg

@@ -39,7 +39,14 @@ Requests (sector numbers index the current sector list):
 ``resume u``     a paused or homed u patrols again: a new draw at once.
 ``home u``       u flies to its scenario start (deconflicted like any waypoint),
                  then holds there (Target mode hold) until resumed.
+``remove u``     u is silent (no pose from its onboard) and the operator knows it is gone
+                 (landed, carried away): its sector is freed and a ``Removed`` event
+                 tells every onboard to stop treating it as an obstacle. Rejected for
+                 a UAV that is not silent (land it first: ``patrol op land``).
 ``status``       changes nothing.
+
+``pause``, ``resume`` and ``home`` are rejected for a silent UAV: it is not re-assigned
+until its onboard is heard again (planner.core, silent UAVs).
 
 A request that changes a UAV's waypoint treats it as step() treats a new
 waypoint (PlannerCore.redirect): conflicts released, deconfliction re-run,
@@ -53,6 +60,7 @@ from collections.abc import Sequence
 import msgspec
 
 from patrol.wire import scenario as scen
+from patrol.wire.messages import Removed
 from patrol.wire.operator import (
     Exclude,
     GetStatus,
@@ -61,6 +69,7 @@ from patrol.wire.operator import (
     OperatorReply,
     Pause,
     PlannerState,
+    Remove,
     Request,
     Resume,
     SetRegion,
@@ -120,6 +129,8 @@ def state(core: PlannerCore, now: float) -> PlannerState:
 
 def uav_mode(core: PlannerCore, u: str) -> UavMode:
     plan = core.plans[u]
+    if u in core.silent:
+        return "silent"
     if plan.operator == "pause":
         return "paused"
     if plan.operator == "home":
@@ -187,6 +198,8 @@ def _apply(core: PlannerCore, req: Request, now: float) -> tuple[str, Out]:
         return _resume(core, req.uav, now)
     if isinstance(req, Home):
         return _home(core, req.uav, now)
+    if isinstance(req, Remove):
+        return _remove(core, req, now)
     raise Rejected(f"unknown request {op_of(req)!r}")  # pragma: no cover - the union is closed
 
 
@@ -228,8 +241,28 @@ def _set_region(core: PlannerCore, req: SetRegion, now: float) -> tuple[str, Out
     return what, out
 
 
+def _not_silent(core: PlannerCore, u: str) -> None:
+    if u in core.silent:
+        raise Rejected(
+            f"{u} is silent since t={core.silent[u]:.2f} s (its onboard is not heard): it keeps "
+            f"its sector until it is heard again; 'remove {u}' if it is gone"
+        )
+
+
+def _remove(core: PlannerCore, req: Remove, now: float) -> tuple[str, Out]:
+    u = req.uav
+    _uav(core, u)
+    if u not in core.silent:
+        raise Rejected(f"{u} is not silent (its onboard is heard): land it first")
+    sector = core.plans[u].sector
+    out: Out = list(core.forget(u))
+    out.append(Removed(stamp=now, uav=u, operator=req.operator))
+    return f"{u} removed; sector {sector} free; onboards told", out
+
+
 def _pause(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     _uav(core, u)
+    _not_silent(core, u)
     plan = core.plans[u]
     if plan.operator == "pause":
         raise Rejected(f"{u} is already paused")
@@ -242,6 +275,7 @@ def _pause(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
 
 def _resume(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     _uav(core, u)
+    _not_silent(core, u)
     plan = core.plans[u]
     if plan.operator not in ("pause", "home"):
         raise Rejected(f"{u} is neither paused nor sent home")
@@ -252,6 +286,7 @@ def _resume(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
 
 def _home(core: PlannerCore, u: str, now: float) -> tuple[str, Out]:
     _uav(core, u)
+    _not_silent(core, u)
     start = core.p.starts.get(u)
     if start is None:
         raise Rejected(f"{u} has no start position in the scenario")

@@ -91,12 +91,20 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
     for u in UAVS:  # its own pose, status and sim command, nothing else
         assert put[u] == {wire.pose_key(u), wire.status_key(u), wire.command_key(u)}
         subs = _allowed(acl, u, "ingress", "declare_subscriber")
-        assert subs == {wire.ALL_POSES, wire.target_key(u), wire.state_key(u), wire.CLOCK_KEY}
+        assert subs == {
+            wire.ALL_POSES,
+            wire.target_key(u),
+            wire.ALL_STATES,  # its own state, and its peers' (a silent peer's pose source)
+            wire.CLOCK_KEY,
+            wire.ALL_STATUS,
+            wire.REMOVED_KEY,
+        }
     assert put["planner"] == {
         wire.ALL_TARGETS,
         wire.ASSIGNMENT_KEY,
         wire.CONFLICT_KEY,
         wire.OPERATOR_LOG_KEY,
+        wire.REMOVED_KEY,
     }
     assert put["sim"] == {wire.state_key("*"), wire.CLOCK_KEY}
     sim_subs = _allowed(acl, "sim", "ingress", "declare_subscriber")

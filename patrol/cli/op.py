@@ -137,6 +137,7 @@ def register(subparsers: Any) -> None:
         ("pause", "hold a UAV in place"),
         ("resume", "let a paused or homed UAV patrol again"),
         ("home", "send a UAV to its start, then hold"),
+        ("remove", "a silent UAV is gone: free its sector, onboards stop avoiding it"),
     ):
         s = verbs.add_parser(verb, parents=[common], help=what)
         s.add_argument("uav")

@@ -36,6 +36,7 @@ from patrol.wire.operator import (
     OperatorReply,
     Pause,
     PlannerState,
+    Remove,
     Request,
     Resume,
     SetRegion,
@@ -53,6 +54,7 @@ VERBS: dict[str, str] = {
     "pause": "pause",
     "resume": "resume",
     "home": "home",
+    "remove": "remove",
     "status": "status",
 }
 
@@ -120,13 +122,15 @@ def make_request(
             operator=who,
             stamp=at,
         )
-    if verb in ("pause", "resume", "home"):
+    if verb in ("pause", "resume", "home", "remove"):
         if not uav:
             raise UserError(f"{verb}: a UAV id is needed")
         if verb == "pause":
             return Pause(uav=uav, operator=who, stamp=at)
         if verb == "resume":
             return Resume(uav=uav, operator=who, stamp=at)
+        if verb == "remove":
+            return Remove(uav=uav, operator=who, stamp=at)
         return Home(uav=uav, operator=who, stamp=at)
     return GetStatus(operator=who, stamp=at)
 

@@ -113,8 +113,16 @@ def grants(
             alive=(wire.ALL_ALIVE,),
         ),
         PLANNER: Grants(
-            put=(wire.ALL_TARGETS, wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY, wire.OPERATOR_LOG_KEY),
-            sub=(wire.CLOCK_KEY, wire.ALL_POSES),
+            put=(
+                wire.ALL_TARGETS,
+                wire.ASSIGNMENT_KEY,
+                wire.CONFLICT_KEY,
+                wire.OPERATOR_LOG_KEY,
+                wire.REMOVED_KEY,  # the operator removed a silent vehicle
+            ),
+            # every vehicle's own telemetry too, and the statuses: a silent UAV's position
+            # and its "landed" (planner.core, silent UAVs)
+            sub=(wire.CLOCK_KEY, wire.ALL_POSES, wire.ALL_STATES, wire.ALL_STATUS),
             queryable=(wire.OPERATOR_REQUEST_KEY,),
             token=(wire.alive_key("planner", "planner"),),
             alive=(wire.alive_key("onboard", "*"),),
@@ -139,7 +147,17 @@ def grants(
             put=(wire.pose_key(u), wire.status_key(u), wire.command_key(u)),
             # the clock: every stamp is checked against it (patrol.runtime.clock), and the
             # MAVLink link stamps its poses with it (without it the link never commands)
-            sub=(wire.ALL_POSES, wire.target_key(u), wire.state_key(u), wire.CLOCK_KEY),
+            # every vehicle's telemetry (its own state, and its peers' as a pose source that
+            # does not die with their onboard), the peers' statuses ("landed") and the
+            # planner's removals: a silent peer (onboard.core)
+            sub=(
+                wire.ALL_POSES,
+                wire.target_key(u),
+                wire.ALL_STATES,
+                wire.CLOCK_KEY,
+                wire.ALL_STATUS,
+                wire.REMOVED_KEY,
+            ),
             token=(wire.alive_key("onboard", u),),
             alive=(wire.alive_key("onboard", "*"),),
             queryable=(wire.vehicle_key(u),),  # take-off / land requests (onboard/vehicle_ops.py)

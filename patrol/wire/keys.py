@@ -9,7 +9,16 @@ from __future__ import annotations
 
 import msgspec
 
-from patrol.wire.messages import Assignment, Clock, Command, Conflict, Pose, Status, Target
+from patrol.wire.messages import (
+    Assignment,
+    Clock,
+    Command,
+    Conflict,
+    Pose,
+    Removed,
+    Status,
+    Target,
+)
 from patrol.wire.operator import OperatorEvent
 
 PREFIX = "patrol"
@@ -28,7 +37,9 @@ def target_key(uav: str) -> str:
 
 
 def state_key(uav: str) -> str:
-    """Sim -> onboard vehicle link: the vehicle's true state."""
+    """Sim -> onboard vehicle link: the vehicle's true state. Its peers and the planner
+    read it too: a pose source that does not die with the vehicle's onboard process (in a
+    real deployment, motion capture or the flight controller's telemetry, README)."""
     return f"{PREFIX}/sim/{uav}/state"
 
 
@@ -49,6 +60,8 @@ def alive_key(role: str, name: str) -> str:
 
 ASSIGNMENT_KEY = f"{PREFIX}/planner/assignment"
 CONFLICT_KEY = f"{PREFIX}/planner/conflict"
+REMOVED_KEY = f"{PREFIX}/planner/removed"  # the operator removed a vehicle (Removed)
+ALL_STATES = f"{PREFIX}/sim/*/state"
 CLOCK_KEY = f"{PREFIX}/sim/clock"
 ALL_POSES = f"{PREFIX}/uav/*/pose"
 ALL_TARGETS = f"{PREFIX}/uav/*/target"
@@ -86,6 +99,8 @@ def type_of_key(key: str) -> type[msgspec.Struct] | None:
         return Assignment
     if key == CONFLICT_KEY:
         return Conflict
+    if key == REMOVED_KEY:
+        return Removed
     if key == CLOCK_KEY:
         return Clock
     if key == OPERATOR_LOG_KEY:
@@ -96,11 +111,13 @@ def type_of_key(key: str) -> type[msgspec.Struct] | None:
 
 
 def planner_key(msg: msgspec.Struct) -> str:
-    """The key a planner output (Target, Assignment, Conflict) is published on."""
+    """The key a planner output (Target, Assignment, Conflict, Removed) is published on."""
     if isinstance(msg, Target):
         return target_key(msg.uav)
     if isinstance(msg, Assignment):
         return ASSIGNMENT_KEY
     if isinstance(msg, Conflict):
         return CONFLICT_KEY
+    if isinstance(msg, Removed):
+        return REMOVED_KEY
     raise TypeError(f"{type(msg).__name__} is not a planner output")

@@ -75,6 +75,9 @@ class Status(msgspec.Struct, frozen=True, kw_only=True):
     target: Point | None = None
     sector: SectorIndex | None = None
     reason: str = ""  # why the mode was entered (e.g. "peer stale", "planner silent")
+    # the vehicle is on the ground (its link says so, e.g. disarmed): its peers and the
+    # planner stop treating it as an obstacle while it says so (onboard.core, silent peers)
+    landed: bool = False
 
 
 class Target(msgspec.Struct, frozen=True, kw_only=True):
@@ -116,6 +119,16 @@ class Conflict(msgspec.Struct, frozen=True, kw_only=True):
     event: Literal["start", "release"] = "start"
     kind: str = "intersection"  # intersection | cpa (planner.deconfliction)
     reason: str = ""
+
+
+class Removed(msgspec.Struct, frozen=True, kw_only=True):
+    """Planner event: the operator removed `uav` from the team (``patrol op remove``): a
+    silent vehicle known to be gone. Every onboard stops treating it as an obstacle until
+    a pose of it newer than ``stamp`` is heard; the planner frees its sector."""
+
+    stamp: Stamp
+    uav: UavId
+    operator: str = ""
 
 
 class Clock(msgspec.Struct, frozen=True, kw_only=True):

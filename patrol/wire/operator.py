@@ -86,20 +86,29 @@ class Home(_Request, frozen=True, kw_only=True, tag="home"):
     uav: UavId
 
 
+class Remove(_Request, frozen=True, kw_only=True, tag="remove"):
+    """A silent UAV (no pose from its onboard) is known to be gone (landed, carried away):
+    its sector is freed and every onboard stops treating it as an obstacle (``Removed``)."""
+
+    uav: UavId
+
+
 class GetStatus(_Request, frozen=True, kw_only=True, tag="status"):
     """Ask for the planner's state; changes nothing."""
 
 
-Request = SetWeights | Exclude | Include | SetRegion | Pause | Resume | Home | GetStatus
+Request = SetWeights | Exclude | Include | SetRegion | Pause | Resume | Home | Remove | GetStatus
 
-UavMode = Literal["patrol", "paused", "homing", "home", "scripted", "holding"]
+UavMode = Literal["patrol", "paused", "homing", "home", "scripted", "holding", "silent"]
 
 
 class UavState(msgspec.Struct, frozen=True, kw_only=True):
     """One UAV as the planner sees it."""
 
     uav: UavId
-    mode: UavMode  # operator-level state: patrol | paused | homing | home | scripted | holding
+    # operator-level state: patrol | paused | homing | home | scripted | holding | silent (its
+    # onboard is not heard: sector and position reserved until it is, or it lands or is removed)
+    mode: UavMode
     sector: int | None = None  # the sector it is assigned, None between sectors
     waypoint: Point | None = None  # [m] where the planner sends it
     target_mode: Mode | None = None  # the mode of the last Target sent (transit/yield/hold)

@@ -1,0 +1,251 @@
+"""A vehicle is never forgotten while it may be airborne: the silent-peer rule of the cores.
+
+A peer whose poses stop is an obstacle hovering at its last known position with an
+uncertainty radius min(V * age, cap) (onboard.core); it ends only on its pose coming
+back, a status saying it landed, or the operator's removal, never on its liveliness
+token going away. The planner keeps its sector and position reserved (planner.core).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from onboard.core import OnboardCore, OnboardParams
+from onboard.core import params_from as onboard_params
+from patrol.geometry import silent_radius
+from patrol.wire import Pose, Status, Target
+from patrol.wire import scenario as scen
+from planner.core import PlannerCore
+from planner.core import params_from as planner_params
+from sim.unicycle import State, step
+
+V = 0.5  # [m/s]
+CAP = 1.5  # [m]
+SILENT = OnboardParams(
+    r_a=1.0,
+    r_s=0.5,
+    speed=V,
+    peer_timeout=0.5,
+    target_timeout=1.5,
+    peer_speed=V,
+    silent_cap=CAP,
+    reaction_time=0.2,
+    escape_search=True,
+    orca_radius=0.8,
+    orca_bias=math.radians(30.0),
+    turn_rate=3.0,
+)
+
+
+def pose(uav: str, x: float, y: float, t: float, heading: float = 0.0, speed: float = V) -> Pose:
+    return Pose(stamp=t, uav=uav, x=x, y=y, heading=heading, speed=speed)
+
+
+def hover(uav: str, x: float, y: float, t: float) -> Pose:
+    return pose(uav, x, y, t, speed=0.0)
+
+
+def target(uav: str, x: float, y: float, t: float) -> Target:
+    return Target(stamp=t, uav=uav, target=(x, y), sector=0)
+
+
+def test_the_radius_grows_with_the_age_of_the_last_pose_and_is_capped() -> None:
+    assert silent_radius(1.0, V, CAP) == pytest.approx(0.5)
+    assert silent_radius(2.0, V, CAP) == pytest.approx(1.0)
+    assert silent_radius(3.0, V, CAP) == pytest.approx(CAP)
+    assert silent_radius(1e6, V, CAP) == CAP
+    core = OnboardCore("uav1", SILENT)
+    core.on_peer(hover("uav2", 5.0, 0.0, 0.0), 0.0)
+    assert core.silent(0.4) == {}  # fresh: not silent
+    assert core.silent(1.0) == {"uav2": pytest.approx(0.5)}
+    assert core.silent(2.0) == {"uav2": pytest.approx(1.0)}
+    assert core.silent(600.0) == {"uav2": CAP}
+
+
+def test_eq_18_fires_on_the_separation_less_the_radius() -> None:
+    """The UAV hovers 1.6 m from where the peer was last heard: that is safe while the peer
+    can have flown 1.1 m at most (at age 2.2 s), an emergency once it may be within r_s."""
+    core = OnboardCore("uav1", SILENT)
+    core.on_peer(hover("uav2", 1.6, 0.0, 0.0), 0.0)
+    for k in range(1, 23):  # to t = 2.2 s: radius 1.1, 1.6 - 1.1 = 0.5 - the look-ahead
+        t = 0.1 * k
+        core.step(t, hover("uav1", 0.0, 0.0, t))
+        if t < 2.1:
+            assert core.mode != "emergency", t
+    assert core.mode == "emergency" and "<= r_s" in core.reason
+
+
+def test_a_silent_peer_stays_an_obstacle_when_its_token_goes() -> None:
+    core = OnboardCore("uav1", SILENT)
+    core.on_target(target("uav1", -5.0, 0.0, 0.0), 0.0)
+    core.on_peer(hover("uav2", 1.9, 0.0, 0.0), 0.0)
+    core.step(0.1, hover("uav1", 0.0, 0.0, 0.1))
+    core.on_peer_left("uav2", 0.2)  # liveliness token gone: no end
+    t = 0.2
+    for _ in range(1200):  # two minutes: long after the paper rule's peer_forget
+        t += 0.1
+        core.on_target(target("uav1", 0.0, 0.0, t), t)
+        core.step(t, hover("uav1", 0.0, 0.0, t))
+    assert "uav2" in core.peers and core.silent(t) == {"uav2": CAP}
+    assert core.mode == "emergency"  # 1.9 - 1.5 <= r_s: still escaping from it
+
+
+def test_it_ends_on_its_pose_coming_back() -> None:
+    core = OnboardCore("uav1", SILENT)
+    core.on_peer(hover("uav2", 1.9, 0.0, 0.0), 0.0)
+    core.step(5.0, hover("uav1", 0.0, 0.0, 5.0))
+    assert core.mode == "emergency"
+    assert core.on_peer(hover("uav2", 4.0, 0.0, 5.1), 5.1) is None  # 2.1 m in 5.1 s: possible
+    assert core.silent(5.1) == {}
+    for k in range(2, 12):
+        core.on_peer(hover("uav2", 4.0, 0.0, 5.0 + 0.1 * k), 5.0 + 0.1 * k)
+        core.step(5.0 + 0.1 * k, hover("uav1", 0.0, 0.0, 5.0 + 0.1 * k))
+    assert core.mode != "emergency"  # 4 m from a known peer: the dwell is over
+
+
+def test_it_ends_on_a_landed_status_and_comes_back_on_take_off() -> None:
+    core = OnboardCore("uav1", SILENT)
+    core.on_target(target("uav1", -5.0, 0.0, 0.0), 0.0)
+    core.on_peer(hover("uav2", 1.9, 0.0, 0.0), 0.0)
+    core.on_status(Status(stamp=0.0, uav="uav2", mode="hold", landed=True))
+    core.on_target(target("uav1", -5.0, 0.0, 9.0), 9.0)
+    core.step(9.0, hover("uav1", 0.0, 0.0, 9.0))
+    assert core.mode == "transit" and core.silent(9.0) == {}  # on the ground: no obstacle
+    core.on_status(Status(stamp=9.0, uav="uav2", mode="hold", landed=False))  # took off
+    core.step(9.1, hover("uav1", 0.0, 0.0, 9.1))
+    assert core.mode == "emergency" and core.silent(9.1) == {"uav2": CAP}
+
+
+def test_it_ends_on_the_operators_removal_until_a_newer_pose() -> None:
+    core = OnboardCore("uav1", SILENT)
+    core.on_target(target("uav1", -5.0, 0.0, 0.0), 0.0)
+    core.on_peer(hover("uav2", 1.9, 0.0, 0.0), 0.0)
+    core.on_removed("uav2", 8.0)
+    assert core.on_peer(hover("uav2", 1.9, 0.0, 0.0), 8.1) is None  # older than the removal
+    core.on_target(target("uav1", -5.0, 0.0, 8.1), 8.1)
+    core.step(8.1, hover("uav1", 0.0, 0.0, 8.1))
+    assert "uav2" not in core.peers and core.mode == "transit"
+    core.on_peer(hover("uav2", 1.9, 0.0, 8.2), 8.2)  # it is there after all
+    core.step(8.2, hover("uav1", 0.0, 0.0, 8.2))
+    assert "uav2" in core.peers
+
+
+def test_the_paper_rule_is_kept_in_paper_mode() -> None:
+    """The paper is silent on lost poses: `paper` keeps the earlier rule (a stale peer makes
+    the UAV hold, and it is forgotten peer_forget after its token went)."""
+    sc = scen.load("paper")
+    p = onboard_params(sc, "uav1", "paper")
+    assert p.silent_cap == 0.0
+    assert onboard_params(sc, "uav1", "default").silent_cap > 0.0
+    core = OnboardCore("uav1", p)
+    core.on_target(target("uav1", 5.0, 0.0, 0.0), 0.0)
+    core.on_peer(hover("uav2", 5.0, 5.0, 0.0), 0.0)
+    core.step(0.8, hover("uav1", 0.0, 0.0, 0.8))
+    assert core.mode == "hold" and "stale" in core.reason
+    core.on_peer_left("uav2", 0.9)
+    core.on_target(target("uav1", 5.0, 0.0, 5.9), 5.9)
+    core.step(5.9, hover("uav1", 0.0, 0.0, 5.9))
+    assert core.mode == "transit" and "uav2" not in core.peers
+
+
+def test_the_velocity_filter_keeps_the_growing_radius_and_the_uav_passes() -> None:
+    """A UAV flies at the last known position of a silent peer: it never comes within
+    r_s of any point the peer may be at, without an emergency, and gets past it."""
+    core = OnboardCore("uav1", SILENT)
+    peer = hover("uav2", 3.0, 0.2, 0.0)
+    core.on_peer(peer, 0.0)
+    s = State(x=-3.0, y=0.0, psi=0.0, v=0.0)
+    worst = math.inf
+    t = 0.0
+    for _ in range(600):
+        t = round(t + 0.1, 10)
+        core.on_target(target("uav1", 9.0, 0.0, t), t)
+        cmd, _ = core.step(t, Pose(stamp=t, uav="uav1", x=s.x, y=s.y, heading=s.psi, speed=s.v))
+        s = step(s, cmd.heading, cmd.speed, 0.1, 3.0)
+        r = silent_radius(t - peer.stamp, V, CAP)
+        worst = min(worst, math.hypot(s.x - peer.x, s.y - peer.y) - r)
+    assert core.emergencies == 0 and core.filtered > 0
+    assert worst > SILENT.r_s, worst
+    assert s.x > 6.0, (s.x, s.y)  # past it
+
+
+def test_quiet_until_is_now_while_a_peer_is_silent() -> None:
+    core = OnboardCore("uav1", SILENT)
+    core.on_peer(hover("uav2", 9.0, 9.0, 0.0), 0.0)
+    core.on_target(Target(stamp=0.0, uav="uav1", target=(0.0, 0.0), mode="hold"), 0.0)
+    core.step(0.1, hover("uav1", 0.0, 0.0, 0.1))
+    core.on_peer(hover("uav2", 9.0, 9.0, 0.1), 0.1)
+    assert core.quiet_until(0.2, hover("uav1", 0.0, 0.0, 0.2)) > 0.2  # hovering, peer far
+    assert core.quiet_until(1.0, hover("uav1", 0.0, 0.0, 1.0)) == 1.0  # uav2 silent
+
+
+def _planner() -> PlannerCore:
+    sc = scen.load("paper")
+    return PlannerCore(["uav1", "uav2"], planner_params(sc, "default"), seed=3)
+
+
+def _fly(core: PlannerCore, t: float, poses: dict[str, Pose]) -> list[object]:
+    return list(core.step(t, poses))
+
+
+def test_the_planner_keeps_a_silent_uavs_sector_and_position() -> None:
+    core = _planner()
+    p1, p2 = hover("uav1", 0.2, 0.2, 0.0), hover("uav2", 5.8, 5.8, 0.0)
+    _fly(core, 0.0, {"uav1": p1, "uav2": p2})
+    s1 = core.plans["uav1"].sector
+    assert s1 is not None
+    core.silence("uav1", 0.1)  # its token went (planner/node.py): it may still fly
+    assert "uav1" in core.plans and core.plans["uav1"].sector == s1
+    others = []
+    wp2 = core.plans["uav2"].waypoint
+    assert wp2 is not None
+    t = 0.1
+    for _ in range(400):  # uav2 reaches waypoint after waypoint; uav1 hovers where it was
+        t += 0.5
+        wp2 = core.plans["uav2"].waypoint
+        assert wp2 is not None
+        p2 = hover("uav2", wp2[0], wp2[1], t)
+        for m in _fly(core, t, {"uav1": p1, "uav2": p2}):
+            if getattr(m, "uav", None) == "uav2" and hasattr(m, "draw"):
+                others.append(m.sector)  # type: ignore[attr-defined]
+    assert len(others) > 50 and s1 not in others
+    assert core.plans["uav1"].sector == s1 and core.silent == {"uav1": 0.1}
+    assert core.positions["uav1"] == (p1.x, p1.y)
+
+
+def test_the_planner_ends_the_reservation_only_on_positive_signals() -> None:
+    core = _planner()
+    p1, p2 = hover("uav1", 0.2, 0.2, 0.0), hover("uav2", 5.8, 5.8, 0.0)
+    _fly(core, 0.0, {"uav1": p1, "uav2": p2})
+    core.silence("uav1", 0.1)
+    assert not core.heard("uav1", 0.05)  # sent before it fell silent: no end
+    _fly(core, 0.3, {"uav1": p1, "uav2": p2})
+    assert core.silent == {"uav1": 0.1}
+    assert core.heard("uav1", 0.5)  # its onboard's pose again: patrols on
+    assert core.silent == {}
+    core.silence("uav1", 1.0)
+    assert core.landed("uav1", 1.1) == []  # a landed status: gone, sector freed
+    assert "uav1" not in core.plans and core.silent == {}
+    core.add_uav("uav1")
+    _fly(core, 1.2, {"uav1": p1, "uav2": p2})
+    core.silence("uav1", 1.3)
+    core.forget("uav1")  # the operator's removal
+    assert "uav1" not in core.plans and core.silent == {}
+
+
+def test_the_planner_silences_a_uav_whose_onboard_poses_stop() -> None:
+    core = _planner()
+    p1, p2 = hover("uav1", 0.2, 0.2, 0.0), hover("uav2", 5.8, 5.8, 0.0)
+    core.heard("uav1", 0.0)
+    core.heard("uav2", 0.0)
+    _fly(core, 0.0, {"uav1": p1, "uav2": p2})
+    core.heard("uav2", 0.4)
+    _fly(core, 0.4, {"uav1": p1, "uav2": p2})
+    assert core.silent == {}
+    core.heard("uav2", 0.6)
+    out = _fly(core, 0.6, {"uav1": p1, "uav2": p2})  # uav1's onboard: 0.6 s > peer_timeout
+    assert core.silent == {"uav1": 0.6}
+    hold = [m for m in out if isinstance(m, Target) and m.uav == "uav1"]
+    assert hold and hold[0].mode == "hold" and hold[0].target == (0.2, 0.2)
