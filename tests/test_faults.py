@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 import re
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 from mcap.reader import make_reader
 
@@ -15,6 +18,8 @@ from patrol import wire
 from patrol.log import contract, reader
 from patrol.log.writer import NS
 from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
+
+SC_R_S = 0.5  # [m] r_s of the paper scenario
 
 
 def _up(tmp: Path, port: int, *extra: str) -> subprocess.Popen[bytes]:
@@ -212,3 +217,80 @@ def test_two_runs_on_one_hub_are_refused(tmp_path: Path) -> None:
         codes = {s1.name: s1.stop(), s2.name: s2.stop()}
     assert codes[first_out.name] == 2, first_out.stderr()
     assert "another run's clock is on this bus" in first_out.stderr()
+
+
+def _separations(log: reader.Log, after: float) -> list[tuple[float, float]]:
+    """(stamp, separation [m]) of every pair of vehicle states (the sim's truth) with the
+    same stamp, after sim time `after` [s]."""
+    by_t: dict[float, list[wire.Pose]] = {}
+    for r in log.records:
+        if r.topic.startswith(f"{wire.PREFIX}/sim/") and isinstance(r.msg, wire.Pose):
+            by_t.setdefault(r.msg.stamp, []).append(r.msg)
+    out = []
+    for t, ps in sorted(by_t.items()):
+        if t <= after or len(ps) < 2:
+            continue
+        out.extend(
+            (t, math.hypot(a.x - b.x, a.y - b.y)) for i, a in enumerate(ps) for b in ps[i + 1 :]
+        )
+    return out
+
+
+@pytest.mark.parametrize("how", ["kill", "stop"])
+def test_a_vehicle_whose_onboard_dies_is_never_forgotten(tmp_path: Path, how: str) -> None:
+    """Row 5: uav1's onboard is killed (SIGKILL) or frozen (SIGSTOP) mid-patrol while the
+    vehicle hovers on the sim's failsafe. uav2 keeps avoiding it (it is seen on the
+    vehicle's own telemetry, and would be a silent obstacle without it): no state sample
+    below r_s for the rest of the run; the planner keeps uav1's sector reserved (never
+    assigned to uav2) and never re-assigns uav1 itself."""
+    port = free_port()
+    scenario = "paper"
+    log_path = tmp_path / "silent.mcap"
+    waits = ["--wait", "onboard/uav1", "--wait", "onboard/uav2", "--wait", "planner/planner"]
+    waits += ["--wait", "recorder/recorder"]
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, scenario, "--speedup", "10", "--duration", "150", *waits),
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, scenario, "--log", str(log_path)))
+    planner = Proc(tmp_path, "planner", "planner", *node_args(port, scenario))
+    uav1 = Proc(tmp_path, "onboard uav1", "onboard", *node_args(port, scenario, "--uav", "uav1"))
+    uav2 = Proc(tmp_path, "onboard uav2", "onboard", *node_args(port, scenario, "--uav", "uav2"))
+    try:
+        with bus(port) as b:
+            b.until(lambda: len({a.uav for a in b.assignments()}) == 2 and b.t > 5.0, "the patrol")
+            b.until(lambda: b.latest["uav1"].speed > 0.0, "uav1 to fly")
+            if how == "kill":
+                uav1.kill()
+                b.until(lambda: "onboard/uav1" not in b.alive, "uav1's token to go")
+            else:
+                uav1.p.send_signal(signal.SIGSTOP)
+            t_silent = b.t
+            # the sim's failsafe hovers the vehicle once its commands stop
+            b.until(lambda: b.latest["uav1"].speed == 0.0, "uav1 to hover")
+            assert sim.wait(DEADLINE * 2) == 0, sim.stderr()
+    finally:
+        if how == "stop":
+            uav1.p.send_signal(signal.SIGCONT)
+        codes = {p.name: p.stop() for p in (rec, planner, uav2, uav1, sim)}
+    assert codes["planner"] == 0 and codes["onboard uav2"] == 0, codes
+    log = reader.read(log_path)
+    seps = _separations(log, t_silent)
+    assert seps and seps[-1][0] > t_silent + 100.0  # the rest of the run is in the log
+    low = [(t, d) for t, d in seps if d <= SC_R_S]
+    print(f"{how}: min separation after t={t_silent:.1f} s: {min(d for _, d in seps):.3f} m")
+    assert low == [], (min(d for _, d in seps), low[:5], planner.stderr()[-2000:])
+    draws = [r.msg for r in log.records if isinstance(r.msg, wire.Assignment)]
+    before = [a for a in draws if a.uav == "uav1" and a.stamp <= t_silent]
+    assert before
+    reserved = before[-1].sector
+    # the planner stepped through the silence (it drew for uav2 again and again) ...
+    later = [a for a in draws if a.stamp > t_silent + 1.0]
+    assert len([a for a in later if a.uav == "uav2"]) >= 3, [(a.uav, a.stamp) for a in draws]
+    # ... but never gave uav1's sector to another UAV, nor uav1 a new one
+    assert [a for a in later if a.sector == reserved] == [], (reserved, later)
+    assert [a for a in later if a.uav == "uav1"] == []
+    # and uav2 never forgot it
+    assert "forget" not in uav2.stderr()
