@@ -13,7 +13,7 @@ service (``patrol/operator/...``), request body, and the ``patrol op`` it equals
 - ``exclude`` / ``include``: ``{"sector": 3}`` (``patrol op exclude 3``)
 - ``weights``: ``{"weights": [0.125, ...]}`` (``patrol op weights ...``)
 - ``region``: ``{"sectors": [[x, y], ...], "weights": [...]}`` (``patrol op region FILE``)
-- ``pause`` / ``resume`` / ``home``: ``{"uav": "uav1"}`` (``patrol op pause uav1``)
+- ``pause`` / ``resume`` / ``home`` / ``remove``: ``{"uav": "uav1"}`` (``patrol op pause uav1``)
 - ``status``: ``{}`` or empty (``patrol op status``)
 """
 
@@ -60,6 +60,7 @@ CALLS: dict[str, type[msgspec.Struct]] = {
     "pause": UavCall,
     "resume": UavCall,
     "home": UavCall,
+    "remove": UavCall,
     "status": StatusCall,
 }
 _DECODERS = {verb: msgspec.json.Decoder(kind) for verb, kind in CALLS.items()}

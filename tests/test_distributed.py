@@ -452,22 +452,25 @@ def test_uav_leaving_and_rejoining_is_followed_through_liveliness(tmp_path: Path
             b.until(lambda: b.latest["uav2"].speed > 0.0, "uav2 to fly")
             uav2.kill()
             b.until(lambda: "onboard/uav2" not in b.alive, "uav2's token to go")
-            wait_for(lambda: "uav2 left" in planner.stderr(), "the planner to drop uav2")
+            wait_for(lambda: "uav2 left" in planner.stderr(), "the planner to hear uav2 left")
+            assert "silent, sector kept" in planner.stderr()
             t_left = b.t
-            # uav1 hovers while uav2 is unknown, forgets it peer_forget (5 s) after its token
-            # went away (on_peer_left), then patrols on alone
+            # uav2 may still fly (its failsafe hovers it): it is never forgotten. Its pose
+            # comes on on the vehicle's own telemetry, so uav1 neither holds for a stale
+            # peer nor forgets it: it patrols on round it (onboard.core, silent peers)
             b.until(
                 lambda: any(
                     s.uav == "uav1" and s.stamp > t_left + 5.0 and s.mode == "transit"
                     for s in b.statuses
                 ),
-                "uav1 to patrol on alone",
+                "uav1 to patrol on",
             )
-            assert any(
-                s.uav == "uav1" and s.mode == "hold" and "stale" in s.reason and s.stamp > t_left
-                for s in b.statuses
-            )
-            assert not [t for t in b.targets if t.uav == "uav2" and t.stamp > t_left + 0.5]
+            assert not [
+                s for s in b.statuses if s.uav == "uav1" and "stale" in s.reason and s.stamp > t_left
+            ]
+            # the planner keeps uav2's plan: a hold where it is, never a new waypoint
+            late = [t for t in b.targets if t.uav == "uav2" and t.stamp > t_left + 0.5]
+            assert late and all(t.mode == "hold" for t in late), late[-3:]
             # the sim's failsafe: a vehicle without fresh commands hovers
             b.until(lambda: b.latest["uav2"].speed == 0.0, "uav2 to hover")
             wait_for(lambda: "uav2: no command since" in sim.stderr(), "the sim's failsafe line")
@@ -475,10 +478,12 @@ def test_uav_leaving_and_rejoining_is_followed_through_liveliness(tmp_path: Path
             b.until(lambda: "onboard/uav2" in b.alive, "uav2's new token")
             t_back = b.t
             wait_for(
-                lambda: planner.stderr().count("uav2 joined") == 2, "the planner to re-add uav2"
+                lambda: "uav2 heard again" in planner.stderr(), "the planner to hear uav2 again"
             )
             b.until(
-                lambda: any(t.uav == "uav2" and t.stamp > t_back for t in b.targets),
+                lambda: any(
+                    t.uav == "uav2" and t.stamp > t_back and t.mode != "hold" for t in b.targets
+                ),
                 "targets for uav2 again",
             )
     finally:
