@@ -11,7 +11,8 @@ queue of its key and returns; a flood on one key fills that queue only, and
 what does not fit is dropped and counted per key and per publisher. The main
 loop takes from the queues in turn, decodes and writes.
 
-Time: every stamp is checked against the sim clock (patrol.runtime.clock);
+Time: every stamp is checked against the sim clock (patrol.runtime.clock) as it was
+when the message arrived (the callback takes the time, the intake queues it with it);
 a message stamped too far from it, or a clock tick that is not the run's
 clock, is rejected and counted, never written: the log's end and the
 Foxglove scene stay where the clock is. A sector index must be one of the
@@ -92,10 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         log.close()  # an empty, valid log
         return session
     put = zenoh.SampleKind.PUT
+    monotonic = time.monotonic  # the clock check's wall (patrol.runtime.clock)
 
     def on_sample(s: Any) -> None:  # Zenoh's thread: hand over, never block
         if s.kind == put:
-            intake.offer(str(s.key_expr), s.payload.to_bytes())  # drops are counted there
+            # with its arrival time: its stamp is checked against the clock as it was then
+            intake.offer(str(s.key_expr), s.payload.to_bytes(), wall=monotonic())
 
     try:
         data = session.declare_subscriber(wire.ALL_KEYS, on_sample)
@@ -106,9 +109,9 @@ def main(argv: list[str] | None = None) -> int:
 
         def record() -> int:
             n = 0
-            for key, payload in intake.take():
+            for key, payload, wall in intake.take():
                 n += 1
-                msg = inbox.decode_payload(key, payload)
+                msg = inbox.decode_payload(key, payload, wall)
                 if msg is None:
                     continue
                 if isinstance(msg, OperatorEvent) and msg.reply.accepted and msg.reply.state:

@@ -465,9 +465,8 @@ def test_uav_leaving_and_rejoining_is_followed_through_liveliness(tmp_path: Path
                 ),
                 "uav1 to patrol on",
             )
-            assert not [
-                s for s in b.statuses if s.uav == "uav1" and "stale" in s.reason and s.stamp > t_left
-            ]
+            stale = [s for s in b.statuses if s.uav == "uav1" and "stale" in s.reason]
+            assert not [s for s in stale if s.stamp > t_left]
             # the planner keeps uav2's plan: a hold where it is, never a new waypoint
             late = [t for t in b.targets if t.uav == "uav2" and t.stamp > t_left + 0.5]
             assert late and all(t.mode == "hold" for t in late), late[-3:]

@@ -12,8 +12,21 @@ from patrol.log import reader
 from patrol.log.recover import read_complete
 from patrol.log.rotate import PART_METADATA, part_path
 from patrol.log.writer import SCENARIO_METADATA
+from patrol.runtime.clock import ClockFollower
+from patrol.runtime.process import Inbox
+from patrol.wire import scenario as scen
 from recorder.intake import Intake
 from tests.procs import DEADLINE, Proc, bus, free_port, node_args, sim_args
+
+
+class Wall:
+    """A wall clock the test moves by hand [s]."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
 
 
 def test_intake_keeps_a_flooded_key_from_crowding_out_the_others() -> None:
@@ -25,9 +38,47 @@ def test_intake_keeps_a_flooded_key_from_crowding_out_the_others() -> None:
     assert intake.dropped == {wire.status_key("uav1"): 990}
     assert intake.untyped == {"patrol/not/a/key": 1}
     first_round = list(intake.take(batch=3))
-    assert (wire.CLOCK_KEY, b"tick") in first_round  # in the first round, not after the junk
+    assert (wire.CLOCK_KEY, b"tick", None) in first_round  # in the first round, not after junk
     assert len(first_round) == 4
     assert "queue full: dropped 990" in intake.summary()
+
+
+def test_a_backlog_behind_a_flood_is_judged_by_the_clock_at_arrival() -> None:
+    """The junk-flood flake (299 of 300 states): a state queued behind a backlog was
+    checked against the clock when the recorder got to it, seconds of sim time later, and
+    fell out of the skew tolerance. Each message is now checked against the clock as it
+    was when it arrived (the callback's time, queued with it)."""
+    wall = Wall()
+    sc = scen.load("paper")
+    speedup = 5.0
+    clock = ClockFollower(sc.max_skew, run="r", wall=wall)
+    inbox = Inbox("recorder", sc.vehicle_ids(), clock)
+    intake = Intake()
+    tol = clock.tolerance(speedup)
+    # 4 s of wall = 20 s of sim at 5x: ticks and states arrive together, every 0.1 s of sim
+    n = 200
+    for k in range(n):
+        t = round(0.1 * k, 1)
+        tick = wire.Clock(stamp=t, speedup=speedup, run="r")
+        state = wire.Pose(stamp=t, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+        intake.offer(wire.CLOCK_KEY, wire.encode(tick), wall=wall.t)
+        intake.offer(wire.state_key("uav1"), wire.encode(state), wall=wall.t)
+        wall.t += 0.1 / speedup
+    assert 0.1 * n > 2 * tol  # the backlog spans more than the tolerance
+    # the recorder was stalled: it now reads every clock tick first (round robin with a big
+    # batch), then the states, far behind the clock
+    got = {wire.CLOCK_KEY: 0, wire.state_key("uav1"): 0}
+    order = sorted(intake.take(batch=n), key=lambda kpw: kpw[0] != wire.CLOCK_KEY)
+    for key, payload, arrived in order:
+        if inbox.decode_payload(key, payload, arrived) is not None:
+            got[key] += 1
+    assert got == {wire.CLOCK_KEY: n, wire.state_key("uav1"): n}, inbox.worst_keys()
+    # checked at processing time instead, the early states would have been rejected
+    late = wire.Pose(stamp=0.0, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+    assert inbox.decode_payload(wire.state_key("uav1"), wire.encode(late)) is None
+    # and a forged far stamp is still rejected whenever it arrived
+    far = wire.Pose(stamp=1e8, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+    assert inbox.decode_payload(wire.state_key("uav1"), wire.encode(far), 100.0) is None
 
 
 def test_rotated_parts_are_each_a_complete_log(tmp_path: Path) -> None:

@@ -29,7 +29,11 @@ process says once that the clock went back (or jumped) and follows it. A
 single forged tick cannot do that; a forged first tick is outvoted the same
 way by the real clock.
 
-``wall`` is injected (``time.monotonic`` by default) so the tests drive it.
+``wall`` is injected (``time.monotonic`` by default) so the tests drive it. A receiver
+that queues messages before it checks them (the recorder) passes each message's
+arrival time as ``wall`` to ``on_tick`` and ``check``: a stamp is then judged against
+the clock as it was when the message arrived (the timeline extrapolated back or on from
+its last tick's arrival), so a backlog cannot push real messages out of the tolerance.
 """
 
 from __future__ import annotations
@@ -96,8 +100,9 @@ class ClockFollower:
         """[s] of sim time a stamp may be off the clock."""
         return self.max_skew + WALL_JITTER * (self.speedup if speedup is None else speedup)
 
-    def on_tick(self, tick: Clock) -> str | None:
-        """None if `tick` is the clock (it moves the timeline), else why it is rejected."""
+    def on_tick(self, tick: Clock, wall: float | None = None) -> str | None:
+        """None if `tick` is the clock (it moves the timeline), else why it is rejected;
+        `wall` [s]: when it arrived (default now)."""
         if self.run is None and tick.run:
             self.run = tick.run
         if tick.run != (self.run or ""):
@@ -105,7 +110,7 @@ class ClockFollower:
             if self.foreign == 1 and self._say is not None:
                 self._say(f"refusing a foreign clock: run {tick.run!r}, this run is {self.run!r}")
             return f"foreign clock of run {tick.run!r} (this run is {self.run!r})"
-        w = self._wall()
+        w = self._wall() if wall is None else wall
         t = self._t
         if t is None:
             self._t = _Timeline(tick.stamp, w, tick.speedup)
@@ -145,16 +150,22 @@ class ClockFollower:
         ahead = tick.stamp - t.ahead_bound(w, 0.0)
         return f"clock stamp {tick.stamp:.6g} s is {ahead:.6g} s ahead of the clock"
 
-    def check(self, stamp: float) -> str | None:
-        """None if a message stamped `stamp` [s] is within the tolerance of the clock."""
+    def check(self, stamp: float, wall: float | None = None) -> str | None:
+        """None if a message stamped `stamp` [s] is within the tolerance of the clock; `wall`
+        [s]: when the message arrived (default now; module docstring)."""
         t = self._t
         if t is None:
             return None
         tol = self.tolerance(t.speedup)
-        if stamp < t.stamp - tol:
-            behind = t.stamp - stamp
-            return f"stamp {stamp:.6g} s is {behind:.6g} s behind the clock (t={t.stamp:.2f} s)"
-        hi = t.ahead_bound(self._wall(), tol)
+        w = self._wall() if wall is None else wall
+        # the clock when the message arrived: a message queued before the last tick came
+        # is judged against the timeline extrapolated back to its arrival (sim time runs at
+        # most speedup x wall, so this is never ahead of what the clock said then)
+        ref = t.stamp - max(0.0, t.wall - w) * t.speedup
+        if stamp < ref - tol:
+            behind = ref - stamp
+            return f"stamp {stamp:.6g} s is {behind:.6g} s behind the clock (t={ref:.2f} s)"
+        hi = t.ahead_bound(w, tol)
         if stamp > hi:
             return (
                 f"stamp {stamp:.6g} s is {stamp - (hi - tol):.6g} s ahead of the clock "
@@ -176,13 +187,13 @@ class OwnClock:
         self.tol = max_skew + WALL_JITTER * speedup
         self.foreign = 0
 
-    def on_tick(self, tick: Clock) -> str | None:
+    def on_tick(self, tick: Clock, wall: float | None = None) -> str | None:
         if tick.run == self.run:
             return None  # our own tick (a session hears its own publications)
         self.foreign += 1
         return f"foreign clock of run {tick.run!r} (this run is {self.run!r})"
 
-    def check(self, stamp: float) -> str | None:
+    def check(self, stamp: float, wall: float | None = None) -> str | None:
         if abs(stamp - self.now) <= self.tol:
             return None
         side = "ahead of" if stamp > self.now else "behind"
