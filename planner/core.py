@@ -145,6 +145,7 @@ class PlannerCore:
         # silent UAVs (module docstring): uav -> sim time [s] it fell silent
         self.silent: dict[str, float] = {}
         self.heard_at: dict[str, float] = {}  # uav -> stamp [s] of its onboard's latest pose
+        self._poses: Mapping[str, Pose] = {}  # the last step's poses (any source)
 
     # --- membership (liveliness) ------------------------------------------
     def add_uav(self, uav: str) -> None:
@@ -195,6 +196,13 @@ class PlannerCore:
         """The operator removed `uav` (planner.operator): its sector is free."""
         return self.remove_uav(uav)
 
+    def seen(self, u: str, now: float) -> Pose | None:
+        """`u`'s last pose (its onboard's or its own telemetry) if it is fresh at `now` [s]."""
+        pose = self._poses.get(u)
+        if pose is None or now - pose.stamp > self.p.peer_timeout:
+            return None
+        return pose
+
     def _radius(self, u: str, now: float, pose: Pose) -> float:
         """[m] the uncertainty of a silent UAV's position: 0 while its pose is fresh (the
         vehicle's own telemetry may still come when its onboard is gone)."""
@@ -217,6 +225,7 @@ class PlannerCore:
                 if now - t > timeout and u not in self.silent:
                     self.silence(u, now)
         silent = self.silent
+        self._poses = poses
         live = [u for u in plans if u in poses]
         live.sort()
         pos: dict[str, Vec] = {}
@@ -327,23 +336,25 @@ class PlannerCore:
         p = self.p
         if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= p.waypoint_tolerance:
             return True
-        if p.mode != "default":
-            return False
-        # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
-        # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
-        # A silent peer hovers, within its uncertainty radius (module docstring).
+        # a waypoint occupied by a hovering peer (within r_a of it) counts as reached once
+        # this UAV is within r_a + tolerance of that peer; it cannot get closer safely. In
+        # every mode for a silent peer, at r_a plus its uncertainty radius (module
+        # docstring: the onboards keep that much more from it); in default for any.
         silent = self.silent
+        if p.mode != "default" and not silent:
+            return False
         for v, rv in pos.items():
             if v == u:
                 continue
-            reach = self.p.r_a
             if silent and v in silent:
-                reach += self._radius(v, now, poses[v])
-            elif poses[v].speed > 0.0:
+                reach = p.r_a + self._radius(v, now, poses[v])
+            elif p.mode != "default" or poses[v].speed > 0.0:
                 continue
+            else:
+                reach = p.r_a
             if (
                 math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < reach
-                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + self.p.waypoint_tolerance
+                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + p.waypoint_tolerance
             ):
                 return True
         return False

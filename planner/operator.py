@@ -254,6 +254,12 @@ def _remove(core: PlannerCore, req: Remove, now: float) -> tuple[str, Out]:
     _uav(core, u)
     if u not in core.silent:
         raise Rejected(f"{u} is not silent (its onboard is heard): land it first")
+    seen = core.seen(u, now)
+    if seen is not None:
+        raise Rejected(
+            f"{u}'s own telemetry still shows it at ({seen.x:.2f}, {seen.y:.2f}) "
+            f"at t={seen.stamp:.2f} s: it is not gone"
+        )
     sector = core.plans[u].sector
     out: Out = list(core.forget(u))
     out.append(Removed(stamp=now, uav=u, operator=req.operator))

@@ -20,6 +20,7 @@ from patrol.wire.operator import (
     Include,
     OperatorEvent,
     Pause,
+    Remove,
     Request,
     RequestError,
     Resume,
@@ -274,6 +275,29 @@ def test_pause_resume_rejected() -> None:
     sc = scenario.load("paper")
     fresh = PlannerCore(sc.vehicle_ids(), params_from(sc, sc.mode), sc.seed)  # no pose yet
     rejected(fresh, req(Pause, uav="uav1"), "no known position")
+
+
+def test_remove_frees_a_silent_uavs_sector_and_tells_the_onboards() -> None:
+    core = paper_core()
+    rejected(core, req(Remove, uav="uav1"), "not silent")  # heard: land it first
+    reserved = core.plans["uav1"].sector
+    core.silence("uav1", 0.1)  # its onboard's token went
+    # its own telemetry still shows it (fresh at t = 1, when `rejected` asks): not gone
+    p1 = Pose(stamp=0.9, uav="uav1", x=0.2, y=0.2, heading=0.0, speed=0.0)
+    core.step(0.9, {"uav1": p1, "uav2": pose("uav2", 5.8, 5.8)})
+    rejected(core, req(Remove, uav="uav1"), "not gone")
+    for verb in (Pause, Resume, Home):  # a silent UAV is not re-assigned
+        rejected(core, req(verb, uav="uav1"), "is silent")
+    rep, _ = operator.apply(core, req(GetStatus), 0.2)
+    assert rep.state is not None and rep.state.uavs[0].mode == "silent"
+    rep, out = operator.apply(core, req(Remove, uav="uav1"), 5.0)  # no pose of it for 5 s
+    assert rep.accepted, rep.reason
+    assert "uav1" not in core.plans and core.silent == {}
+    gone = [m for m in out if isinstance(m, wire.Removed)]
+    assert gone == [wire.Removed(stamp=5.0, uav="uav1", operator="alice")]
+    # its sector may be drawn again
+    assert reserved not in [p.sector for p in core.plans.values()] or reserved is None
+    check_invariants(core)
 
 
 def test_home_flies_to_start_then_holds_until_resumed() -> None:

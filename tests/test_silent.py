@@ -249,3 +249,74 @@ def test_the_planner_silences_a_uav_whose_onboard_poses_stop() -> None:
     assert core.silent == {"uav1": 0.6}
     hold = [m for m in out if isinstance(m, Target) and m.uav == "uav1"]
     assert hold and hold[0].mode == "hold" and hold[0].target == (0.2, 0.2)
+
+
+def _patrol_round_a_silent_uav(
+    scenario: str, mode: str, t_kill: float, duration: float
+) -> tuple[float, int, float]:
+    """The cores in one loop (as the in-process simulator runs them), both pose sources of
+    uav1 cut at `t_kill` [s] (its onboard and its telemetry: no pose of it reaches anyone)
+    and uav1 hovering from then on (its failsafe). (min true separation from uav1 after the
+    cut [m], draws of the others after it, sim time flown [s])."""
+    from sim.core import SimCore
+
+    sc = scen.load(scenario)
+    ids = sc.vehicle_ids()
+    sim = SimCore(sc)
+    planner = PlannerCore(ids, planner_params(sc, mode), sc.seed)
+    cores = {u: OnboardCore(u, onboard_params(sc, u, mode)) for u in ids}
+    dt = sc.dt
+    last: dict[str, Pose] = {}
+    worst = math.inf
+    draws = 0
+    cut = False
+    k = 0
+    while k * dt < duration:
+        now = k * dt
+        poses = sim.poses(now)
+        if not cut and now >= t_kill:
+            cut = True
+            planner.silence("uav1", now)  # its token went
+        if cut:
+            poses = {**poses, "uav1": last["uav1"]}  # the planner keeps its last pose
+        else:
+            last = dict(poses)
+        for m in planner.step(now, poses):
+            if isinstance(m, Target):
+                cores[m.uav].on_target(m, now)
+            elif cut and getattr(m, "draw", None) is not None:
+                draws += 1
+        cmds = {}
+        truth = sim.poses(now)
+        for u, ob in cores.items():
+            for v in ids:
+                if v != u and not (cut and v == "uav1"):
+                    ob.on_peer(truth[v])
+            cmd, _ = ob.step(now, truth[u])
+            cmds[u] = cmd
+        if cut:  # uav1's onboard is gone: its vehicle hovers
+            cmds["uav1"] = replace_speed(cmds["uav1"])
+            p1 = truth["uav1"]
+            for u, q in truth.items():
+                if u != "uav1":
+                    worst = min(worst, math.hypot(q.x - p1.x, q.y - p1.y))
+        sim.step(dt, cmds)
+        k += 1
+    return worst, draws, k * dt
+
+
+def replace_speed(cmd: object) -> object:
+    import msgspec
+
+    return msgspec.structs.replace(cmd, speed=0.0)  # type: ignore[type-var]
+
+
+@pytest.mark.parametrize("mode", ["default", "emergency"])
+@pytest.mark.parametrize("scenario", ["paper", "three_uavs"])
+def test_the_patrol_goes_on_round_a_uav_that_is_heard_no_more(scenario: str, mode: str) -> None:
+    """No pose of uav1 reaches anyone after t = 20 s (its onboard and its link gone) while
+    it hovers: the others keep r_s from it (the true separation) and go on patrolling (a
+    waypoint it may cover counts as reached at r_a + its radius, planner.core)."""
+    worst, draws, _ = _patrol_round_a_silent_uav(scenario, mode, 20.0, 320.0)
+    assert worst > 0.5, worst
+    assert draws >= 20, draws
