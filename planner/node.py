@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         status_sub = session.declare_subscriber(
             wire.ALL_STATUS, zenoh.handlers.FifoChannel(64 * len(ids))
         )
-        gone: dict[str, float] = {}  # uav -> sim time [s] it landed or was removed
+        gone: dict[str, float] = {}  # uav -> sim time [s] the operator removed it
+        on_ground: set[str] = set()  # its latest status says it landed
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
@@ -177,15 +178,20 @@ def main(argv: list[str] | None = None) -> int:
                         else:
                             poses.pop(uav, None)
                             process.say(NAME, f"{uav} left at t={now:.2f} s")
-                _poses(core, inbox, now, pose_sub, telemetry, poses, live, gone)
                 for s in process.drain(status_sub):
                     st = inbox.decode(s)
-                    if isinstance(st, wire.Status) and st.landed and st.uav in core.plans:
-                        gone[st.uav] = now
+                    if not isinstance(st, wire.Status):
+                        continue
+                    if not st.landed:
+                        on_ground.discard(st.uav)  # flies (again): its poses bring it back
+                        continue
+                    on_ground.add(st.uav)
+                    if st.uav in core.plans:
                         poses.pop(st.uav, None)
                         publish(core.landed(st.uav, now))
                         commit(now)
                         process.say(NAME, f"{st.uav} landed at t={now:.2f} s: sector free")
+                _poses(core, inbox, now, pose_sub, telemetry, poses, live, gone, on_ground)
                 ops = port.drain(core, now)
                 for m in ops:
                     if isinstance(m, wire.Removed):
@@ -221,10 +227,11 @@ def _poses(
     poses: dict[str, Pose],
     live: set[str],
     gone: dict[str, float],
+    on_ground: set[str],
 ) -> None:
     """The freshest pose of every planned UAV from both sources; an onboard's own pose also
-    says it is heard (ends a silence), and brings back a UAV that landed or was removed
-    if its token is there (a pose sent after that)."""
+    says it is heard (ends a silence), and brings back a UAV that took off again or was
+    removed if its token is there (a pose sent after the removal)."""
     for sub, onboard in ((pose_sub, True), (telemetry, False)):
         for s in process.drain(sub):
             msg = inbox.decode(s)
@@ -232,7 +239,8 @@ def _poses(
                 continue
             u = msg.uav
             if u not in core.plans:
-                if not (onboard and u in live and msg.stamp > gone.get(u, -1.0)):
+                back = onboard and u in live and u not in on_ground
+                if not (back and msg.stamp > gone.get(u, -1.0)):
                     continue
                 core.add_uav(u)
                 gone.pop(u, None)

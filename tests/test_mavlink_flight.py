@@ -108,6 +108,7 @@ def test_take_off_patrol_escape_failsafes_and_land(tmp_path: Path) -> None:
             # on the ground, disarmed: nothing happens until the operator asks
             b.until(lambda: all_say("disarmed: waiting for a take-off request", "hold"), "ground")
             assert all(b.latest[u].speed == 0.0 for u in ids)
+            assert all((s := last(u)) is not None and s.landed for u in ids)  # on the ground
             for u in ids:
                 assert "take-off to 1.00 m started" in op(port, "takeoff", u)
             # GUIDED, armed, airborne: then the core flies (the scripted head-on legs)
@@ -117,6 +118,7 @@ def test_take_off_patrol_escape_failsafes_and_land(tmp_path: Path) -> None:
                 err = onboards[u].stderr()
                 assert "autopilot: Mode GUIDED" in err and "autopilot: Arming motors" in err
                 assert "airborne at" in err
+                assert not last(u).landed  # type: ignore[union-attr]
             # the emergency layer escapes the peer (no deconfliction in this scenario)
             b.until(lambda: any(s.mode == "emergency" for s in b.statuses), "an emergency")
             # patrols: the planner assigns sectors and both fly on
@@ -143,6 +145,9 @@ def test_take_off_patrol_escape_failsafes_and_land(tmp_path: Path) -> None:
             b.until(lambda: all_say("disarmed", "hold"), "landed and disarmed")
             for u in ids:
                 assert "landed and disarmed" in onboards[u].stderr()
+            # the status says so: the peers and the planner stop treating it as an obstacle
+            # (a positive end of a silent peer, onboard.core)
+            b.until(lambda: all((s := last(u)) is not None and s.landed for u in ids), "landed")
         finally:
             codes = {p.name: p.stop() for p in procs}
     assert codes["sim"] == 0 and codes["onboard uav1"] == 0 and codes["onboard uav2"] == 0
