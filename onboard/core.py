@@ -505,6 +505,8 @@ class OnboardCore:
         self.last_status_time = min(self.last_status_time, now)
         for pid, t in self.departed.items():
             self.departed[pid] = min(t, now)
+        for pid, t in self.removed.items():  # a removal cannot hide the new timeline's poses
+            self.removed[pid] = min(t, now)
         self._old_timeline.update(pid for pid, q in self.peers.items() if q.stamp > now)
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[str, str]:

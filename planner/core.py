@@ -279,6 +279,11 @@ class PlannerCore:
             self.released_at[pair] = min(t, now)
         for c in self.conflicts:
             c.started = min(c.started, now)
+        # a silence ends on a pose sent after it began: not one of the old timeline's
+        for u, t in self.silent.items():
+            self.silent[u] = min(t, now)
+        for u, t in self.heard_at.items():
+            self.heard_at[u] = min(t, now)
         st = self.strategy
         if st is not None:  # planner.strategies: visits and (predicted) sightings
             st.last_visit = [min(t, now) for t in st.last_visit]

@@ -320,3 +320,20 @@ def test_the_patrol_goes_on_round_a_uav_that_is_heard_no_more(scenario: str, mod
     worst, draws, _ = _patrol_round_a_silent_uav(scenario, mode, 20.0, 320.0)
     assert worst > 0.5, worst
     assert draws >= 20, draws
+
+
+def test_a_silence_can_end_after_the_clock_went_back() -> None:
+    """A restarted sim's clock goes back: poses of the new timeline end a silence (the
+    silence's start is re-based, as every saved time is), in both cores."""
+    core = _planner()
+    p1, p2 = hover("uav1", 0.2, 0.2, 50.0), hover("uav2", 5.8, 5.8, 50.0)
+    _fly(core, 50.0, {"uav1": p1, "uav2": p2})
+    core.silence("uav1", 50.1)
+    _fly(core, 1.0, {"uav1": hover("uav1", 0.2, 0.2, 1.0), "uav2": hover("uav2", 5.8, 5.8, 1.0)})
+    assert core.heard("uav1", 1.1) and core.silent == {}
+    ob = OnboardCore("uav1", SILENT)
+    ob.on_peer(hover("uav2", 5.0, 0.0, 50.0), 50.0)
+    ob.on_removed("uav2", 50.0)
+    ob.step(1.0, hover("uav1", 0.0, 0.0, 1.0))  # time went back
+    ob.on_peer(hover("uav2", 5.0, 0.0, 1.1), 1.1)
+    assert "uav2" in ob.peers
