@@ -105,10 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         n = len(ids)
         peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))
-        # silent peers (onboard.core): their telemetry, their statuses, the operator's removals
+        # silent peers (onboard.core): their telemetry, their statuses, the operator's removals;
+        # rings, never FIFOs: a flood on a status key must not block Zenoh's thread (a FIFO
+        # that is full blocks it), and a status is re-sent at least once a second
         telemetry = session.declare_subscriber(wire.ALL_STATES, zenoh.handlers.RingChannel(8 * n))
         news = [
-            session.declare_subscriber(key, zenoh.handlers.FifoChannel(64 * n))
+            session.declare_subscriber(key, zenoh.handlers.RingChannel(64 * n))
             for key in (wire.ALL_STATUS, wire.REMOVED_KEY)
         ]
         sources = PoseSources()

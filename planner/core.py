@@ -341,25 +341,30 @@ class PlannerCore:
         p = self.p
         if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= p.waypoint_tolerance:
             return True
-        # a waypoint occupied by a hovering peer (within r_a of it) counts as reached once
-        # this UAV is within r_a + tolerance of that peer; it cannot get closer safely. In
-        # every mode for a silent peer, at r_a plus its uncertainty radius (module
-        # docstring: the onboards keep that much more from it); in default for any.
-        silent = self.silent
-        if p.mode != "default" and not silent:
-            return False
-        for v, rv in pos.items():
-            if v == u:
+        # A silent peer (module docstring) may cover the waypoint anywhere within r_a plus
+        # its uncertainty radius: reached once this UAV is within that + tolerance of it
+        # (the onboards keep that much more from it), in every mode.
+        tol = p.waypoint_tolerance
+        for v in self.silent:
+            rv = pos.get(v)
+            if v == u or rv is None:
                 continue
-            if silent and v in silent:
-                reach = p.r_a + self._radius(v, now, poses[v])
-            elif p.mode != "default" or poses[v].speed > 0.0:
-                continue
-            else:
-                reach = p.r_a
+            reach = p.r_a + self._radius(v, now, poses[v])
             if (
                 math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < reach
-                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + p.waypoint_tolerance
+                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + tol
+            ):
+                return True
+        if p.mode != "default":
+            return False
+        # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
+        # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
+        for v, rv in pos.items():
+            if v == u or poses[v].speed > 0.0:
+                continue
+            if (
+                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
+                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
             ):
                 return True
         return False

@@ -122,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         telemetry = session.declare_subscriber(
             wire.ALL_STATES, zenoh.handlers.RingChannel(8 * len(ids))
         )
+        # a ring: a flood on a status key must not block Zenoh's thread (a full FIFO does)
         status_sub = session.declare_subscriber(
-            wire.ALL_STATUS, zenoh.handlers.FifoChannel(64 * len(ids))
+            wire.ALL_STATUS, zenoh.handlers.RingChannel(64 * len(ids))
         )
         gone: dict[str, float] = {}  # uav -> sim time [s] the operator removed it
         on_ground: set[str] = set()  # its latest status says it landed
