@@ -25,14 +25,15 @@ COPY planner ./planner
 COPY sim ./sim
 COPY recorder ./recorder
 COPY live ./live
-# the live extra: the Foxglove bridge (compose service live); deploy/wheels downloads the same
+# the live extra: the Foxglove bridge (compose service live); the secure extra: cryptography,
+# for `patrol secure init` (compose service secure-init); deploy/wheels downloads the same
 RUN if ls wheels/*.whl >/dev/null 2>&1; then \
-        echo "installing offline from wheels/" && pip install --no-index --find-links wheels ".[live]" ; \
+        echo "installing offline from wheels/" && pip install --no-index --find-links wheels ".[live,secure]" ; \
     else \
-        echo "wheels/ is empty: installing from the package index" && pip install ".[live]" ; \
+        echo "wheels/ is empty: installing from the package index" && pip install ".[live,secure]" ; \
     fi \
     && rm -rf wheels \
-    && python -c "import zenoh, msgspec, numpy, mcap, foxglove, onboard, planner, sim, recorder, live, patrol.runtime.router"
+    && python -c "import zenoh, msgspec, numpy, mcap, foxglove, cryptography, onboard, planner, sim, recorder, live, patrol.runtime.router"
 
 WORKDIR /data
 # compose.yaml gives each service its command in exec form and `init: true`, so a

@@ -108,6 +108,9 @@ def test_config_file_is_the_base_and_the_flags_override_it(tmp_path: Path) -> No
     assert resolved(
         "--zenoh-config", str(cfg_file), "--listen", "tcp/127.0.0.1:7001", "--no-multicast-scouting"
     ) == {"mode": "router", "listen": ["tcp/127.0.0.1:7001"], "multicast": False}
+    # zenohd's own spellings of the flag (compose.yaml's router command runs on either)
+    for flag in ("--config", "-c"):
+        assert resolved(flag, str(cfg_file))["listen"] == ["tcp/127.0.0.1:7000"]
     # no file, no --listen: zenoh's router default, as zenohd
     assert resolved()["listen"] == ["tcp/[::]:7447"]
 

@@ -13,8 +13,9 @@ The flags are zenohd's, with zenohd's meaning:
 - ``--connect EP`` (repeatable): other routers to join;
 - ``--no-multicast-scouting``: no multicast scouting (without it the config file or
   zenoh's default decides, as with zenohd);
-- ``--zenoh-config FILE`` (zenohd's ``--config``): a Zenoh JSON5 config, the flags
-  override it. Its ``mode`` is forced to ``router``.
+- ``--zenoh-config FILE`` (also zenohd's ``--config FILE`` and ``-c FILE``, so that
+  compose.yaml's router command runs unchanged on either): a Zenoh JSON5 config, the
+  flags override it. Its ``mode`` is forced to ``router``.
 
 ``RUST_LOG`` (e.g. ``info``) turns on zenoh's own log on stderr, as for zenohd.
 ``python -m patrol.runtime.router [CONFIG] ...`` is the same command, with the config
@@ -122,7 +123,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="disable multicast scouting (as zenohd's flag)",
     )
     p.add_argument(
-        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (the flags override it)"
+        "--zenoh-config",
+        "--config",
+        "-c",
+        dest="zenoh_config",
+        metavar="FILE",
+        help="Zenoh JSON5 config file (the flags override it); --config and -c as for zenohd",
     )
 
 

@@ -14,6 +14,13 @@ Identities: ``router``, ``sim``, ``planner``, ``recorder``, ``operator``, ``live
 (``uav1`` ...); ``replay`` only with ``--replay`` (it may publish every topic, so a
 live deployment should not issue it).
 
+``--keep`` makes ``init`` idempotent (compose.yaml's one-shot ``secure-init`` service
+runs it at every ``docker compose up``): the CA of a profile already in DIR is kept,
+every identity's key and certificate too while it is signed by that CA, carries its
+name (the router's: its host names) and is valid for another day; missing or stale
+ones are issued anew, and every config, the ACL included, is rewritten from the
+arguments (a UAV added to ``--uavs`` gets an identity, the running team keeps theirs).
+
 Transport (every config): ``transport/link/protocols = ["tls"]`` (no TCP, UDP, QUIC
 or shared-memory fallback), multicast scouting off, explicit endpoints. The router
 listens with ``enable_mtls``: a client without a certificate signed by this CA, or
@@ -469,6 +476,55 @@ def write_identity(
     _write(d / "identity", name + "\n", private=False)
 
 
+def _load_ca(root: Path) -> Authority | None:
+    """The CA of an existing profile in `root` (its key may be absent: kept offline)."""
+    cert = root / "ca.pem"
+    if not cert.is_file():
+        return None
+    key = root / "ca-key.pem"
+    return Authority(cert=cert.read_bytes(), key=key.read_bytes() if key.is_file() else b"")
+
+
+def _reusable(
+    ca: Authority, d: Path, name: str, hosts: Sequence[str], now: dt.datetime
+) -> tuple[bytes, bytes] | None:
+    """(certificate, key) PEM kept in identity directory `d`, or None when it must be issued
+    anew: missing, not signed by `ca`, another common name, other server names (`hosts`,
+    the router's), or valid for less than a day more."""
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import NameOID
+
+    if not ((d / "cert.pem").is_file() and (d / "key.pem").is_file()):
+        return None
+    cert_pem, key_pem = (d / "cert.pem").read_bytes(), (d / "key.pem").read_bytes()
+    try:
+        cert = x509.load_pem_x509_certificate(cert_pem)
+        cert.verify_directly_issued_by(x509.load_pem_x509_certificate(ca.cert))
+        key = serialization.load_pem_private_key(key_pem, password=None)
+    except (ValueError, TypeError, x509.InvalidSignature):
+        return None
+    if key.public_key() != cert.public_key():
+        return None
+    cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    if [a.value for a in cn] != [name]:
+        return None
+    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc - dt.timedelta(days=1):
+        return None
+    alt = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    have = {str(v) for v in alt.get_values_for_type(x509.DNSName)}
+    have |= {str(v) for v in alt.get_values_for_type(x509.IPAddress)}
+    want = {name}
+    for h in hosts:
+        try:
+            want.add(str(ipaddress.ip_address(h)))
+        except ValueError:
+            want.add(h)
+    return (cert_pem, key_pem) if have == want else None
+
+
 def init(
     root: Path,
     uavs: Sequence[str],
@@ -479,30 +535,58 @@ def init(
     replay: bool = False,
     force: bool = False,
     extra: dict[str, Grants] | None = None,
+    keep: bool = False,
+    kept: list[str] | None = None,
 ) -> list[str]:
     """Write a complete profile into `root` (module docstring); the identities written.
 
-    `extra`: more identities and what they may do (the latency benchmark's own)."""
+    `extra`: more identities and what they may do (the latency benchmark's own).
+    `keep` (``--keep``, what compose's one-shot init runs at every start): an existing
+    profile's CA is kept, and so is every identity's key and certificate that is still
+    good (`_reusable`); missing or stale ones are issued by that CA, and every config,
+    the router's ACL included, is written anew from the arguments. Without a CA in
+    `root` it is a new profile. The identities kept are appended to `kept`."""
     uavs = check_uavs(uavs)
     for ep, what in ((listen, "--listen"), (connect, "--connect")):
         if not ep.startswith("tls/"):
             raise SecureError(f"{what}: {ep!r} is not a TLS endpoint (tls/HOST:PORT)")
     if not 0 < days <= 36500:
         raise SecureError(f"--days: {days} is not in 1..36500")
-    if root.exists() and any(root.iterdir()) and not force:
+    old = _load_ca(root) if keep else None
+    if root.exists() and any(root.iterdir()) and not (force or keep):
         raise SecureError(f"{root}: not empty (an existing profile?); use --force to replace it")
     root.mkdir(mode=0o700, parents=True, exist_ok=True)
-    ca = new_ca()
-    _write(root / "ca.pem", ca.cert, private=False)
-    _write(root / "ca-key.pem", ca.key, private=True)
-    cert, key = issue(ca, ROUTER, hosts=router_hosts, days=days)
+    now = dt.datetime.now(dt.UTC)
+    if old is not None:
+        from cryptography import x509
+
+        if x509.load_pem_x509_certificate(old.cert).not_valid_after_utc <= now:
+            raise SecureError(f"{root / 'ca.pem'}: the CA has expired; use --force for a new one")
+        ca = old
+    else:
+        ca = new_ca()
+        _write(root / "ca.pem", ca.cert, private=False)
+        _write(root / "ca-key.pem", ca.key, private=True)
+
+    def material(name: str, hosts: Sequence[str] = ()) -> tuple[bytes, bytes]:
+        if old is not None and (got := _reusable(ca, root / name, name, hosts, now)):
+            if kept is not None:
+                kept.append(name)
+            return got
+        if not ca.key:
+            raise SecureError(
+                f"{root / 'ca-key.pem'}: missing; the CA key is needed to issue {name!r}"
+            )
+        return issue(ca, name, hosts=hosts, days=days)
+
+    cert, key = material(ROUTER, router_hosts)
     write_identity(
         root, ca, ROUTER, router_config(ca.cert, cert, key, listen, uavs, replay, extra), cert, key
     )
     names = [ROUTER]
     more = [*([REPLAY] if replay else []), *(extra or {})]
     for name in [SIM, PLANNER, RECORDER, OPERATOR, LIVE, *uavs, *more]:
-        cert, key = issue(ca, name, days=days)
+        cert, key = material(name)
         write_identity(root, ca, name, client_config(ca.cert, cert, key, connect), cert, key)
         names.append(name)
     return names
@@ -548,7 +632,9 @@ def register(sub: Any) -> None:
     i = ssub.add_parser("init", help="write a CA, per-process certificates, configs and the ACL")
     i.add_argument("dir", help="directory to write (must be empty or absent, unless --force)")
     i.add_argument(
-        "--uavs", default=None, help="comma-separated UAV ids (default: the paper scenario's)"
+        "--uavs",
+        default=os.environ.get("PATROL_UAVS") or None,
+        help="comma-separated UAV ids (default $PATROL_UAVS, else the paper scenario's)",
     )
     i.add_argument(
         "--listen", default=DEFAULT_LISTEN, help=f"router's TLS endpoint (default {DEFAULT_LISTEN})"
@@ -572,7 +658,14 @@ def register(sub: Any) -> None:
         action="store_true",
         help="also issue the `replay` identity (may publish every topic; not for a live base)",
     )
-    i.add_argument("--force", action="store_true", help="replace an existing profile")
+    again = i.add_mutually_exclusive_group()
+    again.add_argument("--force", action="store_true", help="replace an existing profile")
+    again.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep an existing profile's CA and every identity still valid, issue the missing "
+        "ones and rewrite the configs (compose's one-shot init runs this at every start)",
+    )
     i.set_defaults(func=cmd_init)
     r = ssub.add_parser("router", help="run a Zenoh router from a profile (as zenohd -c would)")
     r.add_argument("dir", help="the profile directory, or its router/ directory")
@@ -595,8 +688,24 @@ def cmd_init(args: argparse.Namespace) -> int:
             f"--connect: host {host!r} is not among the router's names {hosts} (--router-host)"
         )
     root = Path(args.dir)
-    names = init(root, uavs, args.listen, args.connect, hosts, args.days, args.replay, args.force)
-    print(f"patrol secure: wrote {len(names)} identities to {root}: {', '.join(names)}")
+    kept: list[str] = []
+    names = init(
+        root,
+        uavs,
+        args.listen,
+        args.connect,
+        hosts,
+        args.days,
+        args.replay,
+        args.force,
+        keep=args.keep,
+        kept=kept,
+    )
+    issued = [n for n in names if n not in kept]
+    if kept:
+        print(f"patrol secure: kept the CA of {root} and {len(kept)} identities: {', '.join(kept)}")
+    what = f"issued {len(issued)}: {', '.join(issued)}" if issued else "issued none"
+    print(f"patrol secure: wrote the configs of {len(names)} identities to {root}; {what}")
     print(
         f"patrol secure: keep {root / 'ca-key.pem'} offline; give each machine only its own "
         f"directory ({root}/IDENTITY)"
