@@ -77,19 +77,25 @@ def secure_router(config: Path, port: int) -> Iterator[zenoh.Session]:
         yield session
 
 
-def open_client(endpoint: str, timeout: float = 60.0) -> zenoh.Session:
-    """A client session of the router at `endpoint`, with multicast off.
+def open_client(endpoint: str, timeout: float = 60.0, secure: Path | None = None) -> zenoh.Session:
+    """A client session of the router at `endpoint`, with multicast off; with `secure`, the
+    identity in that directory (one identity's, of a secure profile).
 
     Each attempt gives up after the 1 s connect timeout of patrol's config; on a loaded
     machine the first attempts can miss it, so this tries again until `timeout` [s].
     """
     args = argparse.Namespace(
-        zenoh_config=None, zenoh_mode="client", connect=[endpoint], listen=None
+        zenoh_config=None,
+        zenoh_mode="client",
+        connect=[endpoint],
+        listen=None,
+        secure=str(secure) if secure else None,
     )
+    who = (secure / "identity").read_text().strip() if secure else None
     deadline = time.monotonic() + timeout
     while True:
         try:
-            return zenoh.open(zenoh_config.config(args))
+            return zenoh.open(zenoh_config.config(args, identity=who))
         except zenoh.ZError as exc:
             if "Unable to connect" not in str(exc) or time.monotonic() > deadline:
                 raise

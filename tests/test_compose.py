@@ -1,6 +1,7 @@
-"""compose.yaml, its air-gapped override and the Dockerfile cannot rot: their structure is
-checked here, and each service's command (the router's from deploy/compose.airgap.yaml) is
-run as a local process.
+"""compose.yaml, its overrides (air-gapped, insecure, team4) and the Dockerfile cannot rot:
+their structure is checked here, and each service's command (the router's program from
+deploy/compose.airgap.yaml) is run as a local process, in the secure profile of compose.yaml
+(the profile written by secure-init's own command) and in the insecure override.
 
 CI also runs them for real in Docker (deploy/compose-test, from .ci/run).
 """
@@ -17,6 +18,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import pytest
 import yaml
 import zenoh
 
@@ -25,8 +27,11 @@ from tests.localrouter import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 PY_SERVICES = ("sim", "planner", "uav1", "uav2", "recorder", "live")
-ROUTER_EP = "tcp/router:7447"
-ROUTER_LISTEN = "tcp/0.0.0.0:7447"
+INIT = "secure-init"
+SECURE_EP = "tls/router:7447"
+INSECURE_EP = "tcp/router:7447"
+INSECURE_LISTEN = "tcp/0.0.0.0:7447"
+SECURE_MOUNT = "/secure"  # where each service finds its identity (PATROL_SECURE)
 VARIABLE = re.compile(r"\$\{(\w+):-([^}]*)\}")
 
 
@@ -49,13 +54,31 @@ def raw(name: str = "compose.yaml") -> dict[str, Any]:
     return doc
 
 
-def compose() -> dict[str, Any]:
-    """compose.yaml as compose resolves it with none of its variables set."""
-    return dict(defaults(raw()))
+def compose(*overrides: str) -> dict[str, Any]:
+    """compose.yaml with `overrides` applied in order, as compose resolves them with none of
+    their variables set: a service's environment merged by variable, its volumes by container
+    path, its depends_on by service, any other key replaced (a command as a whole)."""
+    doc = dict(defaults(raw()))
+    services = {n: dict(s) for n, s in doc["services"].items()}
+    volumes = dict(doc.get("volumes") or {})
+    for name in overrides:
+        over = dict(defaults(raw(name)))
+        volumes |= over.get("volumes") or {}
+        for svc, keys in over["services"].items():
+            cur = services.setdefault(svc, {})
+            for key, value in keys.items():
+                if key in ("environment", "depends_on") and key in cur:
+                    cur[key] = {**cur[key], **value}
+                elif key == "volumes" and key in cur:
+                    by_path = {v.split(":")[1]: v for v in [*cur[key], *value]}
+                    cur[key] = list(by_path.values())
+                else:
+                    cur[key] = value
+    return {"services": services, "volumes": volumes}
 
 
 def airgap() -> dict[str, Any]:
-    """deploy/compose.airgap.yaml, likewise."""
+    """deploy/compose.airgap.yaml alone."""
     return dict(defaults(raw("deploy/compose.airgap.yaml")))
 
 
@@ -64,8 +87,26 @@ def flag(cmd: list[str], name: str) -> str | None:
     return cmd[cmd.index(name) + 1] if name in cmd else None
 
 
+def identity(name: str, svc: dict[str, Any]) -> str:
+    """The service's identity in the secure profile (patrol.runtime.secure)."""
+    cmd = svc["command"]
+    if name == "router":
+        return "router"
+    return str(flag(cmd, "--uav")) if cmd[2] == "onboard" else str(cmd[2])
+
+
+def named_mounts(svc: dict[str, Any]) -> dict[str, tuple[str, bool]]:
+    """The service's named volumes: volume -> (container path, read-only)."""
+    out = {}
+    for v in svc.get("volumes", []):
+        src, ctr, *mode = v.split(":")
+        if not src.startswith((".", "/")):
+            out[src] = (ctr, mode == ["ro"])
+    return out
+
+
 def test_services_are_the_documented_ones() -> None:
-    assert set(compose()["services"]) == {"router", *PY_SERVICES}
+    assert set(compose()["services"]) == {INIT, "router", *PY_SERVICES}
 
 
 def test_router_is_the_official_image_at_the_python_package_version() -> None:
@@ -77,10 +118,37 @@ def test_router_is_the_official_image_at_the_python_package_version() -> None:
     # (pyproject.toml: eclipse-zenoh>=1.10.1,<1.11; the image is the release tested, 1.10.2).
     installed = version("eclipse-zenoh")
     assert tag.split(".")[:2] == installed.split(".")[:2], f"router {tag}, Python {installed}"
-    cmd = router["command"]
-    assert isinstance(cmd, list), "exec form"
-    assert flag(cmd, "--listen") == ROUTER_LISTEN
-    assert "--no-multicast-scouting" in cmd
+    # zenohd's flags: the profile's router config (TLS listener, mTLS, the ACL)
+    assert router["command"] == ["--config", f"{SECURE_MOUNT}/zenoh.json5"]
+    assert router["depends_on"][INIT] == {"condition": "service_completed_successfully"}
+
+
+def test_the_secure_profile_is_the_default_and_each_service_holds_only_its_own_identity() -> None:
+    """secure-init writes every identity into its own volume (nested under the CA's); each
+    service mounts only the volume of its own identity, read-only, at /secure; the CA key is
+    in no service but secure-init."""
+    doc = compose()
+    services = doc["services"]
+    init = services[INIT]
+    cmd = init["command"]
+    assert cmd[:4] == ["patrol", "secure", "init", SECURE_MOUNT], "the profile in /secure"
+    assert "--keep" in cmd, "a restart keeps the CA and the identities"
+    assert "--force" not in cmd
+    assert flag(cmd, "--connect") == SECURE_EP
+    assert "depends_on" not in init and init["image"] == services["sim"]["image"]
+    written = {ctr: vol for vol, (ctr, ro) in named_mounts(init).items() if not ro}
+    assert written[SECURE_MOUNT] == "secure", "the CA (and the operator's identity)"
+    uavs = init["environment"]["PATROL_UAVS"].split(",")
+    for name in ["router", *PY_SERVICES]:
+        svc = services[name]
+        who = identity(name, svc)
+        mounts = named_mounts(svc)
+        assert mounts == {written[f"{SECURE_MOUNT}/{who}"]: (SECURE_MOUNT, True)}, (
+            f"{name}: only its own identity {who!r}, read-only, at {SECURE_MOUNT}: {mounts}"
+        )
+        if svc["command"][:3] == ["python", "-m", "onboard"]:
+            assert who in uavs, f"secure-init issues no identity to {who}"
+    assert set(doc["volumes"]) == set(named_mounts(init)), "every volume declared"
 
 
 def test_airgap_router_is_patrol_router_with_the_official_routers_flags() -> None:
@@ -88,11 +156,10 @@ def test_airgap_router_is_patrol_router_with_the_official_routers_flags() -> Non
     over = airgap()["services"]
     assert set(over) == {"router"}, "the override replaces the router only"
     router = over["router"]
-    cmd = router["command"]
-    assert isinstance(cmd, list), "exec form"
-    assert cmd[:2] == ["patrol", "router"]
-    # zenohd's flags, with the official router's values
-    assert cmd[2:] == services["router"]["command"]
+    # the program only: the arguments stay the profile's (zenohd's flags, which patrol
+    # router takes too), so this override combines with the secure and the insecure one
+    assert router["entrypoint"] == ["patrol", "router"]
+    assert "command" not in router
     assert router["image"] == services["sim"]["image"], "the Python services' image"
     assert router["build"] == "."
     assert router.get("stop_signal", "SIGTERM") == "SIGTERM"
@@ -105,8 +172,9 @@ def test_short_runs_set_duration_and_speedup_of_sim_and_recorder_together() -> N
     assert flag(sim, "--speedup") == "${PATROL_SPEEDUP:-1}"
 
 
-def test_python_services_are_clients_of_the_router_with_clean_shutdown() -> None:
-    services = compose()["services"]
+@pytest.mark.parametrize("insecure", [False, True], ids=["secure", "insecure"])
+def test_python_services_are_clients_of_the_router_with_clean_shutdown(insecure: bool) -> None:
+    services = compose(*(["deploy/compose.insecure.yaml"] if insecure else []))["services"]
     for name in PY_SERVICES:
         svc = services[name]
         cmd = svc["command"]
@@ -114,16 +182,34 @@ def test_python_services_are_clients_of_the_router_with_clean_shutdown() -> None
             f"{name}: command must be an exec-form list of strings (signals reach Python)"
         )
         assert cmd[:2] == ["python", "-m"], name
-        assert flag(cmd, "--mode") == "client", name
-        assert flag(cmd, "--connect") == ROUTER_EP, name
-        assert "--listen" not in cmd, f"{name}: a client needs no listener"
+        # where and how to reach the router: the environment, which an override merges
+        for zflag in ("--mode", "--connect", "--listen", "--secure", "--zenoh-config"):
+            assert zflag not in cmd, f"{name}: {zflag} in the command, not the environment"
+        env = svc["environment"]
+        if insecure:
+            assert env == {
+                "PATROL_SECURE": "",
+                "PATROL_ZENOH_MODE": "client",
+                "PATROL_ZENOH_CONNECT": INSECURE_EP,
+            }, name
+        else:
+            assert env == {"PATROL_SECURE": SECURE_MOUNT, "PATROL_ZENOH_CONNECT": SECURE_EP}, name
         assert svc.get("init") is True, f"{name}: tini as PID 1 forwards SIGTERM"
         assert svc.get("stop_signal", "SIGTERM") == "SIGTERM", name
         assert re.fullmatch(r"\d+s", str(svc.get("stop_grace_period", ""))), name
-        assert "router" in svc.get("depends_on", []), name
+        assert svc["depends_on"] == {
+            INIT: {"condition": "service_completed_successfully"},
+            "router": {"condition": "service_started"},
+        }, name
         assert svc.get("build") == "." and svc.get("image"), f"{name}: the one image"
     images = {services[n]["image"] for n in PY_SERVICES}
     assert len(images) == 1, f"one image for the Python services, got {images}"
+    router = services["router"]["command"]
+    if insecure:
+        assert router == ["--listen", INSECURE_LISTEN, "--no-multicast-scouting"]
+        assert services[INIT]["command"][:2] == ["python", "-c"], "writes nothing, says so"
+    else:
+        assert flag(router, "--config") == f"{SECURE_MOUNT}/zenoh.json5"
 
 
 def test_onboard_services_fly_distinct_scenario_vehicles() -> None:
@@ -143,13 +229,13 @@ def test_onboard_services_fly_distinct_scenario_vehicles() -> None:
 
 def test_team_override_flies_every_vehicle_of_its_scenario() -> None:
     """deploy/compose.team4.yaml, the example of N onboards: one service per vehicle of the
-    scenario, every process on that scenario, and the sim waiting for each onboard."""
+    scenario, every process on that scenario, and the sim waiting for each onboard; in the
+    secure profile, an identity for each UAV, in its own volume."""
     from patrol.wire import scenario
 
-    services = {**compose()["services"]}
-    for name, svc in dict(defaults(raw("deploy/compose.team4.yaml")))["services"].items():
-        services[name] = {**services.get(name, {}), **svc}
-    python = {n: s for n, s in services.items() if n != "router"}
+    doc = compose("deploy/compose.team4.yaml")
+    services = doc["services"]
+    python = {n: s for n, s in services.items() if n not in ("router", INIT)}
     names = {str(flag(s["command"], "--scenario")) for s in python.values()}
     assert len(names) == 1, names
     sc = scenario.load(names.pop())
@@ -160,10 +246,17 @@ def test_team_override_flies_every_vehicle_of_its_scenario() -> None:
     sim = services["sim"]["command"]
     waits = [sim[i + 1] for i, k in enumerate(sim[:-1]) if k == "--wait"]
     assert {f"onboard/{u}" for u in sc.vehicle_ids()} <= set(waits)
+    init = services[INIT]
+    assert set(init["environment"]["PATROL_UAVS"].split(",")) == set(sc.vehicle_ids())
+    written = {ctr: vol for vol, (ctr, _ro) in named_mounts(init).items()}
     for name in onboards.values():
         svc = services[name]
         assert svc["image"] == services["uav1"]["image"] and svc["init"] is True, name
-        assert flag(svc["command"], "--connect") == "tcp/router:7447", name
+        assert svc["environment"] == services["uav1"]["environment"], name
+        assert svc["depends_on"] == services["uav1"]["depends_on"], name
+        vol = written[f"{SECURE_MOUNT}/{identity(name, svc)}"]
+        assert named_mounts(svc) == {vol: (SECURE_MOUNT, True)}, name
+    assert set(doc["volumes"]) == set(named_mounts(init))
 
 
 def test_recorder_log_is_on_the_logs_volume() -> None:
@@ -213,31 +306,48 @@ def test_dockerfile_installs_every_package_offline_or_from_the_index() -> None:
 # --- each Python service's command, run as a local process ----------------------
 
 
+def volume_dirs(services: dict[str, Any], root: Path) -> dict[str, Path]:
+    """Each named volume's local folder: where secure-init's command, run locally, writes
+    it (its mount path under `root`; the nested identity volumes under the CA's)."""
+    mounts = named_mounts(services[INIT])
+    return {vol: root / ctr.lstrip("/") for vol, (ctr, _ro) in mounts.items()}
+
+
 def local_command(
-    name: str, svc: dict[str, Any], endpoint: str, root: Path
+    name: str, svc: dict[str, Any], port: int, root: Path, volumes: dict[str, Path]
 ) -> tuple[list[str], dict[str, str]]:
-    """The service's command as a local process: the router's endpoints (listen and connect)
-    replaced by `endpoint`, volume paths by folders under `root`, ``python`` and ``patrol`` by
-    this interpreter, a WebSocket port by a free one on loopback; its environment."""
-    mounts = [v.split(":")[:2] for v in svc.get("volumes", [])]
-    argv = []
-    cmd = list(svc["command"])
+    """The service's entrypoint and command as a local process: the router's endpoints
+    (listen and connect, TLS or TCP) replaced by loopback port `port`, volume paths (in
+    arguments and environment) by their local folders (bind mounts under `root`, named
+    volumes as `volumes` maps them), ``python`` and ``patrol`` by this interpreter, a
+    WebSocket port by a free one on loopback; its environment."""
+    mounts: list[tuple[str, Path]] = []
+    for v in svc.get("volumes", []):
+        src, ctr = v.split(":")[:2]
+        mounts.append((ctr, root / src if src.startswith((".", "/")) else volumes[src]))
+    mounts.sort(key=lambda m: -len(m[0]))  # a nested mount before its parent
+
+    def local(arg: str) -> str:
+        arg = arg.replace(SECURE_EP, f"tls/127.0.0.1:{port}")
+        arg = arg.replace(INSECURE_EP, f"tcp/127.0.0.1:{port}")
+        arg = arg.replace(INSECURE_LISTEN, f"tcp/127.0.0.1:{port}")
+        for ctr, path in mounts:
+            if arg == ctr or arg.startswith(ctr + "/"):
+                return str(path) + arg[len(ctr) :]
+        return arg
+
+    cmd = [*svc.get("entrypoint", []), *svc["command"]]
     if "--port" in cmd:
         cmd[cmd.index("--port") + 1] = str(free_port())
     if "--host" in cmd:
         cmd[cmd.index("--host") + 1] = "127.0.0.1"
-    for arg in cmd:
-        arg = arg.replace(ROUTER_EP, endpoint).replace(ROUTER_LISTEN, endpoint)
-        for host, ctr in mounts:
-            if arg == ctr or arg.startswith(ctr + "/"):
-                arg = str(root / host) + arg[len(ctr) :]
-        argv.append(arg)
+    argv = [local(a) for a in cmd]
     if argv[0] == "patrol":
         argv[:1] = [sys.executable, "-m", "patrol.cli"]
     else:
         assert argv[0] == "python", argv
         argv[0] = sys.executable
-    env = {**os.environ, **{k: str(v) for k, v in (svc.get("environment") or {}).items()}}
+    env = {**os.environ, **{k: local(str(v)) for k, v in (svc.get("environment") or {}).items()}}
     return argv, env
 
 
@@ -255,18 +365,24 @@ def expected_tokens(services: dict[str, Any]) -> set[str]:
     return tokens
 
 
-def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
-    """What deploy/compose-test runs in Docker (the air-gapped router), as local processes."""
+@pytest.mark.parametrize("insecure", [False, True], ids=["secure", "insecure"])
+def test_compose_services_run_as_local_processes(tmp_path: Path, insecure: bool) -> None:
+    """What deploy/compose-test runs in Docker (the air-gapped router), as local processes:
+    compose.yaml's secure profile (secure-init's command writes it first, and again at a
+    restart keeps it), or the insecure override."""
     from patrol import wire
     from patrol.harness import runcheck
     from patrol.log import reader
     from patrol.log.recover import read_complete
 
-    services = compose()["services"]
-    # the router service as the air-gapped override has it (its environment from compose.yaml)
-    router_svc = {**services["router"], **airgap()["services"]["router"]}
+    overrides = ["deploy/compose.airgap.yaml"]
+    if insecure:
+        overrides.append("deploy/compose.insecure.yaml")
+    services = compose(*overrides)["services"]
+    volumes = volume_dirs(services, tmp_path)
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    scheme = "tcp" if insecure else "tls"
+    endpoint = f"{scheme}/127.0.0.1:{port}"
     procs: dict[str, subprocess.Popen[bytes]] = {}
     outs: dict[str, Path] = {}
 
@@ -274,17 +390,41 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
         return "\n".join(f"--- {n}\n{p.read_text()[-3000:]}" for n, p in outs.items())
 
     def start(name: str, svc: dict[str, Any]) -> None:
-        argv, env = local_command(name, svc, endpoint, tmp_path)
+        argv, env = local_command(name, svc, port, tmp_path, volumes)
+        if "--config" in argv:  # the profile's router listens on 7447: here a free port
+            argv += ["--listen", endpoint]
         outs[name] = tmp_path / f"{name}.out"
         with open(outs[name], "wb") as out:
             procs[name] = subprocess.Popen(
                 argv, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT
             )
 
+    def init() -> str:
+        argv, env = local_command(INIT, services[INIT], port, tmp_path, volumes)
+        res = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        return res.stdout
+
     (tmp_path / "logs").mkdir()
+    said = init()
+    hub_identity: Path | None = None
+    if insecure:
+        assert "insecure development profile" in said and not any(tmp_path.glob("**/*.pem"))
+    else:
+        assert "issued 8:" in said, said
+        ca = (volumes["secure"] / "ca.pem").read_bytes()
+        router_cfg = (volumes["secure-router"] / "zenoh.json5").read_bytes()
+        # a restart: the same CA and every identity, the configs written again
+        again = init()
+        assert "kept the CA" in again and "issued none" in again, again
+        assert (volumes["secure"] / "ca.pem").read_bytes() == ca
+        assert (volumes["secure-router"] / "zenoh.json5").read_bytes() == router_cfg
+        # the test's own session: the recorder's identity (reads everything, watches tokens)
+        (vol,) = named_mounts(services["recorder"])
+        hub_identity = volumes[vol]
     codes: dict[str, int] = {}
     try:
-        start("router", router_svc)
+        start("router", services["router"])
         localrouter.until(
             lambda: f"listening on {endpoint}" in outs["router"].read_text(),
             60,
@@ -292,7 +432,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
             procs,
             logs,
         )
-        with localrouter.open_client(endpoint) as hub:
+        with localrouter.open_client(endpoint, secure=hub_identity) as hub:
             watch = localrouter.Watch(hub)
             poses = hub.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(256))
             assignments = hub.declare_subscriber(
@@ -349,7 +489,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
 
     rec = services["recorder"]["command"]
     log_path = Path(
-        local_command("recorder", services["recorder"], endpoint, tmp_path)[0][
+        local_command("recorder", services["recorder"], port, tmp_path, volumes)[0][
             rec.index("--log") + 1
         ]
     )

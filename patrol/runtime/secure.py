@@ -494,6 +494,7 @@ def _reusable(
     import ipaddress
 
     from cryptography import x509
+    from cryptography.exceptions import InvalidSignature
     from cryptography.hazmat.primitives import serialization
     from cryptography.x509.oid import NameOID
 
@@ -504,7 +505,7 @@ def _reusable(
         cert = x509.load_pem_x509_certificate(cert_pem)
         cert.verify_directly_issued_by(x509.load_pem_x509_certificate(ca.cert))
         key = serialization.load_pem_private_key(key_pem, password=None)
-    except (ValueError, TypeError, x509.InvalidSignature):
+    except (ValueError, TypeError, InvalidSignature):
         return None
     if key.public_key() != cert.public_key():
         return None
