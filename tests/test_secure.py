@@ -148,6 +148,59 @@ def test_init_refuses_to_overwrite_a_profile(profile: Path) -> None:
         secure.init(profile, UAVS)
 
 
+def test_init_keep_keeps_the_ca_and_good_identities_and_issues_the_rest(tmp_path: Path) -> None:
+    """--keep (compose's secure-init at every start): the CA and every good identity kept,
+    a new UAV, an expired certificate and a router with other host names issued anew, the
+    configs (the ACL) written from the new arguments."""
+    import datetime as dt
+
+    root = tmp_path / "p"
+    secure.init(root, UAVS)
+    before = {n: (root / n / "cert.pem").read_bytes() for n in ALL}
+    ca = (root / "ca.pem").read_bytes()
+    # uav1's certificate expired (a window in the past), signed by the same CA
+    authority = secure.Authority(cert=ca, key=(root / "ca-key.pem").read_bytes())
+    old = dt.datetime.now(dt.UTC) - dt.timedelta(days=30)
+    cert, key = secure.issue(authority, "uav1", days=2, not_before=old)
+    (root / "uav1" / "cert.pem").write_bytes(cert)
+    (root / "uav1" / "key.pem").write_bytes(key)
+    kept: list[str] = []
+    names = secure.init(root, [*UAVS, "uav3"], keep=True, kept=kept)
+    assert names == [*ALL, "uav3"]
+    assert kept == [n for n in ALL if n != "uav1"], "every good identity kept"
+    assert (root / "ca.pem").read_bytes() == ca, "the same CA"
+    for n in kept:
+        assert (root / n / "cert.pem").read_bytes() == before[n], n
+    fresh = x509.load_pem_x509_certificate((root / "uav1" / "cert.pem").read_bytes())
+    fresh.verify_directly_issued_by(x509.load_pem_x509_certificate(ca))
+    assert fresh.not_valid_after_utc > dt.datetime.now(dt.UTC) + dt.timedelta(days=300)
+    assert "cn-uav3" in {s["id"] for s in _config(root, "router")["access_control"]["subjects"]}
+    # again: nothing to issue; another router host name: the router's certificate anew
+    kept.clear()
+    secure.init(root, [*UAVS, "uav3"], keep=True, kept=kept)
+    assert kept == [*ALL, "uav3"]
+    kept.clear()
+    secure.init(root, UAVS, router_hosts=["router", "base.example"], keep=True, kept=kept)
+    assert "router" not in kept and len(kept) == len(ALL) - 1
+    # the CA key taken offline: a profile with nothing to issue is still rewritten, a new
+    # identity is refused in one line
+    (root / "ca-key.pem").unlink()
+    hosts = ["router", "base.example"]
+    secure.init(root, UAVS, router_hosts=hosts, keep=True)
+    with pytest.raises(secure.SecureError, match="the CA key is needed to issue 'uav4'"):
+        secure.init(root, [*UAVS, "uav4"], router_hosts=hosts, keep=True)
+
+
+def test_init_keep_in_an_empty_or_mount_point_directory_is_a_new_profile(tmp_path: Path) -> None:
+    """compose: the identity volumes are mounted (empty folders) before the first init."""
+    root = tmp_path / "p"
+    for n in ("router", "uav1"):
+        (root / n).mkdir(parents=True)
+    kept: list[str] = []
+    assert secure.init(root, UAVS, keep=True, kept=kept) == ALL and kept == []
+    assert (root / "ca-key.pem").is_file() and (root / "uav1" / secure.CONFIG).is_file()
+
+
 def _run(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", *argv], capture_output=True, text=True, timeout=120
@@ -161,6 +214,11 @@ def test_cli_init_then_errors_are_one_line(tmp_path: Path) -> None:
     again = _run("patrol.cli", "secure", "init", str(tmp_path / "p"))
     assert again.returncode == 2 and "not empty" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
+    keep = _run("patrol.cli", "secure", "init", str(tmp_path / "p"), "--uavs", "a1,a2", "--keep")
+    assert keep.returncode == 0, keep.stderr
+    assert "kept the CA" in keep.stdout and "issued none" in keep.stdout
+    both = _run("patrol.cli", "secure", "init", str(tmp_path / "p"), "--keep", "--force")
+    assert both.returncode == 2 and "not allowed with" in both.stderr
     host = _run(
         "patrol.cli", "secure", "init", str(tmp_path / "q"), "--connect", "tls/elsewhere:7447"
     )
