@@ -5,6 +5,13 @@ Zenoh (state on ``patrol/sim/{uav}/state``, commands on
 ``patrol/sim/{uav}/cmd``); ``onboard.mavlink_link.MavlinkLink`` flies a flight
 controller over MAVLink (``--link mavlink``). Each is a name in ``LINKS``.
 
+A link hands the onboard its vehicle's states one of two ways: ``push(react)``
+calls ``react`` with each state from the link's own Zenoh callback (SimLink:
+the reaction path, state in and command out, runs inside that callback, with
+no channel or thread in between), or, when it returns False, the onboard's
+main loop pulls them with ``recv_state`` (MavlinkLink, which serves its serial
+or UDP link there).
+
 ``fault`` is None while the link commands the vehicle, else why it does not
 (the onboard publishes it as a hold status); ``request`` takes an operator's
 life-cycle request (``takeoff``, ``land``) where the vehicle has one.
@@ -13,6 +20,7 @@ life-cycle request (``takeoff``, ``land``) where the vehicle has one.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any
 
 from patrol import wire
@@ -22,9 +30,15 @@ from patrol.runtime import process, zenoh_config
 class VehicleLink(ABC):
     """The vehicle as the onboard process sees it."""
 
-    @abstractmethod
+    def push(self, react: Callable[[wire.Pose], None]) -> bool:
+        """Call `react` with every vehicle state from the link's own callback: True; a link
+        without one returns False, and the onboard pulls ``recv_state`` instead."""
+        return False
+
     def recv_state(self) -> wire.Pose:
-        """Block until the next vehicle state (latest wins); [m, rad, NED], stamp = sim time [s]."""
+        """Block until the next vehicle state (latest wins); [m, rad, NED], stamp = sim time [s].
+        Only asked of a link that does not ``push``."""
+        raise NotImplementedError(f"{type(self).__name__} pushes its states")
 
     @abstractmethod
     def send(self, cmd: wire.Command, mode: str = "transit") -> None:
@@ -51,27 +65,34 @@ class VehicleLink(ABC):
 
 
 class SimLink(VehicleLink):
-    """The sim process over Zenoh: a ring of one for the state (a late reader gets the newest)."""
+    """The sim process over Zenoh: each state is decoded (and checked: the inbox) and reacted
+    to inside the subscriber's callback, the command put from there (``push``)."""
 
     def __init__(self, session: Any, uav: str, inbox: process.Inbox) -> None:
-        import zenoh
-
         self.uav = uav
         self.inbox = inbox
-        self._sub = session.declare_subscriber(wire.state_key(uav), zenoh.handlers.RingChannel(1))
+        self._session = session
+        self._sub: Any = None
         self._pub = session.declare_publisher(wire.command_key(uav), **zenoh_config.control_qos())
 
-    def recv_state(self) -> wire.Pose:
-        while True:
-            msg = self.inbox.decode(self._sub.recv())
+    def push(self, react: Callable[[wire.Pose], None]) -> bool:
+        key = wire.state_key(self.uav)
+        decode = self.inbox.decode_payload
+
+        def on_state(sample: Any) -> None:  # Zenoh's thread: decode, step, put; never blocks
+            msg = decode(key, sample.payload.to_bytes())  # None: rejected and counted
             if isinstance(msg, wire.Pose):
-                return msg
+                react(msg)
+
+        self._sub = self._session.declare_subscriber(key, on_state)
+        return True
 
     def send(self, cmd: wire.Command, mode: str = "transit") -> None:
         self._pub.put(wire.encode(cmd))
 
     def close(self) -> None:
-        self._sub.undeclare()
+        if self._sub is not None:
+            self._sub.undeclare()
         self._pub.undeclare()
 
 

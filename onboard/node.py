@@ -1,17 +1,25 @@
 """The onboard process of one UAV: OnboardCore between its vehicle link and the bus.
 
 Driven by the vehicle: on each state from the link (stamp = sim time t) it
-takes every peer pose heard since the last step (``patrol/uav/*/pose``, and the
-vehicles' own telemetry ``patrol/sim/*/state``, a pose source that does not die
-with a peer's onboard: patrol.runtime.pose_sources), the peers' statuses (one
-saying it landed), the planner's removals (``patrol/planner/removed``), the
-planner's latest target (``patrol/uav/{id}/target``)
-and liveliness changes (a peer's token gone -> ``on_peer_left``), steps the
-core at t, sends the command to the link, then publishes its own pose
+takes every peer pose heard since the last step (``patrol/uav/*/pose``, in
+the order heard), liveliness changes (a peer's token gone -> ``on_peer_left``)
+and the planner's targets (``patrol/uav/{id}/target``), steps the core at t,
+sends the command to the link, then publishes its own pose
 (``patrol/uav/{id}/pose``, at the control rate) and its status when it
 changed (or once a second).
 
-With ``--link mavlink`` the vehicle is a flight controller (onboard/mavlink_link.py):
+The reaction path (``Reaction``): with the sim link, all of that runs inside
+the Zenoh callback of the state subscriber (decode, checks, step, puts), as
+the official z_pong examples answer a ping in theirs: no channel, no hand-over
+to another thread, between the state and its command. Peer poses, targets,
+liveliness and clock ticks arrive on their own callbacks, possibly on other
+Zenoh threads; each is decoded and checked there and queued for the next step.
+One lock guards the core and the inbox; it is held for one decode or one step
+and its puts, never for a wait. The main loop keeps what must not run in a
+callback: the operator's take-off/land queries, the stderr lines, shutdown.
+
+With ``--link mavlink`` the vehicle is a flight controller (onboard/mavlink_link.py),
+served by the main loop, which pulls its states and runs the same step:
 while the link does not command it (``link.fault``: no autopilot heartbeat, no
 fresh pose, disarmed, not in GUIDED, ...) the pose is still published for the
 peers, and the status is ``hold`` with the link's reason. Take-off and landing
@@ -34,6 +42,10 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -45,7 +57,6 @@ from onboard.vehicle_ops import VehiclePort
 from patrol import wire
 from patrol.errors import UserError
 from patrol.runtime import process, zenoh_config
-from patrol.runtime.pose_sources import ONBOARD, TELEMETRY, PoseSources
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,13 +99,14 @@ def main(argv: list[str] | None = None) -> int:
             process.say(name, f"error: {problem}")
             return 2
     process.install_stop()
-    import zenoh
 
-    clock = process.follower(name, sc, args)
-    inbox = process.Inbox(name, ids, clock)  # every stamp is checked against the sim clock
+    lines: deque[str] = deque()  # stderr lines of the callbacks, said by the main loop
+    clock = process.follower(name, sc, args, report=lines.append)
+    lock = threading.RLock()  # the core and the inbox (module docstring)
+    # every stamp is checked against the sim clock
+    inbox = _SharedInbox(name, ids, clock, lock=lock, report=lines.append)
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
-    now = 0.0
-    steps = 0
+    path: Reaction | None = None
     link_failed = False
     cfg = zenoh_config.config_or_exit(name, args, identity=uav)
     if isinstance(cfg, int):
@@ -103,21 +115,6 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(session, int):
         return session
     try:
-        n = len(ids)
-        peers = session.declare_subscriber(wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n))
-        # silent peers (onboard.core): their telemetry, their statuses, the operator's removals;
-        # rings, never FIFOs: a flood on a status key must not block Zenoh's thread (a FIFO
-        # that is full blocks it), and a status is re-sent at least once a second
-        telemetry = session.declare_subscriber(wire.ALL_STATES, zenoh.handlers.RingChannel(8 * n))
-        news = [
-            session.declare_subscriber(key, zenoh.handlers.RingChannel(64 * n))
-            for key in (wire.ALL_STATUS, wire.REMOVED_KEY)
-        ]
-        sources = PoseSources()
-        targets = session.declare_subscriber(wire.target_key(uav), zenoh.handlers.RingChannel(8))
-        alive = session.liveliness().declare_subscriber(
-            wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
-        )
         pose_pub = session.declare_publisher(wire.pose_key(uav), **zenoh_config.control_qos())
         status_pub = session.declare_publisher(wire.status_key(uav), **zenoh_config.event_qos())
         try:
@@ -126,60 +123,35 @@ def main(argv: list[str] | None = None) -> int:
             process.say(name, f"error: cannot open the vehicle link {args.device!r}: {exc}")
             link_failed = True
             return 2
+        path = Reaction(core, inbox, link, pose_pub, status_pub, lock, len(ids))
+        peers = session.declare_subscriber(wire.ALL_POSES, path.on_pose)
+        targets = session.declare_subscriber(wire.target_key(uav), path.on_target)
+        alive = session.liveliness().declare_subscriber(
+            wire.alive_key("onboard", "*"), path.on_alive, history=True
+        )
         # the sim clock, every tick through the inbox's ClockFollower; a link that reads the
         # clock itself (MAVLink: its pose stamps are the team clock) does it through the inbox
         ticks = (
-            None
-            if link.reads_clock
-            else session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(256))
+            None if link.reads_clock else session.declare_subscriber(wire.CLOCK_KEY, path.on_tick)
         )
         port = VehiclePort(session, uav)
+        pushed = link.push(path.react)  # SimLink: each state reacted to in its callback
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
-        last_fault: str | None = None
-        fault_status_at = -math.inf
         try:
             while True:
-                own = link.recv_state()
+                if pushed:
+                    time.sleep(MAIN_POLL)  # the callbacks step; a signal ends the sleep
+                else:
+                    path.react(link.recv_state())
                 port.drain(link)
-                now = own.stamp
-                for s in process.drain(ticks) if ticks is not None else ():
-                    inbox.decode(s)  # moves the clock, or is rejected and counted
-                _peer_news(core, inbox, sources, now, peers, telemetry, news)
-                for _role, peer, is_alive in process.liveliness_events(alive):
-                    if not is_alive and peer != uav:
-                        core.on_peer_left(peer, now)
-                for s in process.drain(targets):
-                    msg = inbox.decode(s)
-                    if isinstance(msg, wire.Target):
-                        why = core.on_target(msg, now)
-                        if why is not None:
-                            inbox.reject(str(s.key_expr), why)
-                cmd, status = core.step(now, own)
-                link.send(cmd, core.mode)
-                fault = link.fault
-                if fault is not None:
-                    # not commanding: say why instead of the core's mode (the vehicle is
-                    # left to its autopilot, whose guided timeout stops it)
-                    if fault != last_fault or now - fault_status_at >= 1.0:
-                        status = wire.Status(
-                            stamp=now,
-                            uav=uav,
-                            mode="hold",
-                            reason=f"vehicle link: {fault}",
-                            landed=link.landed,
-                        )
-                        fault_status_at = now
-                    else:
-                        status = None
-                elif last_fault is not None and status is None and core.last_status is not None:
-                    status = msgspec.structs.replace(core.last_status, stamp=now)
-                last_fault = fault
-                pose_pub.put(wire.encode(own))
-                if status is not None:
-                    status_pub.put(wire.encode(status))
-                steps += 1
+                _say_lines(name, lines)
+                path.check()
         finally:
+            path.close()  # no step after this one; a late callback returns at once
             token.undeclare()
+            for sub in (peers, targets, alive, ticks):
+                if sub is not None:
+                    sub.undeclare()
             port.close()
             link.close()
     except process.Stopped:
@@ -187,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         process.quiet_stop()
         session.close()
+        _say_lines(name, lines)
         if not link_failed:  # else the error was its one line
+            now, steps = (path.now, path.steps) if path is not None else (0.0, 0)
             process.say(
                 name,
                 f"stopped at t={now:.2f} s after {steps} steps; {core.emergencies} emergencies; "
@@ -197,34 +171,154 @@ def main(argv: list[str] | None = None) -> int:
             process.say_drops(name, inbox)
 
 
-def _peer_news(
-    core: OnboardCore,
-    inbox: process.Inbox,
-    sources: PoseSources,
-    now: float,
-    peers: Any,
-    telemetry: Any,
-    news: list[Any],
-) -> None:
-    """Peer poses from both sources (a late copy of one is skipped), statuses and removals."""
-    uav = core.uav
-    for sub, source in ((peers, ONBOARD), (telemetry, TELEMETRY)):
-        for s in process.drain(sub):
-            msg = inbox.decode(s)
-            if isinstance(msg, wire.Pose) and msg.uav != uav:
-                last = core.peers.get(msg.uav)
-                if sources.late_copy(source, msg, None if last is None else last.stamp):
-                    continue
-                why = core.on_peer(msg, now)
-                if why is not None:
-                    inbox.reject(str(s.key_expr), why)
-    for sub in news:
-        for s in process.drain(sub):
-            msg = inbox.decode(s)
-            if isinstance(msg, wire.Status):
-                core.on_status(msg)
-            elif isinstance(msg, wire.Removed):
-                core.on_removed(msg.uav, msg.stamp)
+MAIN_POLL = 0.02  # [s] wall: the main loop's period when the link pushes its states
+
+
+class _SharedInbox(process.Inbox):
+    """The inbox of callbacks on several Zenoh threads and the main loop: every decode and
+    every rejection under the lock that also guards the core (re-entrant: a callback holds
+    it around a decode and what it does with the message)."""
+
+    def __init__(
+        self,
+        name: str,
+        known: list[str],
+        clock: Any,
+        lock: threading.RLock,
+        report: Callable[[str], None],
+    ) -> None:
+        super().__init__(name, known, clock, report=report)
+        self.lock = lock
+
+    def decode_payload(self, key: str, payload: bytes) -> msgspec.Struct | None:
+        with self.lock:
+            return super().decode_payload(key, payload)
+
+    def reject(self, key: str, reason: str) -> None:
+        with self.lock:
+            super().reject(key, reason)
+
+
+class Reaction:
+    """The onboard's inputs and its step, shared by Zenoh's callbacks and the main loop.
+
+    ``on_pose``, ``on_target``, ``on_alive`` and ``on_tick`` are subscriber callbacks:
+    each decodes and checks one sample (the inbox) and queues what the core must hear;
+    ``react(own)`` is one control step at the vehicle's state `own` (stamp = the UAV's
+    sim time t): the queued inputs given to the core at t, in the order the previous
+    onboard applied them (peer poses, liveliness, targets), the step, the command to the
+    link, the pose and the status. The queues are bounded as the channels they replace
+    (a flood keeps the newest). Everything is under ``lock``: no I/O but the puts.
+    """
+
+    def __init__(
+        self,
+        core: OnboardCore,
+        inbox: process.Inbox,
+        link: VehicleLink,
+        pose_pub: Any,
+        status_pub: Any,
+        lock: threading.RLock,
+        n_vehicles: int,
+    ) -> None:
+        self.core, self.inbox, self.link, self.lock = core, inbox, link, lock
+        self.uav = core.uav
+        self._pose_pub, self._status_pub = pose_pub, status_pub
+        self._poses: deque[tuple[str, wire.Pose]] = deque(maxlen=8 * n_vehicles)
+        self._left: deque[str] = deque(maxlen=1024)
+        self._targets: deque[tuple[str, wire.Target]] = deque(maxlen=8)
+        self.now = 0.0  # [s] sim time of the last step
+        self.steps = 0
+        self.closed = False
+        self.failure: BaseException | None = None  # raised by the main loop (check)
+        self._last_fault: str | None = None
+        self._fault_status_at = -math.inf
+
+    # --- Zenoh's threads: decode, check, queue --------------------------------
+    def on_pose(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        with self.lock:
+            msg = self.inbox.decode_payload(key, sample.payload.to_bytes())
+            if isinstance(msg, wire.Pose) and msg.uav != self.uav:
+                self._poses.append((key, msg))
+
+    def on_target(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        with self.lock:
+            msg = self.inbox.decode_payload(key, sample.payload.to_bytes())
+            if isinstance(msg, wire.Target):
+                self._targets.append((key, msg))
+
+    def on_alive(self, sample: Any) -> None:
+        ev = process.liveliness_event(sample)
+        if ev is not None and not ev[2] and ev[1] != self.uav:
+            with self.lock:
+                self._left.append(ev[1])
+
+    def on_tick(self, sample: Any) -> None:
+        self.inbox.decode(sample)  # moves the clock, or is rejected and counted
+
+    # --- one control step -------------------------------------------------------
+    def react(self, own: wire.Pose) -> None:
+        with self.lock:
+            if self.closed or self.failure is not None:
+                return
+            try:
+                self._step(own)
+            except Exception as exc:  # a bug: the main loop re-raises it (check)
+                self.failure = exc
+
+    def _step(self, own: wire.Pose) -> None:
+        core, inbox = self.core, self.inbox
+        now = self.now = own.stamp
+        while self._poses:
+            key, pose = self._poses.popleft()
+            why = core.on_peer(pose, now)
+            if why is not None:
+                inbox.reject(key, why)
+        while self._left:
+            core.on_peer_left(self._left.popleft(), now)
+        while self._targets:
+            key, target = self._targets.popleft()
+            why = core.on_target(target, now)
+            if why is not None:
+                inbox.reject(key, why)
+        cmd, status = core.step(now, own)
+        link = self.link
+        link.send(cmd, core.mode)  # first: the command is the reaction path's output
+        fault = link.fault
+        if fault is not None:
+            # not commanding: say why instead of the core's mode (the vehicle is
+            # left to its autopilot, whose guided timeout stops it)
+            if fault != self._last_fault or now - self._fault_status_at >= 1.0:
+                status = wire.Status(
+                    stamp=now, uav=self.uav, mode="hold", reason=f"vehicle link: {fault}"
+                )
+                self._fault_status_at = now
+            else:
+                status = None
+        elif self._last_fault is not None and status is None and core.last_status is not None:
+            status = msgspec.structs.replace(core.last_status, stamp=now)
+        self._last_fault = fault
+        self._pose_pub.put(wire.encode(own))
+        if status is not None:
+            self._status_pub.put(wire.encode(status))
+        self.steps += 1
+
+    # --- the main loop ------------------------------------------------------------
+    def check(self) -> None:
+        """Raise, in the main loop, what a step raised in a callback."""
+        if self.failure is not None:
+            raise self.failure
+
+    def close(self) -> None:
+        with self.lock:
+            self.closed = True
+
+
+def _say_lines(name: str, lines: deque[str]) -> None:
+    while lines:
+        process.say(name, lines.popleft())
 
 
 def _mavlink_problem(args: argparse.Namespace) -> str | None:

@@ -5,13 +5,20 @@ process:
 
 - reaction: this process plays the sim. It publishes a vehicle state on
   ``patrol/sim/{uav}/state``; a real ``python -m onboard`` process (SimLink)
-  decodes it, steps OnboardCore and publishes its command on
-  ``patrol/sim/{uav}/cmd``; the time until that command (matched by its
-  stamp) is back here is one sample.
-- raw: a plain echo process (``python -m patrol.harness.latency``) takes a payload of
-  the same size from a ring channel and puts it back, with the same handler
-  types and express publishers; the round trip is one sample.
+  decodes it, checks it, steps OnboardCore and publishes its command on
+  ``patrol/sim/{uav}/cmd``, all inside its subscriber's callback; the time
+  until that command (matched by its stamp) is back here is one sample.
+- raw: the baseline, a plain Zenoh ping/pong. The pong process
+  (``python -m patrol.harness.latency``) answers inside its subscriber's
+  callback, as the official z_pong examples do
+  (``declare_subscriber(ping, lambda s: pub.put(s.payload))``), a payload of
+  the same size; the round trip is one sample.
 
+Every publisher of both paths (this process's state and ping, the onboard's
+command, the pong) has the control loop's QoS (express, blocking congestion
+control, high priority: zenoh_config.control_qos), and this process reads
+both replies the same way (a ring channel of one). So the ratio is what the
+onboard's Python (decode, checks, step, encode) adds to a Zenoh round trip.
 Both children run over loopback on a private port (peer mode, multicast
 off). Samples are paced (``--period``) so that neither path queues.
 """
@@ -41,7 +48,9 @@ RECV_TIMEOUT = 5.0  # [s] wall per sample
 def register(sub: Any) -> None:
     p = sub.add_parser("bench", help="benchmarks (not timed tests)")
     bsub = p.add_subparsers(dest="bench", required=True)
-    lat = bsub.add_parser("latency", help="reaction path sim -> onboard -> sim vs raw Zenoh RTT")
+    lat = bsub.add_parser(
+        "latency", help="reaction path sim -> onboard -> sim vs a raw Zenoh ping/pong"
+    )
     lat.add_argument("--count", type=int, default=2000, help="samples of each path (default 2000)")
     lat.add_argument(
         "--warmup", type=int, default=200, help="samples discarded first (default 200)"
@@ -168,8 +177,9 @@ def cmd_latency(args: argparse.Namespace) -> int:
         hub = f"tcp/127.0.0.1:{port}"
         session = _session([hub], [])
     try:
-        state_pub = session.declare_publisher(wire.state_key(uav), express=True)
-        ping_pub = session.declare_publisher(PING_KEY, express=True)
+        qos = zenoh_config.control_qos()
+        state_pub = session.declare_publisher(wire.state_key(uav), **qos)
+        ping_pub = session.declare_publisher(PING_KEY, **qos)
         cmd_sub = session.declare_subscriber(wire.command_key(uav), zenoh.handlers.RingChannel(1))
         pong_sub = session.declare_subscriber(PONG_KEY, zenoh.handlers.RingChannel(1))
         alive = session.liveliness().declare_subscriber(
@@ -252,14 +262,16 @@ def cmd_latency(args: argparse.Namespace) -> int:
     r, w = _stats(reaction), _stats(raw)
     ratio = {"p50": round(r["p50_us"] / w["p50_us"], 2), "p99": round(r["p99_us"] / w["p99_us"], 2)}
     if args.json:
-        print(json.dumps({"reaction": r, "raw": w, "ratio": ratio, "secure": args.secure}))
+        doc = {"reaction": r, "raw": w, "ratio": ratio, "secure": args.secure}
+        doc["baseline"] = "zenoh ping/pong, the pong put inside its subscriber callback"
+        print(json.dumps(doc))
     else:
         print(
             f"reaction (state -> onboard -> command): p50 {r['p50_us']:.0f} us, "
             f"p99 {r['p99_us']:.0f} us (n={r['n']})"
         )
         print(
-            f"raw zenoh round trip:                  p50 {w['p50_us']:.0f} us, "
+            f"raw zenoh ping/pong (pong in callback): p50 {w['p50_us']:.0f} us, "
             f"p99 {w['p99_us']:.0f} us (n={w['n']})"
         )
         print(f"ratio reaction/raw: p50 {ratio['p50']:.2f}, p99 {ratio['p99']:.2f}")
@@ -269,23 +281,22 @@ def cmd_latency(args: argparse.Namespace) -> int:
 
 
 def echo_main(argv: list[str]) -> int:
-    """The plain echo process: ping -> pong, no decoding, same handler types as the onboard."""
-    import zenoh
-
+    """The pong process: ping -> pong inside the subscriber's callback (as z_pong.py)."""
     from patrol.runtime import process
 
     process.install_stop()
     secure = argv[2] if len(argv) == 3 and argv[1] == "--secure" else None
     session = process.open_session("bench echo", _config(None, [argv[0]], secure))
     try:
-        sub = session.declare_subscriber(PING_KEY, zenoh.handlers.RingChannel(1))
-        pub = session.declare_publisher(PONG_KEY, express=True)
+        pub = session.declare_publisher(PONG_KEY, **zenoh_config.control_qos())
+        sub = session.declare_subscriber(PING_KEY, lambda s: pub.put(s.payload))
         token = session.liveliness().declare_token(ALIVE_KEY)
         try:
             while True:
-                pub.put(sub.recv().payload.to_bytes())
+                time.sleep(1.0)  # the callback answers; a signal ends the sleep
         finally:
             token.undeclare()
+            sub.undeclare()
     except process.Stopped:
         return 0
     finally:

@@ -95,6 +95,8 @@ class Inbox:
     With a ``clock`` (patrol.runtime.clock), a clock tick that is not the
     clock and a message stamped too far from it are rejected too. With
     ``sectors`` (the length of the sector list), a sector index outside it is.
+    Each rejection is one line through ``report`` (default: stderr at once; a
+    process that decodes in Zenoh callbacks queues the lines for its main loop).
     """
 
     def __init__(
@@ -103,8 +105,10 @@ class Inbox:
         known: Iterable[str],
         clock: StampCheck | None = None,
         sectors: int | None = None,
+        report: Callable[[str], None] | None = None,
     ) -> None:
         self.name = name
+        self.report = report if report is not None else (lambda text: say(name, text))
         self.known = frozenset(known)
         self.clock = clock
         self.sectors = sectors
@@ -116,7 +120,7 @@ class Inbox:
         self.by_key[key] += 1
         if self.dropped <= MAX_REPORTS or _milestone(self.dropped):
             tail = "" if self.dropped <= MAX_REPORTS else f" ({self.dropped} dropped so far)"
-            say(self.name, f"dropped {key}: {reason}{tail}")
+            self.report(f"dropped {key}: {reason}{tail}")
 
     def decode(self, sample: Any) -> msgspec.Struct | None:
         """The message carried by a Zenoh sample, or None (rejected and counted)."""
@@ -184,13 +188,20 @@ def drain(handler: Any) -> Iterator[Any]:
 
 def liveliness_events(handler: Any) -> Iterator[tuple[str, str, bool]]:
     """(role, name, alive) for every waiting liveliness sample on ``patrol/alive/{role}/{name}``."""
+    for s in drain(handler):
+        ev = liveliness_event(s)
+        if ev is not None:
+            yield ev
+
+
+def liveliness_event(sample: Any) -> tuple[str, str, bool] | None:
+    """(role, name, alive) of one liveliness sample on ``patrol/alive/{role}/{name}``, or None."""
     import zenoh
 
-    for s in drain(handler):
-        parts = str(s.key_expr).split("/")
-        if len(parts) != 4 or parts[0] != wire.PREFIX or parts[1] != "alive":
-            continue
-        yield parts[2], parts[3], s.kind == zenoh.SampleKind.PUT
+    parts = str(sample.key_expr).split("/")
+    if len(parts) != 4 or parts[0] != wire.PREFIX or parts[1] != "alive":
+        return None
+    return parts[2], parts[3], sample.kind == zenoh.SampleKind.PUT
 
 
 def wait_until(pred: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:
@@ -261,12 +272,17 @@ def run_args(parser: Any) -> None:
     )
 
 
-def follower(name: str, sc: scen.Scenario, args: Any) -> Any:
-    """The ClockFollower of a process (patrol.runtime.clock) for its scenario and --run."""
+def follower(
+    name: str, sc: scen.Scenario, args: Any, report: Callable[[str], None] | None = None
+) -> Any:
+    """The ClockFollower of a process (patrol.runtime.clock) for its scenario and --run; its
+    lines go to stderr at once, or through `report` (as ``Inbox``'s)."""
     from patrol.runtime.clock import ClockFollower
 
     return ClockFollower(
-        sc.max_skew, run=getattr(args, "run", "") or None, say=lambda t: say(name, t)
+        sc.max_skew,
+        run=getattr(args, "run", "") or None,
+        say=report if report is not None else (lambda t: say(name, t)),
     )
 
 
