@@ -77,10 +77,10 @@ class SimLink(VehicleLink):
 
     def push(self, react: Callable[[wire.Pose], None]) -> bool:
         key = wire.state_key(self.uav)
-        decode = self.inbox.decode_payload
+        decode = self.inbox.decoder_for(key)
 
         def on_state(sample: Any) -> None:  # Zenoh's thread: decode, step, put; never blocks
-            msg = decode(key, sample.payload.to_bytes())  # None: rejected and counted
+            msg = decode(sample.payload.to_bytes())  # None: rejected and counted
             if isinstance(msg, wire.Pose):
                 react(msg)
 

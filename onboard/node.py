@@ -194,6 +194,10 @@ class _SharedInbox(process.Inbox):
         with self.lock:
             return super().decode_payload(key, payload)
 
+    def admit(self, key: str, msg: msgspec.Struct) -> msgspec.Struct | None:
+        with self.lock:
+            return super().admit(key, msg)
+
     def reject(self, key: str, reason: str) -> None:
         with self.lock:
             super().reject(key, reason)
@@ -227,6 +231,7 @@ class Reaction:
         self._poses: deque[tuple[str, wire.Pose]] = deque(maxlen=8 * n_vehicles)
         self._left: deque[str] = deque(maxlen=1024)
         self._targets: deque[tuple[str, wire.Target]] = deque(maxlen=8)
+        self._decoders: dict[str, Callable[[bytes], msgspec.Struct | None]] = {}
         self.now = 0.0  # [s] sim time of the last step
         self.steps = 0
         self.closed = False
@@ -238,16 +243,26 @@ class Reaction:
     def on_pose(self, sample: Any) -> None:
         key = str(sample.key_expr)
         with self.lock:
-            msg = self.inbox.decode_payload(key, sample.payload.to_bytes())
+            msg = self._decoder(key)(sample.payload.to_bytes())
             if isinstance(msg, wire.Pose) and msg.uav != self.uav:
                 self._poses.append((key, msg))
 
     def on_target(self, sample: Any) -> None:
         key = str(sample.key_expr)
         with self.lock:
-            msg = self.inbox.decode_payload(key, sample.payload.to_bytes())
+            msg = self._decoder(key)(sample.payload.to_bytes())
             if isinstance(msg, wire.Target):
                 self._targets.append((key, msg))
+
+    def _decoder(self, key: str) -> Callable[[bytes], msgspec.Struct | None]:
+        """The inbox's decoder of `key`, built once per key of a known UAV (the others, a
+        ghost's or a flood of made-up keys, take the whole decode and are not kept)."""
+        dec = self._decoders.get(key)
+        if dec is None:
+            dec = self.inbox.decoder_for(key)
+            if wire.uav_of_key(key) in self.inbox.known:
+                self._decoders[key] = dec
+        return dec
 
     def on_alive(self, sample: Any) -> None:
         ev = process.liveliness_event(sample)

@@ -96,6 +96,42 @@ def test_every_decoder_and_the_inbox_take_hostile_messages(msgs: list) -> None:
         wall[0] += 0.1
 
 
+JUNK = [b"{not json", b"[]", b"\xff\xfe", b'{"stamp": NaN}', b"{}"]
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.tuples(st.one_of(anything, st.sampled_from(JUNK)), uav, uav), min_size=1, max_size=30
+    )
+)
+def test_a_keys_fast_decoder_is_decode_payload(msgs: list) -> None:
+    """Inbox.decoder_for(key) (the onboard's state callback) accepts, rejects, counts and
+    reports exactly as decode_payload, on messages of any type sent on any UAV's keys."""
+    walls = [0.0]
+    said: tuple[list[str], list[str]] = ([], [])
+
+    def inbox(i: int) -> Inbox:
+        clock = ClockFollower(2.0, run="r", wall=lambda: walls[0])
+        return Inbox("fuzz", ["uav1", "uav2"], clock, 8, report=said[i].append)
+
+    slow, fast = inbox(0), inbox(1)
+    decoders: dict[str, object] = {}
+    for msg, msg_uav, key_uav in msgs:
+        if isinstance(msg, bytes):
+            key, payload = wire.state_key(key_uav), msg
+        else:
+            key = _key(msg, key_uav if msg_uav == "uav1" else msg_uav)
+            payload = wire.encode(msg)
+        for k in (key, wire.state_key(key_uav), wire.pose_key(key_uav)):
+            dec = decoders.setdefault(k, fast.decoder_for(k))
+            assert callable(dec)
+            assert dec(payload) == slow.decode_payload(k, payload)
+        walls[0] += 0.1
+    assert fast.dropped == slow.dropped and fast.by_key == slow.by_key
+    assert said[0] == said[1]
+
+
 def _sane_pose(u: str, t: float, x: float, y: float) -> wire.Pose:
     return wire.Pose(stamp=t, uav=u, x=x, y=y, heading=0.0, speed=0.5)
 

@@ -82,9 +82,9 @@ def say(name: str, text: str) -> None:
 class StampCheck(Protocol):
     """A process's clock as the inbox sees it (patrol.runtime.clock)."""
 
-    def on_tick(self, tick: wire.Clock, wall: float | None = None) -> str | None: ...
+    def on_tick(self, tick: wire.Clock) -> str | None: ...
 
-    def check(self, stamp: float, wall: float | None = None) -> str | None: ...
+    def check(self, stamp: float) -> str | None: ...
 
 
 class Inbox:
@@ -126,12 +126,8 @@ class Inbox:
         """The message carried by a Zenoh sample, or None (rejected and counted)."""
         return self.decode_payload(str(sample.key_expr), sample.payload.to_bytes())
 
-    def decode_payload(
-        self, key: str, payload: bytes, wall: float | None = None
-    ) -> msgspec.Struct | None:
-        """The message of `payload` received on `key`, or None (rejected and counted);
-        `wall` [s, monotonic]: when it arrived, if it was queued (the clock check's
-        reference, patrol.runtime.clock; default now)."""
+    def decode_payload(self, key: str, payload: bytes) -> msgspec.Struct | None:
+        """The message of `payload` received on `key`, or None (rejected and counted)."""
         try:
             msg = wire.decode(key, payload)
         except wire.DecodeError as exc:
@@ -143,19 +139,46 @@ class Inbox:
             if uav is not None and uav not in self.known:
                 self.reject(key, f"unknown UAV {uav!r} in field {field!r} (not in the scenario)")
                 return None
-        return self.admit(key, msg, wall)
+        return self.admit(key, msg)
 
-    def admit(
-        self, key: str, msg: msgspec.Struct, wall: float | None = None
-    ) -> msgspec.Struct | None:
+    def decoder_for(self, key: str) -> Callable[[bytes], msgspec.Struct | None]:
+        """``decode_payload`` for one concrete `key`, with its per-key work (the message
+        type, the UAV of the key, that it is a known one) done here once: a hot
+        subscriber's decode. Anything a plain decode of a valid message would not give
+        (a decoding failure, another uav field) goes the whole way, ``decode_payload``,
+        so it is rejected, counted and reported exactly as there."""
+        kind = wire.type_of_key(key)
+        key_uav = wire.uav_of_key(key)
+        if (
+            kind is None
+            or key_uav is None
+            or key_uav not in self.known
+            or set(kind.__struct_fields__) & {"leader", "follower"}
+        ):
+            return lambda payload: self.decode_payload(key, payload)
+        dec = wire.decoder(kind)
+        errors = (msgspec.ValidationError, msgspec.DecodeError)
+
+        def decode(payload: bytes) -> msgspec.Struct | None:
+            try:
+                msg = dec.decode(payload)
+            except errors:
+                return self.decode_payload(key, payload)  # the reason, counted
+            if getattr(msg, "uav", None) != key_uav:
+                return self.decode_payload(key, payload)
+            return self.admit(key, msg)
+
+        return decode
+
+    def admit(self, key: str, msg: msgspec.Struct) -> msgspec.Struct | None:
         """The clock and sector checks of a decoded message: it, or None (rejected, counted)."""
         clk = self.clock
         if clk is not None:
             if isinstance(msg, wire.Clock):
-                why = clk.on_tick(msg, wall)
+                why = clk.on_tick(msg)
             else:
                 stamp = getattr(msg, "stamp", None)
-                why = clk.check(stamp, wall) if isinstance(stamp, float) else None
+                why = clk.check(stamp) if isinstance(stamp, float) else None
             if why is not None:
                 self.reject(key, why)
                 return None
