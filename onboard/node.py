@@ -99,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             process.say(name, f"error: {problem}")
             return 2
     process.install_stop()
+    import zenoh
 
     lines: deque[str] = deque()  # stderr lines of the callbacks, said by the main loop
     clock = process.follower(name, sc, args, report=lines.append)
@@ -124,7 +125,10 @@ def main(argv: list[str] | None = None) -> int:
             link_failed = True
             return 2
         path = Reaction(core, inbox, link, pose_pub, status_pub, lock, len(ids))
-        peers = session.declare_subscriber(wire.ALL_POSES, path.on_pose)
+        # its own pose is not an input: not delivered back to this session (REMOTE)
+        peers = session.declare_subscriber(
+            wire.ALL_POSES, path.on_pose, allowed_origin=zenoh.Locality.REMOTE
+        )
         targets = session.declare_subscriber(wire.target_key(uav), path.on_target)
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), path.on_alive, history=True

@@ -225,19 +225,22 @@ def cmd_latency(args: argparse.Namespace) -> int:
             t0 = time.perf_counter_ns()
             state_pub.put(payload)
             while True:
-                cmd = wire.decode(wire.command_key(uav), _recv(cmd_sub).payload.to_bytes())
+                reply = _recv(cmd_sub)
+                t1 = time.perf_counter_ns()  # the command is here (its decode is ours, not timed)
+                cmd = wire.decode(wire.command_key(uav), reply.payload.to_bytes())
                 if getattr(cmd, "stamp", None) == stamp:
                     break
-            t1 = time.perf_counter_ns()
             next_t += args.period
             time.sleep(max(0.0, next_t - time.perf_counter()))
             # raw round trip, same payload size
             ping = str(i).encode().ljust(len(payload), b" ")
             t2 = time.perf_counter_ns()
             ping_pub.put(ping)
-            while _recv(pong_sub).payload.to_bytes() != ping:
-                pass
-            t3 = time.perf_counter_ns()
+            while True:
+                reply = _recv(pong_sub)
+                t3 = time.perf_counter_ns()
+                if reply.payload.to_bytes() == ping:
+                    break
             if i > args.warmup:
                 reaction.append(t1 - t0)
                 raw.append(t3 - t2)
