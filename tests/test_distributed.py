@@ -220,6 +220,14 @@ def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> 
     try:
         with bus(port) as b:
             b.until(lambda: b.t >= 2.0, "the clock to run")
+            # The recorder must get every message put here. In the peer mesh a sample goes
+            # over a direct link only (a peer does not forward another's), and put_matched's
+            # match may be the sim's alone while gossip has not yet linked this session to
+            # the recorder: wait until the recorder's own subscription (patrol/**) matches
+            # a key that no other process subscribes to (nothing is put on it).
+            probe = b.session.declare_publisher(f"{wire.PREFIX}/test/probe")
+            wait_for(lambda: probe.matching_status.matching, "a direct link to the recorder")
+            probe.undeclare()
             for key in keys:
                 for payload in _bad_payloads(key):
                     b.put_matched(key, payload)

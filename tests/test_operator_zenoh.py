@@ -25,6 +25,7 @@ import zenoh
 from patrol import wire
 from patrol.log import contract, reader
 from patrol.runtime import process
+from patrol.wire import scenario as scen
 from patrol.wire.operator import OperatorEvent
 from tests.procs import DEADLINE, Bus, free_port, hub, wait_for
 
@@ -238,20 +239,47 @@ def test_pause_and_resume(system: System) -> None:
     assert rc == 1 and "neither paused nor sent home" in doc["reason"]
     rc, doc = system.op("pause", "ghost")
     assert rc == 1 and "unknown UAV 'ghost'" in doc["reason"]
+    # uav1's vehicle states from before the pause on, and its onboard's statuses after it
+    states = system.bus.session.declare_subscriber(
+        wire.state_key("uav1"), zenoh.handlers.FifoChannel(1 << 16)
+    )
+    n0 = len(system.bus.statuses)
     rc, doc = system.op("pause", "uav1")
     assert rc == 0 and doc["accepted"], doc
     me = next(u for u in doc["state"]["uavs"] if u["uav"] == "uav1")
     assert me["mode"] == "paused" and me["target_mode"] == "hold"
-    spot = me["waypoint"]
-    t_p = doc["stamp"]
-    # the vehicle really hovers where it was paused
+    spot = me["waypoint"]  # the planner's last known position of uav1
+
+    def held() -> list[wire.Status]:
+        return [
+            st
+            for st in system.bus.statuses[n0:]
+            if st.uav == "uav1" and st.reason == "planner hold"
+        ]
+
+    system.until(lambda: bool(held()), "uav1's onboard to take the hold")
+    t_s = held()[0].stamp
+    # the vehicle really hovers
     system.until(
         lambda: (
-            system.bus.latest["uav1"].stamp > t_p + 2.0 and system.bus.latest["uav1"].speed == 0.0
+            system.bus.latest["uav1"].stamp > t_s + 2.0 and system.bus.latest["uav1"].speed == 0.0
         ),
         "uav1 to hover",
     )
-    assert _near(system.bus.latest["uav1"], spot[0], spot[1], 0.2)
+    seen = [wire.decode(str(s.key_expr), s.payload.to_bytes()) for s in process.drain(states)]
+    states.undeclare()
+    path = [p for p in seen if isinstance(p, wire.Pose)]
+    # ... where the pause found it: the spot is a state it flew through (t_spot); it flew
+    # on until the hold reached its onboard and the sim (t_stop), at most V, and stays there.
+    # How far it flew on is the pause's latency, wall time x the speed-up, so no fixed
+    # distance holds on a loaded machine (0.2 m is 40 ms of wall time at 10x).
+    at_spot = [p.stamp for p in path if math.hypot(p.x - spot[0], p.y - spot[1]) < 1e-9]
+    assert at_spot, "the paused spot is not a state of uav1"
+    t_spot = at_spot[-1]
+    t_stop = next(p.stamp for p in path if p.stamp >= t_s and p.speed == 0.0)
+    v = next(veh.speed for veh in scen.load("paper").vehicles if veh.id == "uav1")
+    flown = v * (t_stop - t_spot)  # [m] the farthest it can have flown from the spot
+    assert _near(system.bus.latest["uav1"], spot[0], spot[1], flown + 1e-6)
     rc, doc = system.op("pause", "uav1")
     assert rc == 1 and "already paused" in doc["reason"]
     rc, doc = system.op("resume", "uav1")
