@@ -211,12 +211,14 @@ class Reaction:
     """The onboard's inputs and its step, shared by Zenoh's callbacks and the main loop.
 
     ``on_pose``, ``on_target``, ``on_alive`` and ``on_tick`` are subscriber callbacks:
-    each decodes and checks one sample (the inbox) and queues what the core must hear;
-    ``react(own)`` is one control step at the vehicle's state `own` (stamp = the UAV's
-    sim time t): the queued inputs given to the core at t, in the order the previous
-    onboard applied them (peer poses, liveliness, targets), the step, the command to the
-    link, the pose and the status. The queues are bounded as the channels they replace
-    (a flood keeps the newest). Everything is under ``lock``: no I/O but the puts.
+    each decodes and checks one sample (the inbox) and queues what the core must hear
+    (a clock tick only moves the inbox's clock); ``react(own)`` is one control step at
+    the vehicle's state `own` (stamp = the UAV's sim time t): the queued inputs given to
+    the core at t (peer poses, then departures, then targets: a pose is checked against
+    the UAV's own time, as it always was), the step, the command to the link, then the
+    pose and the status. The queues are bounded like the channels they replace (a flood
+    keeps the newest). All of it under ``lock``, re-entrant (the shared inbox takes it
+    too, inside a callback that holds it); no I/O under it but the puts.
     """
 
     def __init__(
@@ -323,6 +325,11 @@ class Reaction:
         if status is not None:
             self._status_pub.put(wire.encode(status))
         self.steps += 1
+
+    def pending(self) -> int:
+        """Inputs heard and checked, waiting for the next step."""
+        with self.lock:
+            return len(self._poses) + len(self._left) + len(self._targets)
 
     # --- the main loop ------------------------------------------------------------
     def check(self) -> None:

@@ -8,7 +8,11 @@ The processes (``python -m sim``, ``-m onboard``, ``-m planner``,
   ``finally:`` around the session always runs and closes it;
 - hands every sample to a Zenoh channel (``RingChannel`` for latest-value
   topics, ``FifoChannel`` where nothing may be lost) and pulls from it in its
-  main loop: no logic and no Zenoh calls in callbacks;
+  main loop: no logic and no Zenoh calls in callbacks. The one exception is
+  the onboard's reaction path (onboard/node.py): it decodes each vehicle state,
+  steps its core and puts the command inside the state subscriber's callback,
+  as z_pong answers a ping, with its other inputs decoded in their own callbacks
+  and one short lock around the core (never held for a wait);
 - decodes every payload through ``patrol.wire.decode`` (``Inbox.decode``): a
   message that fails (malformed JSON, a missing field, NaN or infinite or
   out-of-range numbers, a uav field that does not match the key, a UAV that is
