@@ -102,10 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     lines: deque[str] = deque()  # stderr lines of the callbacks, said by the main loop
-    clock = process.follower(name, sc, args, report=lines.append)
+    report = _reporter(name, lines)
+    clock = process.follower(name, sc, args, report=report)
     lock = threading.RLock()  # the core and the inbox (module docstring)
     # every stamp is checked against the sim clock
-    inbox = _SharedInbox(name, ids, clock, lock=lock, report=lines.append)
+    inbox = _SharedInbox(name, ids, clock, lock=lock, report=report)
     core = OnboardCore(uav, params_from(sc, uav, sc.mode))
     path: Reaction | None = None
     link_failed = False
@@ -345,6 +346,23 @@ class Reaction:
 def _say_lines(name: str, lines: deque[str]) -> None:
     while lines:
         process.say(name, lines.popleft())
+
+
+def _reporter(name: str, lines: deque[str]) -> Callable[[str], None]:
+    """Where the inbox's and the clock's lines go: from a Zenoh callback into `lines` (no
+    I/O on Zenoh's threads; the main loop says them), from the main thread at once (the
+    MAVLink link rejects telemetry there, inside ``recv_state``, which returns only with
+    a good pose)."""
+    main = threading.main_thread()
+
+    def report(text: str) -> None:
+        if threading.current_thread() is main:
+            _say_lines(name, lines)  # the callbacks' lines first, in order
+            process.say(name, text)
+        else:
+            lines.append(text)
+
+    return report
 
 
 def _mavlink_problem(args: argparse.Namespace) -> str | None:
