@@ -1,9 +1,12 @@
 """The onboard process of one UAV: OnboardCore between its vehicle link and the bus.
 
 Driven by the vehicle: on each state from the link (stamp = sim time t) it
-takes every peer pose heard since the last step (``patrol/uav/*/pose``, in
-the order heard), liveliness changes (a peer's token gone -> ``on_peer_left``)
-and the planner's targets (``patrol/uav/{id}/target``), steps the core at t,
+takes every peer pose heard since the last step (``patrol/uav/*/pose``, and the
+vehicles' own telemetry ``patrol/sim/*/state``, a pose source that does not die
+with a peer's onboard: patrol.runtime.pose_sources), the peers' statuses (one
+saying it landed), the planner's removals (``patrol/planner/removed``),
+liveliness changes (a peer's token gone -> ``on_peer_left``) and the planner's
+targets (``patrol/uav/{id}/target``), steps the core at t,
 sends the command to the link, then publishes its own pose
 (``patrol/uav/{id}/pose``, at the control rate) and its status when it
 changed (or once a second).
@@ -57,6 +60,7 @@ from onboard.vehicle_ops import VehiclePort
 from patrol import wire
 from patrol.errors import UserError
 from patrol.runtime import process, zenoh_config
+from patrol.runtime.pose_sources import ONBOARD, TELEMETRY, PoseSources
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,9 +131,14 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         path = Reaction(core, inbox, link, pose_pub, status_pub, lock, len(ids))
         # its own pose is not an input: not delivered back to this session (REMOTE)
-        peers = session.declare_subscriber(
-            wire.ALL_POSES, path.on_pose, allowed_origin=zenoh.Locality.REMOTE
-        )
+        remote = zenoh.Locality.REMOTE
+        peers = session.declare_subscriber(wire.ALL_POSES, path.on_pose, allowed_origin=remote)
+        # silent peers (onboard.core): their telemetry, their statuses, the operator's removals
+        telemetry = session.declare_subscriber(wire.ALL_STATES, path.on_telemetry)
+        news = [
+            session.declare_subscriber(wire.ALL_STATUS, path.on_news, allowed_origin=remote),
+            session.declare_subscriber(wire.REMOVED_KEY, path.on_news),
+        ]
         targets = session.declare_subscriber(wire.target_key(uav), path.on_target)
         alive = session.liveliness().declare_subscriber(
             wire.alive_key("onboard", "*"), path.on_alive, history=True
@@ -140,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             None if link.reads_clock else session.declare_subscriber(wire.CLOCK_KEY, path.on_tick)
         )
         port = VehiclePort(session, uav)
-        pushed = link.push(path.react)  # SimLink: each state reacted to in its callback
+        pushed = path.pushed = link.push(path.react)  # SimLink: each state in its callback
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
         try:
             while True:
@@ -154,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             path.close()  # no step after this one; a late callback returns at once
             token.undeclare()
-            for sub in (peers, targets, alive, ticks):
+            for sub in (peers, telemetry, *news, targets, alive, ticks):
                 if sub is not None:
                     sub.undeclare()
             port.close()
@@ -195,13 +204,17 @@ class _SharedInbox(process.Inbox):
         super().__init__(name, known, clock, report=report)
         self.lock = lock
 
-    def decode_payload(self, key: str, payload: bytes) -> msgspec.Struct | None:
+    def decode_payload(
+        self, key: str, payload: bytes, wall: float | None = None
+    ) -> msgspec.Struct | None:
         with self.lock:
-            return super().decode_payload(key, payload)
+            return super().decode_payload(key, payload, wall)
 
-    def admit(self, key: str, msg: msgspec.Struct) -> msgspec.Struct | None:
+    def admit(
+        self, key: str, msg: msgspec.Struct, wall: float | None = None
+    ) -> msgspec.Struct | None:
         with self.lock:
-            return super().admit(key, msg)
+            return super().admit(key, msg, wall)
 
     def reject(self, key: str, reason: str) -> None:
         with self.lock:
@@ -211,13 +224,15 @@ class _SharedInbox(process.Inbox):
 class Reaction:
     """The onboard's inputs and its step, shared by Zenoh's callbacks and the main loop.
 
-    ``on_pose``, ``on_target``, ``on_alive`` and ``on_tick`` are subscriber callbacks:
-    each decodes and checks one sample (the inbox) and queues what the core must hear
-    (a clock tick only moves the inbox's clock); ``react(own)`` is one control step at
-    the vehicle's state `own` (stamp = the UAV's sim time t): the queued inputs given to
-    the core at t (peer poses, then departures, then targets: a pose is checked against
-    the UAV's own time, as it always was), the step, the command to the link, then the
-    pose and the status. The queues are bounded like the channels they replace (a flood
+    ``on_pose``, ``on_telemetry``, ``on_news``, ``on_target``, ``on_alive`` and
+    ``on_tick`` are subscriber callbacks: each decodes and checks one sample (the inbox)
+    and queues what the core must hear (a clock tick only moves the inbox's clock);
+    ``react(own)`` is one control step at the vehicle's state `own` (stamp = the UAV's
+    sim time t): the queued inputs given to the core at t (peer poses from the onboards,
+    then from telemetry, a late copy of one skipped (patrol.runtime.pose_sources), then
+    statuses, removals, departures, targets: a pose is checked against the UAV's own
+    time, as it always was), the step, the command to the link, then the pose and the
+    status. The queues are bounded like the channels they replace (a flood
     keeps the newest). All of it under ``lock``, re-entrant (the shared inbox takes it
     too, inside a callback that holds it); no I/O under it but the puts.
     """
@@ -236,12 +251,20 @@ class Reaction:
         self.uav = core.uav
         self._pose_pub, self._status_pub = pose_pub, status_pub
         self._poses: deque[tuple[str, wire.Pose]] = deque(maxlen=8 * n_vehicles)
+        self._telemetry: deque[tuple[str, wire.Pose]] = deque(maxlen=8 * n_vehicles)
+        self._statuses: deque[wire.Status] = deque(maxlen=64 * n_vehicles)
+        self._removed: deque[wire.Removed] = deque(maxlen=64 * n_vehicles)
+        self._sources = PoseSources()
         self._left: deque[str] = deque(maxlen=1024)
         self._targets: deque[tuple[str, wire.Target]] = deque(maxlen=8)
         self._decoders: dict[str, Callable[[bytes], msgspec.Struct | None]] = {}
         self.now = 0.0  # [s] sim time of the last step
         self.steps = 0
         self.closed = False
+        # True once the link pushes its states (SimLink): its own state is the link's to
+        # decode, and the telemetry callback skips it
+        self.pushed = False
+        self._own_state = wire.state_key(core.uav)
         self.failure: BaseException | None = None  # raised by the main loop (check)
         self._last_fault: str | None = None
         self._fault_status_at = -math.inf
@@ -253,6 +276,24 @@ class Reaction:
             msg = self._decoder(key)(sample.payload.to_bytes())
             if isinstance(msg, wire.Pose) and msg.uav != self.uav:
                 self._poses.append((key, msg))
+
+    def on_telemetry(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        if self.pushed and key == self._own_state:
+            return
+        with self.lock:
+            msg = self._decoder(key)(sample.payload.to_bytes())
+            if isinstance(msg, wire.Pose) and msg.uav != self.uav:
+                self._telemetry.append((key, msg))
+
+    def on_news(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        with self.lock:
+            msg = self._decoder(key)(sample.payload.to_bytes())
+            if isinstance(msg, wire.Status):
+                self._statuses.append(msg)
+            elif isinstance(msg, wire.Removed):
+                self._removed.append(msg)
 
     def on_target(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -293,11 +334,20 @@ class Reaction:
     def _step(self, own: wire.Pose) -> None:
         core, inbox = self.core, self.inbox
         now = self.now = own.stamp
-        while self._poses:
-            key, pose = self._poses.popleft()
-            why = core.on_peer(pose, now)
-            if why is not None:
-                inbox.reject(key, why)
+        for queue, source in ((self._poses, ONBOARD), (self._telemetry, TELEMETRY)):
+            while queue:
+                key, pose = queue.popleft()
+                last = core.peers.get(pose.uav)
+                if self._sources.late_copy(source, pose, None if last is None else last.stamp):
+                    continue
+                why = core.on_peer(pose, now)
+                if why is not None:
+                    inbox.reject(key, why)
+        while self._statuses:
+            core.on_status(self._statuses.popleft())
+        while self._removed:
+            removed = self._removed.popleft()
+            core.on_removed(removed.uav, removed.stamp)
         while self._left:
             core.on_peer_left(self._left.popleft(), now)
         while self._targets:
@@ -314,7 +364,11 @@ class Reaction:
             # left to its autopilot, whose guided timeout stops it)
             if fault != self._last_fault or now - self._fault_status_at >= 1.0:
                 status = wire.Status(
-                    stamp=now, uav=self.uav, mode="hold", reason=f"vehicle link: {fault}"
+                    stamp=now,
+                    uav=self.uav,
+                    mode="hold",
+                    reason=f"vehicle link: {fault}",
+                    landed=link.landed,
                 )
                 self._fault_status_at = now
             else:
@@ -330,7 +384,8 @@ class Reaction:
     def pending(self) -> int:
         """Inputs heard and checked, waiting for the next step."""
         with self.lock:
-            return len(self._poses) + len(self._left) + len(self._targets)
+            queues = (self._poses, self._telemetry, self._statuses, self._removed)
+            return sum(len(q) for q in queues) + len(self._left) + len(self._targets)
 
     # --- the main loop ------------------------------------------------------------
     def check(self) -> None:

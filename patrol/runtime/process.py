@@ -86,9 +86,9 @@ def say(name: str, text: str) -> None:
 class StampCheck(Protocol):
     """A process's clock as the inbox sees it (patrol.runtime.clock)."""
 
-    def on_tick(self, tick: wire.Clock) -> str | None: ...
+    def on_tick(self, tick: wire.Clock, wall: float | None = None) -> str | None: ...
 
-    def check(self, stamp: float) -> str | None: ...
+    def check(self, stamp: float, wall: float | None = None) -> str | None: ...
 
 
 class Inbox:
@@ -130,8 +130,12 @@ class Inbox:
         """The message carried by a Zenoh sample, or None (rejected and counted)."""
         return self.decode_payload(str(sample.key_expr), sample.payload.to_bytes())
 
-    def decode_payload(self, key: str, payload: bytes) -> msgspec.Struct | None:
-        """The message of `payload` received on `key`, or None (rejected and counted)."""
+    def decode_payload(
+        self, key: str, payload: bytes, wall: float | None = None
+    ) -> msgspec.Struct | None:
+        """The message of `payload` received on `key`, or None (rejected and counted);
+        `wall` [s, monotonic]: when it arrived, if it was queued (the clock check's
+        reference, patrol.runtime.clock; default now)."""
         try:
             msg = wire.decode(key, payload)
         except wire.DecodeError as exc:
@@ -143,7 +147,7 @@ class Inbox:
             if uav is not None and uav not in self.known:
                 self.reject(key, f"unknown UAV {uav!r} in field {field!r} (not in the scenario)")
                 return None
-        return self.admit(key, msg)
+        return self.admit(key, msg, wall)
 
     def decoder_for(self, key: str) -> Callable[[bytes], msgspec.Struct | None]:
         """``decode_payload`` for one concrete `key`, with its per-key work (the message
@@ -174,15 +178,17 @@ class Inbox:
 
         return decode
 
-    def admit(self, key: str, msg: msgspec.Struct) -> msgspec.Struct | None:
+    def admit(
+        self, key: str, msg: msgspec.Struct, wall: float | None = None
+    ) -> msgspec.Struct | None:
         """The clock and sector checks of a decoded message: it, or None (rejected, counted)."""
         clk = self.clock
         if clk is not None:
             if isinstance(msg, wire.Clock):
-                why = clk.on_tick(msg)
+                why = clk.on_tick(msg, wall)
             else:
                 stamp = getattr(msg, "stamp", None)
-                why = clk.check(stamp) if isinstance(stamp, float) else None
+                why = clk.check(stamp, wall) if isinstance(stamp, float) else None
             if why is not None:
                 self.reject(key, why)
                 return None
