@@ -133,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         # its own pose is not an input: not delivered back to this session (REMOTE)
         remote = zenoh.Locality.REMOTE
         peers = session.declare_subscriber(wire.ALL_POSES, path.on_pose, allowed_origin=remote)
+        pushed = path.pushed = link.push(path.react)  # SimLink: each state in its callback
         # silent peers (onboard.core): their telemetry, their statuses, the operator's removals
         telemetry = session.declare_subscriber(wire.ALL_STATES, path.on_telemetry)
         news = [
@@ -149,7 +150,6 @@ def main(argv: list[str] | None = None) -> int:
             None if link.reads_clock else session.declare_subscriber(wire.CLOCK_KEY, path.on_tick)
         )
         port = VehiclePort(session, uav)
-        pushed = path.pushed = link.push(path.react)  # SimLink: each state in its callback
         token = session.liveliness().declare_token(wire.alive_key("onboard", uav))
         try:
             while True:
