@@ -96,6 +96,7 @@ import numpy as np
 from onboard import escape, orca
 from onboard.avoidance import escape_heading, escape_target, trigger_separation
 from onboard.guard import peer_problem, target_problem
+from onboard.neighbours import TeamView
 from patrol.geometry import QUIET_MARGIN, Vec, first_within, silent_radius
 from patrol.wire import Command, Pose, Status, Target
 from patrol.wire.scenario import Scenario
@@ -183,6 +184,14 @@ class OnboardCore:
         # peers last heard on a timeline that went back: their next pose is not compared
         # with the old one (onboard/guard.py's order and jump checks)
         self._old_timeline: set[str] = set()
+        # the team view of on_team and this UAV's index in it, until the next step
+        self._team: tuple[TeamView, int] | None = None
+        # step's last scan_radius (speed_max, age) -> radius [m]
+        self._scan_key: tuple[float, float] = (math.nan, math.nan)
+        self._scan_r = math.inf
+        # [m^2] the velocity filter's reach (step's peer loop), squared; -1 = off
+        r = params.orca_radius
+        self._reach_sq = (r + params.orca_horizon * 2.0 * params.speed) ** 2 if r > 0.0 else -1.0
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
@@ -193,6 +202,7 @@ class OnboardCore:
         passes none (no check: its hot path, and batch results, stay as they were).
         """
         if pose.uav != self.uav:
+            self._team = None
             if now is not None:
                 self._see(now)
                 old = pose.uav in self._old_timeline
@@ -216,7 +226,44 @@ class OnboardCore:
         """The peer's liveliness token went away at sim time `now` [s] (see module docstring):
         the paper's rule forgets it ``peer_forget`` later; a silent peer stays."""
         if uav in self.peers and self.p.silent_cap <= 0.0:
+            self._team = None
             self.departed.setdefault(uav, now)
+
+    def on_team(self, team: TeamView) -> None:
+        """Every UAV's pose at once (the in-process simulator's bus): the same as
+        ``on_peer(pose)`` for each peer's pose, unchecked; the next ``step``, if it is
+        given this UAV's pose of the view, visits only the peers within ``scan_radius``
+        (onboard.neighbours)."""
+        if self.removed or self.landed:  # their rules: one pose at a time, every peer visited
+            for pose in team.poses.values():
+                self.on_peer(pose)
+            return
+        peers = self.peers
+        n = len(peers)
+        peers.update(team.poses)
+        del peers[self.uav]
+        if len(peers) != n:
+            self._order = None  # re-sorted at the next step
+        if self.departed:
+            for pid in team.ids:
+                self.departed.pop(pid, None)  # heard again: it is back
+        # only while the peers are exactly the view's (none heard before and gone since)
+        self._team = (team, team.index[self.uav]) if len(peers) + 1 == len(team.ids) else None
+
+    def scan_radius(self, own_speed: float, age: float, speed_max: float) -> float:
+        """[m] The farthest a fresh peer (not silent) can be and still change a decision of
+        ``step``, for a UAV flying at ``own_speed`` [m/s] with every peer's pose ``age`` [s]
+        old and none faster than ``speed_max`` [m/s]: r_a (the emergency's exit test; eq
+        18's present separation is below r_s < r_a), the velocity filter's reach, and the
+        reaction-time trigger's reach (the early ``continue`` in step's peer loop)."""
+        p = self.p
+        radius = p.r_a
+        if p.orca_radius > 0.0:
+            radius = max(radius, p.orca_radius + p.orca_horizon * 2.0 * p.speed)
+        if p.reaction_time > 0.0:
+            horizon = p.reaction_time + max(age, 0.0)
+            radius = max(radius, p.r_s + 1e-9 + (own_speed + speed_max) * horizon)
+        return radius
 
     def on_status(self, status: Status) -> None:
         """A peer's status: one that says it landed takes it out of the obstacles until a
@@ -224,6 +271,7 @@ class OnboardCore:
         uav = status.uav
         if uav == self.uav:
             return
+        self._team = None
         if status.landed and uav not in self.landed:
             self.landed.add(uav)
             self._order = None
@@ -237,6 +285,7 @@ class OnboardCore:
         if uav == self.uav:
             return
         self.removed[uav] = stamp
+        self._team = None
         if self.peers.pop(uav, None) is not None:
             self._order = None
         self.departed.pop(uav, None)
@@ -284,46 +333,72 @@ class OnboardCore:
         if order is None:  # a peer came, went or landed: id order again
             landed = self.landed
             order = self._order = sorted(q for q in peers if q not in landed)
+        # the peers to visit: all, or with a fresh team view of this very pose (on_team)
+        # those within scan_radius. Exact: every peer of a fresh view is fresh (one stamp:
+        # none silent, none stale); one beyond the radius adds no half-plane and no
+        # reaction-time trigger, and its separation, >= the radius >= r_a > r_s, can be the
+        # minimum only when that minimum neither fires eq 18 nor keeps the emergency (both
+        # compare it with r_s and r_a; the emergency branch itself visits every peer, its
+        # nearest too)
+        scan: list[str] = order
+        team = self._team
+        if team is not None:
+            self._team = None
+            view, i = team
+            age = now - view.stamp
+            fresh = not (age > p.peer_timeout or -age > p.peer_timeout)
+            if fresh and not self.landed and view.poses.get(self.uav) is own:
+                # every row of the view asks with the fastest speed: one radius for the
+                # team (a superset of this UAV's own, which is as exact)
+                key = (view.speed_max, age)
+                if key != self._scan_key:  # the same from tick to tick in a simulation
+                    self._scan_key, self._scan_r = key, self.scan_radius(key[0], age, key[0])
+                scan = view.within(i, self._scan_r)
         # velocity filter: fresh peers within reach of the ORCA horizon, extrapolated to
         # now from their stamps (latency compensation): (x, y, vx, vy)
         orca_r = p.orca_radius
         reach = orca_r + p.orca_horizon * 2.0 * p.speed
-        reach_sq = reach**2 if orca_r > 0.0 else -1.0
+        reach_sq = self._reach_sq  # reach**2, or -1 with the filter off
         near: list[tuple[float, float, float, float]] = []
         # silent peers (module docstring): uncertainty radius [m] per peer, and for the
         # filter (x, y, radius) of those within its reach
         silent_cap = p.silent_cap
         radii: dict[str, float] = {}
         silent_near: list[tuple[float, float, float]] = []
-        for pid in order:
+        # the loop's constants in locals (it runs for every peer of every step)
+        ox, oy, own_speed = own.x, own.y, own.speed
+        timeout = p.peer_timeout
+        r_s_eps = p.r_s + 1e-9
+        hypot, cos, sin = math.hypot, math.cos, math.sin
+        for pid in scan:
             peer = peers[pid]
-            sep = math.hypot(peer.x - own.x, peer.y - own.y)
+            px, py = peer.x, peer.y
+            sep = hypot(px - ox, py - oy)
             age = now - peer.stamp
-            if silent_cap > 0.0 and age > p.peer_timeout:
+            if silent_cap > 0.0 and age > timeout:
                 # silent: hovering at its last position, somewhere within r of it
                 r = radii[pid] = silent_radius(age, p.peer_speed, silent_cap)
                 min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
                 if orca_r > 0.0 and sep < reach + r:
-                    silent_near.append((peer.x, peer.y, r))
+                    silent_near.append((px, py, r))
                 if reaction_time > 0.0:
-                    them = (peer.x, peer.y, peer.heading, 0.0)
+                    them = (px, py, peer.heading, 0.0)
                     soon = min(soon, trigger_separation(me, them, reaction_time) - r)
                 continue
-            min_sep = min(min_sep, sep)
-            if (
-                age > p.peer_timeout or -age > p.peer_timeout
-            ):  # a pose from the future is suspect too
+            if sep < min_sep:
+                min_sep = sep
+            if age > timeout or -age > timeout:  # a pose from the future is suspect too
                 stale.append(pid)
             elif sep * sep < reach_sq:
-                vx = peer.speed * math.cos(peer.heading)
-                vy = peer.speed * math.sin(peer.heading)
-                a = max(age, 0.0)
-                near.append((peer.x + vx * a, peer.y + vy * a, vx, vy))
+                vx = peer.speed * cos(peer.heading)
+                vy = peer.speed * sin(peer.heading)
+                a = 0.0 if age < 0.0 else age  # max(age, 0.0)
+                near.append((px + vx * a, py + vy * a, vx, vy))
             if reaction_time > 0.0:
-                horizon = reaction_time + max(age, 0.0)
-                if sep - (own.speed + peer.speed) * horizon > p.r_s + 1e-9:
+                horizon = reaction_time + (0.0 if age < 0.0 else age)
+                if sep - (own_speed + peer.speed) * horizon > r_s_eps:
                     continue  # cannot come within r_s in the horizon: same decision, cheaper
-                them = (peer.x, peer.y, peer.heading, peer.speed)
+                them = (px, py, peer.heading, peer.speed)
                 soon = min(soon, trigger_separation(me, them, horizon))
         trigger = min(soon, min_sep)
 
@@ -358,8 +433,12 @@ class OnboardCore:
                 )
                 for pid in order
             ]
+            # the nearest over every known peer (min_sep when the loop visited them all):
+            # the loop may have visited only the peers within scan_radius, and the
+            # emergency's dwell can outlast r_a
+            nearest = min((k[3] for k in known), default=math.inf)
             close = [(k[0], k[1], k[2]) for k in known if k[3] < p.r_a] or [
-                (k[0], k[1], k[2]) for k in known if k[3] == min_sep
+                (k[0], k[1], k[2]) for k in known if k[3] == nearest
             ]
             # eqs 19-20, turned escape_bias to the right (+ is clockwise in NED)
             self.heading = escape_heading(self.uav, pos, close) + p.escape_bias
@@ -423,21 +502,15 @@ class OnboardCore:
         here = (own.x, own.y)
         r, tau = p.orca_radius, p.orca_horizon
         if not (
-            orca.in_obstacle(pref, near, here, r, tau)
-            or orca.in_obstacle(flown, near, here, r, tau)
+            orca.in_obstacle_either(pref, flown, near, here, r, tau)
             or (silent and _in_silent(pref, flown, silent, here, r, tau))
         ):
             return speed  # on no collision course at the filter's radius: the nominal command
         vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
+        own_v, ox, oy, dt = (vx, vy), own.x, own.y, p.control_period
+        line = orca.orca_line
         lines = [
-            orca.orca_line(
-                (qx - own.x, qy - own.y),
-                (vx - qvx, vy - qvy),
-                (vx, vy),
-                p.orca_radius,
-                p.orca_horizon,
-                p.control_period,
-            )
+            line((qx - ox, qy - oy), (vx - qvx, vy - qvy), own_v, r, tau, dt)
             for qx, qy, qvx, qvy in near
         ]
         for qx, qy, rq in silent:
@@ -447,9 +520,10 @@ class OnboardCore:
                 (qx - own.x, qy - own.y), (vx, vy), (vx, vy), r + rq, tau, p.control_period
             )
             lines.append((2.0 * px - vx, 2.0 * py - vy, dx, dy))
-        if orca.satisfies(lines, pref) and orca.satisfies(lines, flown):
+        pref_ok = orca.satisfies(lines, pref)
+        if pref_ok and orca.satisfies(lines, flown):
             return speed  # inside every half-plane: the nominal command, unchanged
-        if not orca.satisfies(lines, pref):
+        if not pref_ok:
             pref = orca.rotate(pref, p.orca_bias)  # side preference (module docstring)
         v = orca.solve(lines, p.speed, pref)
         self.heading, s = orca.track(

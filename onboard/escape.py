@@ -66,26 +66,64 @@ def predicted_min_separation(
     c = headings.shape[0]
     if peers.shape[0] == 0:
         return np.full(c, np.inf)
+    if peers.shape[0] > 2:
+        peers, radii = _contenders(x0, y0, speeds, peers, dt, steps, radii)
     # wrapped to (-pi, pi] as sim.unicycle.wrap does (the sign at exactly pi matters)
     err = math.pi - np.remainder(math.pi - (headings - psi0), 2.0 * math.pi)
     k = np.arange(1, steps + 1, dtype=np.float64)
     if turn_rate is None:
-        psi = np.repeat(headings[:, None], steps, axis=1)
+        cos_psi = np.repeat(np.cos(headings)[:, None], steps, axis=1)
+        sin_psi = np.repeat(np.sin(headings)[:, None], steps, axis=1)
     else:
-        turned = np.minimum(np.abs(err)[:, None], turn_rate * dt * k[None, :])
-        psi = psi0 + np.sign(err)[:, None] * turned
+        # psi[c, k] = psi0 + sign(err_c) min(|err_c|, turn_rate dt k) takes few values: the
+        # final heading of each command once its turn is done, else psi0 +- turn_rate dt k.
+        # cos and sin of those (C + 2K angles instead of C K), each the same float as
+        # computed in place, so the same values
+        abs_err, sign = np.abs(err), np.sign(err)
+        lim_k = turn_rate * dt * k
+        done = abs_err[:, None] <= lim_k[None, :]  # min(|err|, lim k) = |err|
+        final = psi0 + sign * abs_err
+        right, left = psi0 + lim_k, psi0 + -1.0 * lim_k  # sign +1 and -1 while turning
+        turning_cos = np.where(sign[:, None] > 0.0, np.cos(right)[None, :], np.cos(left)[None, :])
+        turning_sin = np.where(sign[:, None] > 0.0, np.sin(right)[None, :], np.sin(left)[None, :])
+        cos_psi = np.where(done, np.cos(final)[:, None], turning_cos)
+        sin_psi = np.where(done, np.sin(final)[:, None], turning_sin)
     step = speeds[:, None] * dt
-    xs = x0 + np.cumsum(step * np.cos(psi), axis=1)  # (C, K)
-    ys = y0 + np.cumsum(step * np.sin(psi), axis=1)
+    xs = x0 + np.cumsum(step * cos_psi, axis=1)  # (C, K)
+    ys = y0 + np.cumsum(step * sin_psi, axis=1)
     t = k * dt
     px = peers[:, 0:1] + peers[:, 2:3] * t[None, :]  # (P, K)
     py = peers[:, 1:2] + peers[:, 3:4] * t[None, :]
     dx = xs[:, None, :] - px[None, :, :]  # (C, P, K)
     dy = ys[:, None, :] - py[None, :, :]
-    d2 = dx * dx + dy * dy
+    dx *= dx  # d2 = dx * dx + dy * dy, in place
+    dy *= dy
+    dx += dy
     if radii is not None:  # silent peers: the nearest point each may be at
-        return (np.sqrt(d2) - radii[None, :, None]).reshape(c, -1).min(axis=1)
-    return np.sqrt(d2.reshape(c, -1).min(axis=1))
+        return (np.sqrt(dx) - radii[None, :, None]).reshape(c, -1).min(axis=1)
+    return np.sqrt(dx.reshape(c, -1).min(axis=1))
+
+
+def _contenders(
+    x0: float, y0: float, speeds: Arr, peers: Arr, dt: float, steps: int, radii: Arr | None
+) -> tuple[Arr, Arr | None]:
+    """The peers (and their radii) that can be the nearest at some sample for some
+    command (exact pruning).
+
+    Every command's score is at most the first sample's distance to any peer q less its
+    radius, itself at most |q0 - own| + (s_max + |v_q|) dt - r_q; peer p's distance less
+    its radius is at least |p0 - own| - (s_max + |v_p|) steps dt - r_p over the whole
+    horizon. A peer whose lower bound exceeds the smallest upper bound is never the
+    minimum, so dropping it changes no score. The margin covers rounding.
+    """
+    dist = np.hypot(peers[:, 0] - x0, peers[:, 1] - y0)
+    reach = float(speeds.max()) + np.hypot(peers[:, 2], peers[:, 3])
+    r = radii if radii is not None else 0.0
+    upper = float((dist + reach * dt - r).min())
+    keep = dist - reach * (steps * dt) - r <= upper + 1e-9 * (abs(upper) + 1.0)
+    if bool(keep.all()):
+        return peers, radii
+    return peers[keep], (radii[keep] if radii is not None else None)
 
 
 def choose(

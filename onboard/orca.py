@@ -47,6 +47,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 Vec = tuple[float, float]
 Line = tuple[float, float, float, float]  # point (x, y), unit direction (x, y)
 
@@ -62,6 +64,7 @@ def linear_program1(
 ) -> Vec | None:
     """RVO2 linearProgram1: the optimum on line ``line_no`` subject to the lines before it
     and the disc of ``radius``; None if infeasible."""
+    # hot path of the filter: _det inlined (the same products in the same order)
     px, py, dx, dy = lines[line_no]
     dot = px * dx + py * dy
     disc = dot * dot + radius * radius - (px * px + py * py)
@@ -71,17 +74,18 @@ def linear_program1(
     t_left, t_right = -dot - sq, -dot + sq
     for i in range(line_no):
         qx, qy, ex, ey = lines[i]
-        denom = _det(dx, dy, ex, ey)
-        numer = _det(ex, ey, px - qx, py - qy)
+        denom = dx * ey - dy * ex  # det(d, e)
+        numer = ex * (py - qy) - ey * (px - qx)  # det(e, p - q)
         if abs(denom) <= EPS:  # (almost) parallel
             if numer < 0.0:
                 return None
             continue
         t = numer / denom
         if denom >= 0.0:
-            t_right = min(t_right, t)  # line i bounds this line on the right
-        else:
-            t_left = max(t_left, t)
+            if t < t_right:  # min(t_right, t): line i bounds this line on the right
+                t_right = t
+        elif t > t_left:  # max(t_left, t)
+            t_left = t
         if t_left > t_right:
             return None
     if direction_opt:
@@ -101,44 +105,45 @@ def linear_program2(
     """RVO2 linearProgram2: (index of the first line that made it infeasible, or
     len(lines); the best velocity found)."""
     if direction_opt:
-        result = (opt[0] * radius, opt[1] * radius)
+        rx, ry = opt[0] * radius, opt[1] * radius
     else:
         n = math.hypot(opt[0], opt[1])
-        result = (opt[0] / n * radius, opt[1] / n * radius) if n > radius else opt
+        rx, ry = (opt[0] / n * radius, opt[1] / n * radius) if n > radius else opt
     for i, (px, py, dx, dy) in enumerate(lines):
-        if _det(dx, dy, px - result[0], py - result[1]) > 0.0:
+        if dx * (py - ry) - dy * (px - rx) > 0.0:  # det(d, p - result): result outside
             new = linear_program1(lines, i, radius, opt, direction_opt)
             if new is None:
-                return i, result
-            result = new
-    return len(lines), result
+                return i, (rx, ry)
+            rx, ry = new
+    return len(lines), (rx, ry)
 
 
 def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Vec) -> Vec:
     """RVO2 linearProgram3 (no obstacle lines): the velocity that minimises the largest
     violation of the half-planes, starting from line ``begin``."""
     distance = 0.0
+    hypot = math.hypot
     for i in range(begin, len(lines)):
         px, py, dx, dy = lines[i]
-        if _det(dx, dy, px - result[0], py - result[1]) > distance:
+        if dx * (py - result[1]) - dy * (px - result[0]) > distance:
             proj: list[Line] = []
             for j in range(i):
                 qx, qy, ex, ey = lines[j]
-                determinant = _det(dx, dy, ex, ey)
+                determinant = dx * ey - dy * ex  # det(d, e)
                 if abs(determinant) <= EPS:
                     if dx * ex + dy * ey > 0.0:
                         continue  # parallel, same direction
-                    point = (0.5 * (px + qx), 0.5 * (py + qy))
+                    point_x, point_y = 0.5 * (px + qx), 0.5 * (py + qy)
                 else:
-                    k = _det(ex, ey, px - qx, py - qy) / determinant
-                    point = (px + k * dx, py + k * dy)
+                    k = (ex * (py - qy) - ey * (px - qx)) / determinant  # det(e, p - q) / det
+                    point_x, point_y = px + k * dx, py + k * dy
                 ux, uy = ex - dx, ey - dy
-                n = math.hypot(ux, uy)
-                proj.append((point[0], point[1], ux / n, uy / n))
+                n = hypot(ux, uy)
+                proj.append((point_x, point_y, ux / n, uy / n))
             fail, new = linear_program2(proj, radius, (-dy, dx), True)
             if fail >= len(proj):  # else floating-point trouble: keep the current result
                 result = new
-            distance = _det(dx, dy, px - result[0], py - result[1])
+            distance = dx * (py - result[1]) - dy * (px - result[0])
     return result
 
 
@@ -204,9 +209,45 @@ def in_obstacle(
     (x, y, vx, vy) of ``near`` within ``horizon`` [s], every peer at constant velocity:
     ``v`` is inside some peer's velocity obstacle."""
     r_sq = radius * radius
+    ox, oy = own
+    vx, vy = v
     for qx, qy, qvx, qvy in near:
-        px, py = qx - own[0], qy - own[1]
-        wx, wy = v[0] - qvx, v[1] - qvy
+        px, py = qx - ox, qy - oy
+        wx, wy = vx - qvx, vy - qvy
+        ww = wx * wx + wy * wy
+        t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
+        t = horizon if t > horizon else 0.0 if t < 0.0 else t
+        dx, dy = px - wx * t, py - wy * t
+        if dx * dx + dy * dy < r_sq:
+            return True
+    return False
+
+
+def in_obstacle_either(
+    v: Vec,
+    w: Vec,
+    near: Sequence[tuple[float, float, float, float]],
+    own: Vec,
+    radius: float,
+    horizon: float,
+) -> bool:
+    """``in_obstacle(v, ...) or in_obstacle(w, ...)`` in one pass over the peers (the
+    filter asks it of the preferred and the flown velocity every step)."""
+    r_sq = radius * radius
+    ox, oy = own
+    vx, vy = v
+    ux, uy = w
+    for qx, qy, qvx, qvy in near:
+        px, py = qx - ox, qy - oy
+        # the closest approach within the horizon, flying v, then flying w
+        wx, wy = vx - qvx, vy - qvy
+        ww = wx * wx + wy * wy
+        t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
+        t = horizon if t > horizon else 0.0 if t < 0.0 else t
+        dx, dy = px - wx * t, py - wy * t
+        if dx * dx + dy * dy < r_sq:
+            return True
+        wx, wy = ux - qvx, uy - qvy
         ww = wx * wx + wy * wy
         t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
         t = horizon if t > horizon else 0.0 if t < 0.0 else t
@@ -219,7 +260,11 @@ def in_obstacle(
 def satisfies(lines: Sequence[Line], v: Vec, tol: float = 0.0) -> bool:
     """True if ``v`` is inside every half-plane (within ``tol`` [m/s])."""
     vx, vy = v
-    return all(_det(dx, dy, px - vx, py - vy) <= tol for px, py, dx, dy in lines)
+    # a loop, not all(generator): this runs every step; det(d, p - v), NaN fails too
+    for px, py, dx, dy in lines:  # noqa: SIM110
+        if not dx * (py - vy) - dy * (px - vx) <= tol:
+            return False
+    return True
 
 
 def solve(lines: Sequence[Line], v_max: float, pref: Vec) -> Vec:
@@ -246,12 +291,14 @@ def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float
     """
     cx, cy = math.cos(heading), math.sin(heading)
     lo, hi = 0.0, v_max
-    cons: list[tuple[float, float]] = []
+    a_s: list[float] = []
+    b_s: list[float] = []
     feasible = True
     for px, py, dx, dy in lines:
-        a = _det(dx, dy, cx, cy)  # det(d, s c - p) >= 0  <=>  s a >= det(d, p)
-        b = _det(dx, dy, px, py)
-        cons.append((a, b))
+        a = dx * cy - dy * cx  # det(d, c): det(d, s c - p) >= 0  <=>  s a >= det(d, p)
+        b = dx * py - dy * px  # det(d, p)
+        a_s.append(a)
+        b_s.append(b)
         if a > 1e-12:
             lo = max(lo, b / a)
         elif a < -1e-12:
@@ -260,14 +307,19 @@ def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float
             feasible = False
     if feasible and lo <= hi:
         return lo if s_pref < lo else hi if s_pref > hi else s_pref
+    # the largest violation b - s a at each sample s = v_max k / n, all at once: numpy does
+    # the same two IEEE operations per element as the scalar expression, so the same values
+    n = _RAY_SAMPLES
+    s_k = v_max * np.arange(n + 1, dtype=np.float64) / n
+    worst_k = (np.array(b_s)[None, :] - s_k[:, None] * np.array(a_s)[None, :]).max(axis=1).tolist()
     best_s, best_v = 0.0, math.inf
-    n = 20
-    for k in range(n + 1):
-        s = v_max * k / n
-        worst = max(b - s * a for a, b in cons)
+    for s, worst in zip(s_k.tolist(), worst_k, strict=True):
         if worst < best_v - 1e-12:
             best_s, best_v = s, worst
     return best_s
+
+
+_RAY_SAMPLES = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
 
 
 def track(

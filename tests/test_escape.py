@@ -89,3 +89,35 @@ def test_onboard_emergency_beats_the_sum_of_unit_vectors_with_two_peers() -> Non
         arr, 3.0, 0.1, 15,
     )  # fmt: skip
     assert pred[0] >= pred[1] and pred[0] >= pred[2]
+
+
+far = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
+
+
+@settings(max_examples=300)
+@given(angle, st.floats(min_value=0.0, max_value=0.5), st.lists(st.tuples(far, far, vel, vel),
+       min_size=0, max_size=12), turn, angle)  # fmt: skip
+def test_scores_equal_the_plain_c_by_p_by_k_computation(
+    psi: float, v: float, peers: list, turn_rate: float | None, away: float
+) -> None:
+    """The shortcuts (distinct headings' cos/sin, peers that cannot be nearest dropped)
+    give bit for bit the scores of the straightforward computation."""
+    arr = np.array(peers, dtype=np.float64).reshape(-1, 4)
+    heads, speeds = escape.candidates(psi, v, 0.5, away, 24)
+    got = escape.predicted_min_separation((0.3, -0.2, psi), heads, speeds, arr, turn_rate, 0.1, 15)
+    if arr.shape[0] == 0:
+        assert np.all(np.isinf(got))
+        return
+    err = math.pi - np.remainder(math.pi - (heads - psi), 2.0 * math.pi)
+    k = np.arange(1, 16, dtype=np.float64)
+    if turn_rate is None:
+        ang = np.repeat(heads[:, None], 15, axis=1)
+    else:
+        ang = psi + np.sign(err)[:, None] * np.minimum(np.abs(err)[:, None], turn_rate * 0.1 * k)
+    xs = 0.3 + np.cumsum(speeds[:, None] * 0.1 * np.cos(ang), axis=1)
+    ys = -0.2 + np.cumsum(speeds[:, None] * 0.1 * np.sin(ang), axis=1)
+    t = k * 0.1
+    dx = xs[:, None, :] - (arr[:, 0:1] + arr[:, 2:3] * t)[None]
+    dy = ys[:, None, :] - (arr[:, 1:2] + arr[:, 3:4] * t)[None]
+    want = np.sqrt((dx * dx + dy * dy).reshape(len(heads), -1).min(axis=1))
+    assert np.array_equal(got, want)

@@ -25,6 +25,9 @@ class _Collect:
     def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None:
         self.calls.append((key, msg))
 
+    def write_all(self, keys: list[str], msgs: list[msgspec.Struct], stamp: float) -> None:
+        self.calls.extend(zip(keys, msgs, strict=True))
+
 
 def _write(path: Path, calls: list[tuple[str, msgspec.Struct]], chunk_size: int) -> None:
     sc_json = scen.to_json(scen.paper())
@@ -60,3 +63,34 @@ def test_fast_write_path_is_byte_identical_to_mcap_add_message(
     assert data == public.read_bytes()
     log = reader.read(fast)
     assert log.bad == 0 and len(log.records) == len(sink.calls)
+
+
+@pytest.mark.parametrize("chunk_size", [2 * 1024, 64 * 1024])
+def test_write_all_is_byte_identical_to_one_write_each(tmp_path: Path, chunk_size: int) -> None:
+    """The simulator's per-tick pose batch (LogWriter.write_all) against write() per pose,
+    with the scene on, chunk boundaries inside a batch and channels registered in one."""
+    sc = scen.load("team8")
+    sink = _Collect()
+    simulate(sc, duration=20.0, log=sink)  # type: ignore[arg-type]
+    paths = {name: tmp_path / f"{name}.mcap" for name in ("batched", "single")}
+    for name, path in paths.items():
+        with writer.LogWriter(path, scen.to_json(sc), chunk_size=chunk_size) as log:
+            i = 0
+            calls = sink.calls
+            while i < len(calls):
+                key, msg = calls[i]
+                j = i
+                if name == "batched" and key.endswith("/pose"):
+                    while (
+                        j < len(calls)
+                        and calls[j][0].endswith("/pose")
+                        and calls[j][1].stamp == msg.stamp  # type: ignore[attr-defined]
+                    ):
+                        j += 1
+                    keys, msgs = zip(*calls[i:j], strict=True)
+                    log.write_all(list(keys), list(msgs), msg.stamp)  # type: ignore[attr-defined]
+                    i = j
+                else:
+                    log.write(key, msg)
+                    i += 1
+    assert paths["batched"].read_bytes() == paths["single"].read_bytes()

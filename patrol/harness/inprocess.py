@@ -28,6 +28,7 @@ from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random
 
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
+from onboard.neighbours import team_view
 from patrol import wire
 from patrol.errors import UserError
 from patrol.log.writer import LogWriter
@@ -49,6 +50,12 @@ _M = TypeVar("_M", bound=msgspec.Struct)
 LOG_CHUNK_SIZE = 256 * 1024
 
 Vec = tuple[float, float]
+
+# From this many UAVs an unperturbed tick builds an onboard.neighbours.TeamView (one numpy
+# pass over all pairs, each onboard then visits only the peers in its reach); below, the
+# pass costs more than the few peer visits it saves. Instructions per tick with the log
+# (valgrind): 4 UAVs 578k with the view, 512k without; 8 UAVs 1215k against 1297k.
+TEAM_VIEW_MIN = 6
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,9 +125,15 @@ class InProcess:
         self.last_poses: dict[str, Pose] = {}
         # key expressions per UAV, built once: (pose, status)
         self._keys = {u: (wire.pose_key(u), wire.status_key(u)) for u in self.ids}
+        self._pose_keys = [self._keys[u][0] for u in self.ids]
         # the fixed team, built once: every pair (id order), and each UAV's peers
         self._pairs = [(a, b) for i, a in enumerate(self.ids) for b in self.ids[i + 1 :]]
         self._peers = {u: [v for v in self.ids if v != u] for u in self.ids}
+        self._sorted = sorted(self.ids)  # a TeamView's order (onboard.neighbours)
+        self._index = {u: i for i, u in enumerate(self._sorted)}
+        # the team view pays for its numpy pass from TEAM_VIEW_MIN UAVs; perturbed runs
+        # hear delayed, dropped, noisy poses one by one
+        self._use_view = len(self.ids) >= TEAM_VIEW_MIN and not self._perturbed
 
     @property
     def now(self) -> float:
@@ -165,12 +178,23 @@ class InProcess:
         ids = self.ids
         log = self.log
         keys = self._keys
-        self._separation(poses, now)
+        perturbed = self._perturbed
+        # unperturbed, every onboard hears every pose of this tick: the team's distances
+        # once, in numpy, for the separation and the onboard cores' neighbour pruning
+        view = team_view(self._sorted, self._index, poses, now) if self._use_view else None
+        if view is None:
+            self._separation(poses, now)
+        else:
+            st = self.stats
+            # the pairs that may beat the running minimum, then their exact separation
+            for i, j in view.pairs_below(st.min_sep * st.min_sep):
+                pa, pb = poses[view.ids[i]], poses[view.ids[j]]
+                d = math.hypot(pa.x - pb.x, pa.y - pb.y)
+                if d < st.min_sep:
+                    st.min_sep, st.min_sep_time = d, now
         st = self.stats
         if log is not None:
-            for u in ids:
-                log.write(keys[u][0], poses[u])
-        perturbed = self._perturbed
+            log.write_all(self._pose_keys, [poses[u] for u in ids], now)
         perceived = {u: self._perceive(p) for u, p in poses.items()} if perturbed else poses
         # planner: poses in, targets and events out
         if perturbed:
@@ -200,6 +224,8 @@ class InProcess:
                 peers = [perceived[v] for v in peers_of[u]]
                 for peer in self._deliver("peers:" + u, peers):
                     ob.on_peer(peer)
+            elif view is not None:
+                ob.on_team(view)
             else:
                 for v in peers_of[u]:
                     ob.on_peer(perceived[v])

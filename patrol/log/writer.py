@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import json
 import struct
+from collections.abc import Sequence
 from itertools import chain
 from pathlib import Path
 from typing import IO, Any
@@ -202,6 +203,50 @@ class LogWriter:
                 self._scene_latest[key] = msg
         self._add_message(entry[0], t_ns, _ENCODE(msg))
         self.count += 1
+
+    def write_all(self, keys: Sequence[str], msgs: Sequence[msgspec.Struct], stamp: float) -> None:
+        """Log ``msgs[i]`` on ``keys[i]``, all stamped ``stamp`` [s] (the in-process
+        simulator's poses of one tick): the same file as ``write`` for each in turn, with
+        the per-call work (log time, scene hook) done once and the record loop inlined."""
+        t_ns = int(stamp * NS)
+        sc = self._scene
+        if sc is not None and t_ns > sc.last_ns:
+            self._scene_advance(t_ns)  # as write does at the first message of a new time
+        channels, latest = self._channels, self._scene_latest
+        if self._private is None:  # another mcap version: the public path
+            for key, msg in zip(keys, msgs, strict=True):
+                self.write(key, msg, stamp)
+            return
+        index_of, parts, pack, limit = (
+            self._index,
+            self._parts,
+            _MESSAGE_HEADER.pack,
+            self._chunk_size,
+        )
+        for key, msg in zip(keys, msgs, strict=True):
+            entry = channels.get(key)
+            if entry is None:
+                entry = self._channel(key, type(msg))
+            if sc is not None and entry[1]:
+                latest[key] = msg
+            data = _ENCODE(msg)
+            ch = entry[0]
+            # _add_message, inlined
+            index = index_of.get(ch)
+            if index is None:
+                index = index_of[ch] = []
+            index += (t_ns, self._off)
+            parts += (pack(_OP_MESSAGE, 22 + len(data), ch, 0, t_ns, t_ns), data)
+            self._off += 31 + len(data)
+            if t_ns < self._t_min:
+                self._t_min = t_ns
+            if t_ns > self._t_max:
+                self._t_max = t_ns
+            if self._off > limit:
+                self._push()
+                self._private[2]()  # finalize the chunk (compress, write, index)
+                self._off = self._private[1].count
+        self.count += len(msgs)
 
     def write_raw(
         self, key: str, payload: bytes, log_time_ns: int, kind: type[msgspec.Struct] | None = None

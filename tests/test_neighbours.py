@@ -1,0 +1,138 @@
+"""Neighbour pruning (onboard.neighbours, OnboardCore.on_team) decides exactly as hearing
+every peer one by one (OnboardCore.on_peer): the same commands and statuses every period.
+
+The in-process simulator takes the pruned path whenever it is not perturbed; the
+distributed onboard and perturbed runs take the other. Here both are fed the same poses
+in dense teams (velocity filter acting, emergencies, staleness) and compared.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import pytest
+
+from onboard.core import OnboardCore
+from onboard.core import params_from as onboard_params
+from onboard.neighbours import team_view
+from patrol.harness import encounters
+from patrol.harness.inprocess import InProcess
+from patrol.wire import Pose, Target, scenario
+
+
+def _compare(run: InProcess, sc: scenario.Scenario, mode: str, seconds: float) -> dict[str, int]:
+    """Fly ``run`` on the pruned path next to full cores fed peer by peer; every output equal."""
+    full = {u: OnboardCore(u, onboard_params(sc, u, mode)) for u in run.ids}
+    seen = {"filtered": 0, "emergency": 0}
+    for _ in range(round(seconds / sc.dt)):
+        now = run.now
+        poses = run.sim.poses(now)
+        targets = [m for m in run.planner.step(now, poses) if isinstance(m, Target)]
+        view = team_view(run._sorted, run._index, poses, now)
+        for t in targets:
+            run.onboard[t.uav].on_target(t, now)
+            full[t.uav].on_target(t, now)
+        for u in run.ids:
+            pruned, ref = run.onboard[u], full[u]
+            pruned.on_team(view)
+            for v in run.ids:
+                ref.on_peer(poses[v])  # its own pose is ignored
+            got, want = pruned.step(now, poses[u]), ref.step(now, poses[u])
+            assert got == want, (u, now)
+            run.commands[u] = got[0]
+            seen["emergency"] += pruned.mode == "emergency"
+        run.sim.step(run.dt, run.commands)
+        run.k += 1
+    for u in run.ids:
+        assert run.onboard[u].filtered == full[u].filtered
+        seen["filtered"] += full[u].filtered
+    return seen
+
+
+@pytest.mark.parametrize(
+    ("name", "mode", "seconds"),
+    [("team16", "default", 40.0), ("team8", "default", 60.0), ("team16", "emergency", 40.0)],
+)
+def test_pruned_steps_equal_full_steps(name: str, mode: str, seconds: float) -> None:
+    sc = msgspec.structs.replace(scenario.load(name), mode=mode)
+    seen = _compare(InProcess(sc, mode), sc, mode, seconds)  # unperturbed: the pruned path
+    # the comparison covered the paths that matter: the filter (default), the escape
+    assert seen["filtered" if mode == "default" else "emergency"] > 0
+
+
+def test_pairwise_escapes_equal_full_steps() -> None:
+    """Two UAVs with instant turns escape past r_a within the emergency's dwell: the
+    escape then flies from the nearest peer, which may lie beyond the scanned radius."""
+    paper = scenario.load("paper")
+    emergencies = 0
+    for enc in encounters.edge_cases(paper.r_a, (0.5, 0.5)):
+        vehicles = [
+            msgspec.structs.replace(
+                veh,
+                start=leg.start,
+                heading=math.atan2(leg.goal[1] - leg.start[1], leg.goal[0] - leg.start[0]),
+            )
+            for veh, leg in zip(paper.vehicles, (enc.uav1, enc.uav2), strict=True)
+        ]
+        sc = msgspec.structs.replace(
+            paper,
+            vehicles=vehicles,
+            scripted={"uav1": [enc.uav1.goal], "uav2": [enc.uav2.goal]},
+            mode="emergency",
+        )
+        run = InProcess(sc, "emergency", after_script="hold")
+        emergencies += _compare(run, sc, "emergency", 20.0)["emergency"]
+    assert emergencies > 0
+
+
+def test_a_stale_view_holds_every_uav_as_stale_peers_do() -> None:
+    sc = scenario.load("team4")
+    ids = sc.vehicle_ids()
+    poses = {
+        u: Pose(stamp=0.0, uav=u, x=2.0 * i, y=0.0, heading=0.0, speed=0.5)
+        for i, u in enumerate(ids)
+    }
+    now = 2.0  # every pose 2 s old: older than peer_timeout
+    view = team_view(sorted(ids), {u: i for i, u in enumerate(sorted(ids))}, poses, 0.0)
+    for u in ids:
+        a, b = (
+            OnboardCore(u, onboard_params(sc, u, "default")),
+            OnboardCore(u, onboard_params(sc, u, "default")),
+        )
+        tgt = Target(stamp=now, uav=u, target=(5.0, 5.0), sector=0)
+        a.on_target(tgt, now)
+        b.on_target(tgt, now)
+        a.on_team(view)
+        for v in ids:
+            b.on_peer(poses[v])
+        own = msgspec.structs.replace(poses[u], stamp=now)
+        assert a.step(now, own) == b.step(now, own)
+        assert a.mode == "hold" and "stale" in a.reason
+
+
+def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
+    ids = [f"uav{i}" for i in range(1, 13)]
+    srt = sorted(ids)
+    poses = {
+        u: Pose(
+            stamp=0.0,
+            uav=u,
+            x=math.cos(i) * i * 0.4,
+            y=math.sin(i) * i * 0.4,
+            heading=0.0,
+            speed=0.0,
+        )
+        for i, u in enumerate(ids)
+    }
+    view = team_view(srt, {u: i for i, u in enumerate(srt)}, poses, 0.0)
+    for i, u in enumerate(srt):
+        for radius in (0.5, 1.0, 2.8):
+            got = view.within(i, radius)
+            assert got == sorted(got)
+            for v in srt:
+                d = math.hypot(poses[u].x - poses[v].x, poses[u].y - poses[v].y)
+                if v != u and d < radius:
+                    assert v in got
+                if v == u:
+                    assert v not in got
