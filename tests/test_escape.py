@@ -96,15 +96,18 @@ far = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
 
 @settings(max_examples=300)
 @given(angle, st.floats(min_value=0.0, max_value=0.5), st.lists(st.tuples(far, far, vel, vel),
-       min_size=0, max_size=12), turn, angle)  # fmt: skip
+       min_size=0, max_size=12), turn, angle, st.booleans())  # fmt: skip
 def test_scores_equal_the_plain_c_by_p_by_k_computation(
-    psi: float, v: float, peers: list, turn_rate: float | None, away: float
+    psi: float, v: float, peers: list, turn_rate: float | None, away: float, silent: bool
 ) -> None:
     """The shortcuts (distinct headings' cos/sin, peers that cannot be nearest dropped)
-    give bit for bit the scores of the straightforward computation."""
+    give bit for bit the scores of the straightforward computation, silent radii too."""
     arr = np.array(peers, dtype=np.float64).reshape(-1, 4)
+    radii = np.abs(arr[:, 0] * 0.3) if silent else None  # some radius per peer [m]
     heads, speeds = escape.candidates(psi, v, 0.5, away, 24)
-    got = escape.predicted_min_separation((0.3, -0.2, psi), heads, speeds, arr, turn_rate, 0.1, 15)
+    got = escape.predicted_min_separation(
+        (0.3, -0.2, psi), heads, speeds, arr, turn_rate, 0.1, 15, radii
+    )
     if arr.shape[0] == 0:
         assert np.all(np.isinf(got))
         return
@@ -119,5 +122,8 @@ def test_scores_equal_the_plain_c_by_p_by_k_computation(
     t = k * 0.1
     dx = xs[:, None, :] - (arr[:, 0:1] + arr[:, 2:3] * t)[None]
     dy = ys[:, None, :] - (arr[:, 1:2] + arr[:, 3:4] * t)[None]
-    want = np.sqrt((dx * dx + dy * dy).reshape(len(heads), -1).min(axis=1))
+    if radii is not None:
+        want = (np.sqrt(dx * dx + dy * dy) - radii[None, :, None]).reshape(len(heads), -1).min(1)
+    else:
+        want = np.sqrt((dx * dx + dy * dy).reshape(len(heads), -1).min(axis=1))
     assert np.array_equal(got, want)

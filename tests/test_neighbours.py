@@ -86,20 +86,21 @@ def test_pairwise_escapes_equal_full_steps() -> None:
     assert emergencies > 0
 
 
-def test_a_stale_view_holds_every_uav_as_stale_peers_do() -> None:
-    sc = scenario.load("team4")
+@pytest.mark.parametrize("mode", ["default", "paper"])
+def test_a_stale_view_decides_as_stale_peers_do(mode: str) -> None:
+    """Every pose 2 s old (older than peer_timeout): silent peers in default mode, stale
+    ones (hold) in paper mode; the view takes the full path and decides the same."""
+    sc = scenario.load("team8")
     ids = sc.vehicle_ids()
     poses = {
-        u: Pose(stamp=0.0, uav=u, x=2.0 * i, y=0.0, heading=0.0, speed=0.5)
+        u: Pose(stamp=0.0, uav=u, x=1.5 * i, y=0.3 * i, heading=0.0, speed=0.5)
         for i, u in enumerate(ids)
     }
-    now = 2.0  # every pose 2 s old: older than peer_timeout
+    now = 2.0
     view = team_view(sorted(ids), {u: i for i, u in enumerate(sorted(ids))}, poses, 0.0)
     for u in ids:
-        a, b = (
-            OnboardCore(u, onboard_params(sc, u, "default")),
-            OnboardCore(u, onboard_params(sc, u, "default")),
-        )
+        a = OnboardCore(u, onboard_params(sc, u, mode))
+        b = OnboardCore(u, onboard_params(sc, u, mode))
         tgt = Target(stamp=now, uav=u, target=(5.0, 5.0), sector=0)
         a.on_target(tgt, now)
         b.on_target(tgt, now)
@@ -108,7 +109,8 @@ def test_a_stale_view_holds_every_uav_as_stale_peers_do() -> None:
             b.on_peer(poses[v])
         own = msgspec.structs.replace(poses[u], stamp=now)
         assert a.step(now, own) == b.step(now, own)
-        assert a.mode == "hold" and "stale" in a.reason
+        if mode == "paper":
+            assert a.mode == "hold" and "stale" in a.reason
 
 
 def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
