@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import msgspec
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from onboard.core import OnboardCore, params_from
@@ -140,11 +140,16 @@ MARGIN = 2.0 * SC.r_a  # [m] an escape target may lie r_a beyond a UAV at the re
 REGION = (0.0 - MARGIN, 6.0 + MARGIN)
 
 
+# a ghost heard once 2 m off: a silent obstacle that, until removed, keeps the emergency
+GHOST = wire.Pose(stamp=0.0, uav="ghost", x=1.0, y=1.0, heading=0.0, speed=0.0)
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     st.lists(st.one_of(poses, targets), max_size=20),
     st.lists(st.floats(0.0, wire.STAMP_MAX), min_size=1, max_size=5),
 )
+@example(hostile=[GHOST], times=[0.0])
 def test_onboard_core_survives_hostile_input_and_every_mode_ends(
     hostile: list, times: list[float]
 ) -> None:
@@ -157,24 +162,25 @@ def test_onboard_core_survives_hostile_input_and_every_mode_ends(
                 core.on_target(m, t)
         cmd, _ = core.step(t, _sane_pose("uav1", t, 3.0, 1.0))
         assert math.isfinite(cmd.heading) and 0.0 <= cmd.speed <= SC.vehicles[0].speed
-    # then sane input: the real peer far away, a real target inside the region
+    # then sane input: the real peer far away, a real target inside the region. A ghost
+    # peer's token going ends nothing (a silent peer stays an obstacle, onboard/core.py);
+    # the operator's removal does, as it would for a real vehicle heard no more.
     t = 1.0
+    ghosts = {m.uav for m in hostile if isinstance(m, wire.Pose)} - {"uav1", "uav2"}
     for _ in range(40):
         core.on_peer(_sane_pose("uav2", t, 5.8, 5.8))
-        for ghost in [m.uav for m in hostile if isinstance(m, wire.Pose)]:
+        for ghost in ghosts:
             core.on_peer_left(ghost, t)
+            if t >= 2.0:
+                core.on_removed(ghost, wire.STAMP_MAX)
         core.on_target(wire.Target(stamp=t, uav="uav1", target=(1.0, 1.0), sector=0), t)
         cmd, status = core.step(t, _sane_pose("uav1", t, 3.0, 1.0))
         if status is not None and status.target is not None:  # escape point or the target
             assert all(REGION[0] <= c <= REGION[1] for c in status.target)
         t += 0.1
-    # a hostile peer pose stays until it is heard again or leaves: only uav2 is sane here
-    far = all(
-        math.hypot(p.x - 3.0, p.y - 1.0) >= SC.r_a for pid, p in core.peers.items() if pid != "uav2"
-    )
-    if far:
-        assert core.mode in ("transit", "hold")
-        assert core.mode == "transit" or "stale" in core.reason  # a ghost that never left
+    # removed, the ghosts are gone; only uav2, sane and far, remains: every mode has ended
+    assert set(core.peers) <= {"uav2"}
+    assert core.mode == "transit", core.reason
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
