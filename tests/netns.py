@@ -1,0 +1,239 @@
+"""Private network namespaces for network-fault tests: a ground namespace and one per onboard.
+
+The ground namespace holds the Zenoh router (``patrol router``), the planner and the
+recorder (clients of the router) and the sim. Each onboard sits in its own
+namespace, as on its helicopter's companion computer, with two veth pairs to the
+ground namespace:
+
+- the **radio** (``10.0.K.2`` on the UAV's side, ``10.0.K.1`` on the ground's): the
+  onboard's link to the router, so to the planner and to its peers. Faults are put
+  here: netem's loss and delay, or a cut (loss 100 %: packets vanish as out of
+  radio range, the sockets stay open). The kernel this is tested on has no
+  ``sch_netem``, so the radio is a pair of TUN devices joined by a user-space
+  forwarder that applies them (tests/radiolink.py) rather than a veth pair with
+  ``tc qdisc ... netem``; the faults are the same.
+- the **vehicle bus** (``10.1.K.2`` / ``10.1.K.1``): the onboard's link to its vehicle.
+  The sim stands in for every vehicle, so the onboard reaches it over this bus (a
+  direct Zenoh peer link to the sim) and never through the radio: a cut radio
+  leaves a UAV its own vehicle, as on a real helicopter, where the flight
+  controller is wired to the companion computer.
+
+Names carry a per-run prefix (``pt<pid>x<n>``): helpers run the suite at the same
+time on one machine, and every namespace (so every device in it) is deleted and
+every forwarder stopped in ``close()``. Traffic only ever goes to these namespaces.
+Creating a namespace needs root (CAP_NET_ADMIN and CAP_SYS_ADMIN); :func:`require`
+fails the test with one line when that, ``ip`` or ``/dev/net/tun`` is missing.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+_SEQ = itertools.count()
+ROUTER_PORT = 7447  # inside the private namespaces: no other process listens there
+SIM_PORT = 7448
+
+
+class NetnsError(AssertionError):
+    """The namespaces could not be made: an assertion, so the test fails with its line."""
+
+
+def _ip(*args: str) -> None:
+    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+    if r.returncode != 0:
+        raise NetnsError(f"ip {' '.join(args)}: {r.stderr.strip()}")
+
+
+def require() -> None:
+    """Fail (not skip) with one line if this machine cannot make network namespaces."""
+    if shutil.which("ip") is None:
+        raise NetnsError("network-fault tests need `ip` (apt-get install iproute2)")
+    if not Path("/dev/net/tun").exists():
+        raise NetnsError("network-fault tests need /dev/net/tun (the radio's TUN devices)")
+    if os.geteuid() != 0:
+        raise NetnsError("network-fault tests need root (ip netns add); CI runs them as root")
+
+
+class Net:
+    """The namespaces of one test run (see the module docstring); use :func:`net`."""
+
+    def __init__(self, uavs: list[str]) -> None:
+        require()
+        self.prefix = f"pt{os.getpid()}x{next(_SEQ)}"
+        self.ground = f"{self.prefix}g"
+        self.uavs = list(uavs)
+        self.ns = {u: f"{self.prefix}u{k}" for k, u in enumerate(self.uavs, 1)}
+        self.index = {u: k for k, u in enumerate(self.uavs, 1)}
+        self._made: list[str] = []
+        self._links: dict[str, subprocess.Popen[str]] = {}
+        try:
+            self._make()
+        except BaseException:
+            self.close()
+            raise
+
+    def _add_ns(self, name: str) -> None:
+        _ip("netns", "add", name)
+        self._made.append(name)
+        _ip("-n", name, "link", "set", "lo", "up")
+
+    def _make(self) -> None:
+        self._add_ns(self.ground)
+        for u in self.uavs:
+            k = self.index[u]
+            ns = self.ns[u]
+            self._add_ns(ns)
+            # the vehicle bus: a veth pair, made inside the namespaces (names never meet)
+            _ip(
+                *("-n", self.ground, "link", "add", f"bus{k}", "type", "veth"),
+                *("peer", "name", "bus", "netns", ns),
+            )
+            self._address(self.ground, f"bus{k}", f"10.1.{k}.1/24")
+            self._address(ns, "bus", f"10.1.{k}.2/24")
+            # the radio: two TUN devices and the forwarder between them
+            link = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "tests.radiolink",
+                    self.ground,
+                    f"radio{k}",
+                    ns,
+                    "radio",
+                    "--seed",
+                    str(k),
+                ],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            self._links[u] = link
+            assert link.stdout is not None
+            ready = link.stdout.readline()
+            if not ready.startswith('{"ready"'):
+                raise NetnsError(f"the radio forwarder of {u} did not start (exit {link.poll()})")
+            _ip(
+                "-n",
+                self.ground,
+                "addr",
+                "add",
+                f"10.0.{k}.1",
+                "peer",
+                f"10.0.{k}.2",
+                *("dev", f"radio{k}"),
+            )
+            _ip("-n", self.ground, "link", "set", f"radio{k}", "up")
+            _ip("-n", ns, "addr", "add", f"10.0.{k}.2", "peer", f"10.0.{k}.1", "dev", "radio")
+            _ip("-n", ns, "link", "set", "radio", "up")
+
+    @staticmethod
+    def _address(ns: str, dev: str, cidr: str) -> None:
+        _ip("-n", ns, "addr", "add", cidr, "dev", dev)
+        _ip("-n", ns, "link", "set", dev, "up")
+
+    # --- endpoints -------------------------------------------------------------------
+
+    def router_listen(self) -> list[str]:
+        """The router's endpoints: the ground's loopback and each UAV's radio."""
+        return [f"tcp/127.0.0.1:{ROUTER_PORT}"] + [
+            f"tcp/10.0.{k}.1:{ROUTER_PORT}" for k in self.index.values()
+        ]
+
+    def router_local(self) -> str:
+        return f"tcp/127.0.0.1:{ROUTER_PORT}"
+
+    def router_radio(self, uav: str) -> str:
+        return f"tcp/10.0.{self.index[uav]}.1:{ROUTER_PORT}"
+
+    def sim_listen(self) -> list[str]:
+        """The sim's endpoints: one on each UAV's vehicle bus."""
+        return [f"tcp/10.1.{k}.1:{SIM_PORT}" for k in self.index.values()]
+
+    def sim_bus(self, uav: str) -> str:
+        return f"tcp/10.1.{self.index[uav]}.1:{SIM_PORT}"
+
+    def onboard_listen(self, uav: str) -> str:
+        """A peer listens somewhere; here on its namespace's loopback, which no one else
+        can reach (so gossip cannot open a path around the radio)."""
+        return "tcp/127.0.0.1:7449"
+
+    # --- running in a namespace ------------------------------------------------------
+
+    def exec_prefix(self, uav: str | None) -> list[str]:
+        """The command prefix that runs a program in a UAV's namespace (None: the ground's)."""
+        return ["ip", "netns", "exec", self.ground if uav is None else self.ns[uav]]
+
+    # --- faults ----------------------------------------------------------------------
+
+    def _ask(self, uav: str, command: str) -> dict[str, Any]:
+        link = self._links[uav]
+        assert link.stdin is not None and link.stdout is not None
+        link.stdin.write(command + "\n")
+        link.stdin.flush()
+        answer = json.loads(link.stdout.readline() or "{}")
+        if "error" in answer or not answer:
+            raise NetnsError(f"radio of {uav}: {command!r}: {answer or 'no answer'}")
+        return dict(answer)
+
+    def set_radio(self, uav: str, loss: float = 0.0, delay: float = 0.0) -> dict[str, Any]:
+        """netem's ``loss LOSS*100% delay DELAY*1000ms`` on `uav`'s radio, each direction on
+        its own (loss in [0, 1], delay [s] wall); the counters so far."""
+        return self._ask(uav, f"set {loss!r} {delay!r}")
+
+    def cut(self, uav: str) -> dict[str, Any]:
+        """The radio goes silent both ways (loss 100 %)."""
+        return self.set_radio(uav, 1.0, 0.0)
+
+    def restore(self, uav: str, loss: float = 0.0, delay: float = 0.0) -> dict[str, Any]:
+        """The radio back (clean, or to the given faults)."""
+        return self.set_radio(uav, loss, delay)
+
+    def radio_counters(self, uav: str) -> dict[str, Any]:
+        """Packets received, dropped by the loss draw, delivered, per direction
+        (``a->b`` ground to UAV, ``b->a`` UAV to ground)."""
+        return self._ask(uav, "stats")
+
+    def close(self) -> None:
+        """Stop the forwarders (their TUN devices go with them), delete every namespace made
+        (their veths go with them)."""
+        for link in self._links.values():
+            if link.stdin is not None:
+                link.stdin.close()
+            try:
+                link.wait(10)
+            except subprocess.TimeoutExpired:
+                link.kill()
+                link.wait()
+            if link.stdout is not None:
+                link.stdout.close()
+        self._links.clear()
+        for name in reversed(self._made):
+            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
+        self._made.clear()
+
+
+@contextmanager
+def net(uavs: list[str]) -> Iterator[Net]:
+    n = Net(uavs)
+    try:
+        yield n
+    finally:
+        n.close()
+
+
+def leftover(prefix: str) -> list[str]:
+    """Namespaces of `prefix` still there (for the teardown test)."""
+    return (
+        [p.name for p in Path("/run/netns").glob(f"{prefix}*")]
+        if Path("/run/netns").exists()
+        else []
+    )
