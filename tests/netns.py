@@ -1,22 +1,25 @@
 """Private network namespaces for network-fault tests: a ground namespace and one per onboard.
 
-The ground namespace holds the Zenoh router (``patrol router``), the planner and the
-recorder (clients of the router) and the sim. Each onboard sits in its own
-namespace, as on its helicopter's companion computer, with two veth pairs to the
-ground namespace:
+The ground namespace holds the ground's Zenoh router (``patrol router``), the
+planner and the recorder (clients of it) and the sim. Each UAV has its own
+namespace, as its helicopter's companion computer: a Zenoh router of its own (the
+usual Zenoh deployment on a robot) and the onboard, a client of it. Two links
+join a UAV's namespace to the ground's:
 
 - the **radio** (``10.0.K.2`` on the UAV's side, ``10.0.K.1`` on the ground's): the
-  onboard's link to the router, so to the planner and to its peers. Faults are put
-  here: netem's loss and delay, or a cut (loss 100 %: packets vanish as out of
-  radio range, the sockets stay open). The kernel this is tested on has no
-  ``sch_netem``, so the radio is a pair of TUN devices joined by a user-space
-  forwarder that applies them (tests/radiolink.py) rather than a veth pair with
-  ``tc qdisc ... netem``; the faults are the same.
-- the **vehicle bus** (``10.1.K.2`` / ``10.1.K.1``): the onboard's link to its vehicle.
-  The sim stands in for every vehicle, so the onboard reaches it over this bus (a
-  direct Zenoh peer link to the sim) and never through the radio: a cut radio
-  leaves a UAV its own vehicle, as on a real helicopter, where the flight
-  controller is wired to the companion computer.
+  UAV's router joins the ground's router over it, so all the UAV's traffic with
+  the planner and its peers crosses it. Faults are put here: netem's loss and
+  delay, or a cut (loss 100 %: packets vanish as out of radio range, the sockets
+  stay open). The kernel this is tested on has no ``sch_netem`` (``tc qdisc ...
+  netem`` answers "Specified qdisc kind is unknown"), so the radio is a pair of TUN
+  devices joined by a user-space forwarder that applies netem's loss and delay
+  (tests/radiolink.py) rather than a veth pair with ``tc qdisc ... netem``.
+- the **vehicle bus** (``10.1.K.2`` / ``10.1.K.1``, a veth pair): the sim stands in
+  for every vehicle, so it joins each UAV's router over that UAV's bus, as a Zenoh
+  peer (a peer does not forward between routers: nothing crosses from one UAV to
+  another or to the ground through the sim). A cut radio leaves a UAV its own
+  vehicle, as on a real helicopter whose flight controller is wired to the
+  companion computer.
 
 Names carry a per-run prefix (``pt<pid>x<n>``): helpers run the suite at the same
 time on one machine, and every namespace (so every device in it) is deleted and
@@ -143,28 +146,30 @@ class Net:
     # --- endpoints -------------------------------------------------------------------
 
     def router_listen(self) -> list[str]:
-        """The router's endpoints: the ground's loopback and each UAV's radio."""
-        return [f"tcp/127.0.0.1:{ROUTER_PORT}"] + [
+        """The ground router's endpoints: the ground's loopback and each UAV's radio."""
+        return [self.router_local()] + [
             f"tcp/10.0.{k}.1:{ROUTER_PORT}" for k in self.index.values()
         ]
 
     def router_local(self) -> str:
+        """A router in its own namespace, on that namespace's loopback."""
         return f"tcp/127.0.0.1:{ROUTER_PORT}"
 
     def router_radio(self, uav: str) -> str:
+        """The ground router, seen from `uav`'s namespace (over its radio)."""
         return f"tcp/10.0.{self.index[uav]}.1:{ROUTER_PORT}"
 
-    def sim_listen(self) -> list[str]:
-        """The sim's endpoints: one on each UAV's vehicle bus."""
-        return [f"tcp/10.1.{k}.1:{SIM_PORT}" for k in self.index.values()]
+    def uav_router_listen(self, uav: str) -> list[str]:
+        """`uav`'s router: its namespace's loopback (the onboard) and its vehicle bus (the sim)."""
+        return [self.router_local(), self.sim_bus(uav)]
 
     def sim_bus(self, uav: str) -> str:
-        return f"tcp/10.1.{self.index[uav]}.1:{SIM_PORT}"
+        """`uav`'s router, seen from the ground (over its vehicle bus)."""
+        return f"tcp/10.1.{self.index[uav]}.2:{ROUTER_PORT}"
 
-    def onboard_listen(self, uav: str) -> str:
-        """A peer listens somewhere; here on its namespace's loopback, which no one else
-        can reach (so gossip cannot open a path around the radio)."""
-        return "tcp/127.0.0.1:7449"
+    def sim_listen(self) -> str:
+        """The sim listens somewhere as a peer: the ground's loopback, beside the router."""
+        return f"tcp/127.0.0.1:{SIM_PORT}"
 
     # --- running in a namespace ------------------------------------------------------
 

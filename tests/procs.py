@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -46,14 +46,18 @@ def wait_for(pred: Callable[[], bool], what: str, timeout: float = DEADLINE) -> 
 class Proc:
     """A child process ``python -m MODULE ...``; its stderr goes to a file in the test's tmp dir."""
 
-    def __init__(self, tmp: Path, name: str, module: str, *args: str) -> None:
+    def __init__(
+        self, tmp: Path, name: str, module: str, *args: str, prefix: Sequence[str] = ()
+    ) -> None:
+        """`prefix` goes before the command, e.g. ``ip netns exec NS`` (which execs it, so
+        the signals still reach the Python process)."""
         self.name = name
         self.err_path = tmp / f"{name.replace(' ', '_')}.stderr"
         self.out_path = tmp / f"{name.replace(' ', '_')}.stdout"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in stop()
         self._out = open(self.out_path, "wb")  # noqa: SIM115
         self.p = subprocess.Popen(
-            [sys.executable, "-m", module, *args],
+            [*prefix, sys.executable, "-m", module, *args],
             stdin=subprocess.DEVNULL,
             stdout=self._out,
             stderr=self._err,

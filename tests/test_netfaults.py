@@ -1,0 +1,303 @@
+"""Network faults: each onboard in its own network namespace, its radio cut or made lossy.
+
+Real processes in private namespaces (tests/netns.py): the ground's router
+(``patrol router``), planner, recorder and sim in the ground namespace; in each UAV's
+namespace its own router, joined to the ground's over the UAV's radio, and the
+onboard, a client of it; the sim reaches each UAV's router over that UAV's vehicle
+bus. The separation is read back from the recorder's MCAP log with the report's code
+(patrol.analysis.report: the sim's true states).
+
+Wall time: the radio's delay is wall time, so these runs are at ``--speedup 1``
+(200 ms of radio delay is then 200 ms of the UAVs' time, as the issue means it;
+at speed-up 5 it would be a full second of sim time).
+
+These tests need root (network namespaces): without it they fail with one line
+(tests/netns.py ``require``), they do not skip; CI runs as root.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from patrol import wire
+from patrol.analysis import report
+from patrol.log import contract
+from patrol.log.recover import read_complete
+from tests import netns
+from tests.procs import DEADLINE, Proc, wait_for
+
+SCENARIO = "three_uavs"  # built in: three helicopters over a 4 x 4 grid, 0.5 m/s
+UAVS = ["uav1", "uav2", "uav3"]
+
+# A Zenoh session in a UAV's namespace, a client of that UAV's router: what the UAV
+# says while its radio is cut.
+WATCH = """
+import json, sys, zenoh
+cfg = zenoh.Config()
+cfg.insert_json5("mode", '"client"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+with zenoh.open(cfg) as s:
+    sub = s.declare_subscriber(sys.argv[2], zenoh.handlers.FifoChannel(1 << 16))
+    print("ready", flush=True)
+    for sample in sub:
+        print(sample.payload.to_string(), flush=True)
+"""
+
+
+@dataclass
+class Team:
+    """The processes of one run and the log they write."""
+
+    net: netns.Net
+    tmp: Path
+    log_path: Path
+    procs: dict[str, Proc] = field(default_factory=dict)
+
+    def stderr(self) -> str:
+        return "\n".join(f"--- {n}\n{p.stderr()[-2000:]}" for n, p in self.procs.items())
+
+    def records(self) -> list[tuple[str, float, object]]:
+        """Every message flushed to the log so far, decoded (topic, log time [s], message)."""
+        out: list[tuple[str, float, object]] = []
+        if not self.log_path.exists():
+            return out
+        for topic, t, data in read_complete(self.log_path):
+            if wire.type_of_key(topic) is None:
+                continue
+            try:
+                out.append((topic, t, wire.decode(topic, data)))
+            except wire.DecodeError:
+                continue
+        return out
+
+    def alive(self) -> None:
+        dead = {n: p.p.returncode for n, p in self.procs.items() if p.p.poll() is not None}
+        if dead:
+            raise AssertionError(f"processes exited {dead}\n{self.stderr()}")
+
+
+def clock_of(recs: list[tuple[str, float, object]]) -> float:
+    return max((t for k, t, _ in recs if k == wire.CLOCK_KEY), default=0.0)
+
+
+def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
+    return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
+
+
+@contextmanager
+def team(tmp: Path, net: netns.Net, duration: float) -> Iterator[Team]:
+    """Router, planner, recorder, sim (ground) and one onboard per UAV namespace."""
+    g = net.exec_prefix(None)
+    t = Team(net, tmp, tmp / "run.mcap")
+    local = ["--mode", "client", "--connect", net.router_local()]
+    sc = ["--scenario", SCENARIO]
+    try:
+        listen = [a for ep in net.router_listen() for a in ("--listen", ep)]
+        t.procs["router"] = Proc(
+            tmp, "router", "patrol.cli", "router", *listen, "--no-multicast-scouting", prefix=g
+        )
+        wait_for(lambda: "listening on" in t.procs["router"].stderr(), "the router")
+        t.procs["planner"] = Proc(tmp, "planner", "planner", *sc, *local, prefix=g)
+        t.procs["recorder"] = Proc(
+            tmp, "recorder", "recorder", *sc, *local, "--log", str(t.log_path), prefix=g
+        )
+        for u in UAVS:
+            ns = net.exec_prefix(u)
+            listen = [a for ep in net.uav_router_listen(u) for a in ("--listen", ep)]
+            t.procs[f"router {u}"] = Proc(
+                tmp,
+                f"router {u}",
+                "patrol.cli",
+                "router",
+                *listen,
+                *("--connect", net.router_radio(u), "--no-multicast-scouting"),
+                prefix=ns,
+            )
+            wait_for(lambda u=u: "listening on" in t.procs[f"router {u}"].stderr(), f"{u}'s router")
+            t.procs[f"onboard {u}"] = Proc(
+                tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *local, prefix=ns
+            )
+        waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
+        waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
+        bus = ["--listen", net.sim_listen(), "--connect", net.router_local()]
+        bus += [a for u in UAVS for a in ("--connect", net.sim_bus(u))]
+        t.procs["sim"] = Proc(
+            tmp,
+            "sim",
+            "sim",
+            *sc,
+            *bus,
+            *("--speedup", "1", "--duration", str(duration)),
+            *waits,
+            prefix=g,
+        )
+        yield t
+    finally:
+        # the sim first (the clock stops), the recorder last (it finalises the log)
+        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder"]
+        order += [f"router {u}" for u in UAVS] + ["router"]
+        for name in order:
+            if name in t.procs:
+                t.procs[name].stop()
+
+
+def until(t: Team, pred: object, what: str, timeout: float = DEADLINE) -> None:
+    def check() -> bool:
+        t.alive()
+        return bool(pred())  # type: ignore[operator]
+
+    wait_for(check, what, timeout)
+
+
+@contextmanager
+def watcher(net: netns.Net, uav: str, key: str) -> Iterator[subprocess.Popen[str]]:
+    w = subprocess.Popen(
+        [*net.exec_prefix(uav), sys.executable, "-c", WATCH, net.router_local(), key],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert w.stdout is not None
+        assert w.stdout.readline().strip() == "ready", w.stderr.read() if w.stderr else ""
+        yield w
+    finally:
+        w.terminate()
+        w.wait(DEADLINE)
+
+
+def separation(log_path: Path) -> report.Report:
+    assert contract.check(log_path) == []
+    return report.analyse(report.load(log_path), log_path)
+
+
+def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(tmp_path: Path) -> None:
+    """uav1's radio silent for 10 s (wall) mid-patrol: its onboard, still on its vehicle,
+    finds the planner silent and holds; the others keep it as a silent peer; no sample
+    below r_s; after the radio returns the planner assigns uav1 sectors again."""
+    cut_for = 10.0  # [s] wall (= sim time at speed-up 1)
+    with netns.net(UAVS) as net, team(tmp_path, net, duration=120.0) as t:
+        until(
+            t,
+            lambda: (
+                {a.uav for a in assignments(t.records())} == set(UAVS)
+                and clock_of(t.records()) >= 8.0
+            ),
+            "the patrol to run (assignments for every UAV, 8 s)",
+        )
+        with watcher(net, "uav1", wire.status_key("uav1")) as w:
+            t_cut = clock_of(t.records())
+            before = net.cut("uav1")
+            end = time.monotonic() + cut_for
+            wait_for(lambda: time.monotonic() >= end, "the cut", cut_for + 5.0)
+            during = net.restore("uav1")
+            w.terminate()
+            said = [json.loads(line) for line in w.communicate(timeout=DEADLINE)[0].splitlines()]
+        t_back = clock_of(t.records())
+        until(
+            t,
+            lambda: any(
+                a.uav == "uav1" and a.stamp > t_back + 0.5 for a in assignments(t.records())
+            ),
+            "a new assignment for uav1 after the radio returns",
+        )
+        t_end = clock_of(t.records())
+    rep = separation(t.log_path)
+    figures = {
+        "t_cut": t_cut,
+        "t_back": t_back,
+        "t_end": t_end,
+        "min_separation": rep.min_separation,
+        "time_below_r_s": rep.time_below_r_s,
+        "assignments": rep.assignments,
+        "radio uav1 during the cut": {k: during[k] for k in ("a->b", "b->a")},
+        "radio uav1 before": {k: before[k] for k in ("a->b", "b->a")},
+    }
+    print(json.dumps(figures))
+    err = t.stderr()
+    assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
+    assert rep.time_below_r_s == 0.0, figures
+    # the cut was a cut: the radio dropped packets both ways and delivered none
+    for way in ("a->b", "b->a"):
+        assert during[way]["dropped"] > before[way]["dropped"], figures
+        assert during[way]["delivered"] == before[way]["delivered"], figures
+    # uav1 on its own: its onboard saw the planner silent and held (or escaped), commanding
+    # its vehicle all along (the sim's failsafe never had to hover it)
+    in_cut = [s for s in said if s["stamp"] > t_cut + 2.0]
+    assert in_cut, said
+    assert all(s["mode"] in ("hold", "emergency") for s in in_cut), in_cut
+    assert any(s["reason"] == "planner silent" for s in in_cut), in_cut
+    assert "uav1: no command since" not in t.procs["sim"].stderr(), err
+    log = report.load(t.log_path)
+    speeds = [
+        r.msg.speed
+        for r in log.records
+        if r.topic == wire.state_key("uav1") and t_cut + 3.0 < r.log_time < t_back - 0.5
+    ]
+    escaped = any(s["mode"] == "emergency" for s in in_cut)
+    assert speeds and (escaped or max(speeds) == 0.0), speeds  # a hover, unless it escaped
+    # the others went on hearing of uav1 as a silent peer (section 1)
+    others = [
+        r.msg
+        for r in log.records
+        if isinstance(r.msg, wire.Status) and r.msg.uav != "uav1" and t_cut < r.msg.stamp < t_back
+    ]
+    assert any("uav1" in s.reason for s in others), [(s.uav, s.mode, s.reason) for s in others]
+    assert "uav1 left" not in t.procs["planner"].stderr(), t.procs["planner"].stderr()
+    assert "Traceback" not in err, err
+
+
+def test_lossy_delayed_radios_keep_separation_and_the_patrol_goes_on(tmp_path: Path) -> None:
+    """30 % loss and 200 ms delay each way on every UAV's radio for a short patrol
+    (benchmarks/netfaults.py runs the issue's 600 s): no sample below r_s, and the planner
+    goes on assigning sectors to every UAV."""
+    duration = 30.0  # [s] sim = wall at speed-up 1
+    with netns.net(UAVS) as net:
+        for u in UAVS:
+            net.set_radio(u, 0.3, 0.2)
+        with team(tmp_path, net, duration=duration) as t:
+            until(
+                t,
+                lambda: clock_of(t.records()) >= duration - 0.2,
+                "the patrol to run its duration",
+                timeout=duration * 3 + DEADLINE,
+            )
+            counters = {u: net.radio_counters(u) for u in UAVS}
+    rep = separation(t.log_path)
+    recs = reader_assignments(t.log_path)
+    per_uav = {u: len([a for a in recs if a.uav == u]) for u in UAVS}
+    late = {u: max((a.stamp for a in recs if a.uav == u), default=0.0) for u in UAVS}
+    figures = {
+        "min_separation": rep.min_separation,
+        "time_below_r_s": rep.time_below_r_s,
+        "assignments": per_uav,
+        "last assignment": late,
+        "radios": {u: {k: c[k] for k in ("a->b", "b->a")} for u, c in counters.items()},
+    }
+    print(json.dumps(figures))
+    assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
+    assert rep.time_below_r_s == 0.0, figures
+    for u, c in counters.items():
+        for way in ("a->b", "b->a"):
+            got = c[way]["dropped"] / max(1, c[way]["received"])
+            assert 0.2 < got < 0.4, (u, way, figures)  # the loss was applied
+    # the patrol goes on: every UAV got at least two sectors, one in the second half
+    for u in UAVS:
+        assert per_uav[u] >= 2, figures
+        assert late[u] > duration / 2, figures
+    assert not math.isnan(rep.duration)
+
+
+def reader_assignments(path: Path) -> list[wire.Assignment]:
+    log = report.load(path)
+    return [r.msg for r in log.records if isinstance(r.msg, wire.Assignment)]
