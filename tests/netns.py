@@ -19,7 +19,11 @@ join a UAV's namespace to the ground's:
   peer (a peer does not forward between routers: nothing crosses from one UAV to
   another or to the ground through the sim). A cut radio leaves a UAV its own
   vehicle, as on a real helicopter whose flight controller is wired to the
-  companion computer.
+  companion computer. The vehicle's traffic (``patrol/sim/**``: the clock and the
+  states; ``patrol/uav/*/command``) is kept off the radio by the UAV router's access
+  control (:func:`uav_router_config`): else the sim's messages would also reach the
+  ground a second time through every UAV's router and radio, late, and the radio
+  backlog after a cut replays ten seconds of old clock ticks.
 
 Names carry a per-run prefix (``pt<pid>x<n>``): helpers run the suite at the same
 time on one machine, and every namespace (so every device in it) is deleted and
@@ -224,6 +228,31 @@ class Net:
         for name in reversed(self._made):
             subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=30)
         self._made.clear()
+
+
+VEHICLE_KEYS = ["patrol/sim/**", "patrol/uav/*/command"]
+
+
+def uav_router_config(path: Path) -> Path:
+    """A UAV router's Zenoh config: the vehicle's keys never cross the radio (either way)."""
+    deny = {
+        "id": "vehicle-off-the-radio",
+        "permission": "deny",
+        "flows": ["egress", "ingress"],
+        "messages": ["put", "delete", "declare_subscriber"],
+        "key_exprs": VEHICLE_KEYS,
+    }
+    cfg = {
+        "access_control": {
+            "enabled": True,
+            "default_permission": "allow",
+            "rules": [deny],
+            "subjects": [{"id": "radio", "interfaces": ["radio"]}],
+            "policies": [{"id": "radio", "rules": [deny["id"]], "subjects": ["radio"]}],
+        }
+    }
+    path.write_text(json.dumps(cfg, indent=2))
+    return path
 
 
 @contextmanager

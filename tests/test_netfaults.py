@@ -120,6 +120,7 @@ def team(tmp: Path, net: netns.Net, duration: float) -> Iterator[Team]:
                 "router",
                 *listen,
                 *("--connect", net.router_radio(u), "--no-multicast-scouting"),
+                *("--zenoh-config", str(netns.uav_router_config(tmp / f"router-{u}.json5"))),
                 prefix=ns,
             )
             wait_for(lambda u=u: "listening on" in t.procs[f"router {u}"].stderr(), f"{u}'s router")
