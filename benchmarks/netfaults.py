@@ -1,0 +1,75 @@
+"""The issue's long network-fault run: lossy, delayed radios for a whole patrol.
+
+    sudo .venv/bin/python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2
+
+Root (network namespaces). The same set-up as tests/test_netfaults.py (tests/netns.py:
+the ground's router, planner, recorder and sim; a namespace per UAV with its router and
+onboard; radios with netem's loss and delay in user space) for the built-in
+``three_uavs`` scenario at speed-up 1 (the radio's delay is wall time). Prints one JSON
+object: minimum separation and time below r_s (from the MCAP log, patrol.analysis.report),
+assignments per UAV and the last one's time, time in hold per UAV, and each radio's
+packet counters (received, dropped by the loss draw, delivered; a->b is ground to UAV).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from patrol import wire
+from patrol.analysis import report
+from tests import netns
+from tests.test_netfaults import UAVS, clock_of, separation, team, until
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=600.0, help="sim = wall seconds")
+    p.add_argument("--loss", type=float, default=0.3, help="per packet, each way, in [0, 1]")
+    p.add_argument("--delay", type=float, default=0.2, help="[s] wall, each way")
+    p.add_argument("--keep", help="directory for the log and the processes' stderr")
+    args = p.parse_args()
+    tmp = Path(args.keep or tempfile.mkdtemp(prefix="netfaults-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    with netns.net(UAVS) as net:
+        for u in UAVS:
+            net.set_radio(u, args.loss, args.delay)
+        with team(tmp, net, duration=args.duration) as t:
+            until(
+                t,
+                lambda: clock_of(t.records()) >= args.duration - 0.2,
+                "the patrol to run its duration",
+                timeout=args.duration * 2 + 120.0,
+            )
+            counters = {u: net.radio_counters(u) for u in UAVS}
+    rep = separation(t.log_path)
+    recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
+    out = {
+        "duration": args.duration,
+        "loss": args.loss,
+        "delay": args.delay,
+        "wall": round(time.monotonic() - t0, 1),
+        "min_separation": rep.min_separation,
+        "min_separation_pair": rep.min_separation_pair,
+        "time_below_r_s": rep.time_below_r_s,
+        "assignments": {u: len([a for a in recs if a.uav == u]) for u in UAVS},
+        "last_assignment": {
+            u: max((a.stamp for a in recs if a.uav == u), default=None) for u in UAVS
+        },
+        "hold": rep.idle_time,
+        "radios": {u: {k: c[k] for k in ("a->b", "b->a")} for u, c in counters.items()},
+        "log": str(t.log_path),
+    }
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
