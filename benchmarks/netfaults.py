@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
@@ -25,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from patrol import wire
 from patrol.analysis import report
 from tests import netns
-from tests.test_netfaults import UAVS, clock_of, separation, team, until
+from tests.test_netfaults import UAVS, separation, team, until
 
 
 def main() -> int:
@@ -35,6 +36,8 @@ def main() -> int:
     p.add_argument("--delay", type=float, default=0.2, help="[s] wall, each way")
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
     args = p.parse_args()
+    # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces are deleted
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
     tmp = Path(args.keep or tempfile.mkdtemp(prefix="netfaults-"))
     tmp.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -44,9 +47,10 @@ def main() -> int:
         with team(tmp, net, duration=args.duration) as t:
             until(
                 t,
-                lambda: clock_of(t.records()) >= args.duration - 0.2,
-                "the patrol to run its duration",
+                lambda: t.procs["sim"].p.poll() is not None,
+                "the sim to run its duration",
                 timeout=args.duration * 2 + 120.0,
+                may_end="sim",
             )
             counters = {u: net.radio_counters(u) for u in UAVS}
     rep = separation(t.log_path)

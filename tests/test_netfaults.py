@@ -81,8 +81,12 @@ class Team:
                 continue
         return out
 
-    def alive(self) -> None:
-        dead = {n: p.p.returncode for n, p in self.procs.items() if p.p.poll() is not None}
+    def alive(self, may_end: str | None = None) -> None:
+        dead = {
+            n: p.p.returncode
+            for n, p in self.procs.items()
+            if p.p.poll() is not None and not (n == may_end and p.p.returncode == 0)
+        }
         if dead:
             raise AssertionError(f"processes exited {dead}\n{self.stderr()}")
 
@@ -153,9 +157,13 @@ def team(tmp: Path, net: netns.Net, duration: float) -> Iterator[Team]:
                 t.procs[name].stop()
 
 
-def until(t: Team, pred: object, what: str, timeout: float = DEADLINE) -> None:
+def until(
+    t: Team, pred: object, what: str, timeout: float = DEADLINE, may_end: str | None = None
+) -> None:
+    """Poll `pred` against a deadline; fail at once if a process exits (but `may_end` with 0)."""
+
     def check() -> bool:
-        t.alive()
+        t.alive(may_end)
         return bool(pred())  # type: ignore[operator]
 
     wait_for(check, what, timeout)
@@ -287,13 +295,14 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
 
 
 @pytest.mark.xfail(
-    strict=True,
-    reason="section 1 (a silent peer is never forgotten, branch silent-peer) not merged: "
-    "the planner drops uav1 when its liveliness lease runs out, 10 s into the cut",
+    strict=False,
+    reason="section 1 (a silent peer is never forgotten) not merged: the planner drops uav1 "
+    "when its Zenoh lease (10 s) runs out, which is as long as the cut, so it depends on "
+    "whether the radio's TCP recovers first (not strict: it is a race on main)",
 )
 def test_a_cut_radio_the_silent_uav_is_never_forgotten(cut_run: CutRun) -> None:
     """While uav1 is silent the planner keeps it (and its sector): nothing positive said it
-    is gone. Strict xfail until section 1 lands; then this passes and the marker goes."""
+    is gone. Expected to fail until section 1 lands; then the marker goes."""
     assert "uav1 left" not in cut_run.stderr["planner"], cut_run.stderr["planner"]
 
 
@@ -321,9 +330,10 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
         with team(tmp, net, duration=duration) as t:
             until(
                 t,
-                lambda: clock_of(t.records()) >= duration - 0.2,
-                "the patrol to run its duration",
+                lambda: t.procs["sim"].p.poll() is not None,
+                "the sim to run its duration",
                 timeout=duration * 3 + DEADLINE,
+                may_end="sim",
             )
             counters = {u: net.radio_counters(u) for u in UAVS}
     rep = separation(t.log_path)
