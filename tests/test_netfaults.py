@@ -272,7 +272,10 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
         assert r.during[way]["delivered"] == r.before[way]["delivered"], figures
     # uav1 on its own: its onboard saw the planner silent and held (or escaped), commanding
     # its vehicle all along (the sim's failsafe never had to hover it)
-    in_cut = [s for s in r.said if s["stamp"] > t_cut + 2.0]
+    # t_cut is the log's clock when the radio went, up to a second behind the sim (the
+    # recorder flushes every second); the hold starts target_timeout (1.5 s) after the cut
+    settled = t_cut + 3.5
+    in_cut = [s for s in r.said if s["stamp"] > settled]
     assert in_cut, r.said
     assert all(s["mode"] in ("hold", "emergency") for s in in_cut), in_cut
     assert any(s["reason"] == "planner silent" for s in in_cut), in_cut
@@ -280,7 +283,7 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
     speeds = [
         x.msg.speed
         for x in r.log.records
-        if x.topic == wire.state_key("uav1") and t_cut + 3.0 < x.log_time < t_back - 0.5
+        if x.topic == wire.state_key("uav1") and settled < x.log_time < t_back - 0.5
     ]
     escaped = any(s["mode"] == "emergency" for s in in_cut)
     assert speeds and (escaped or max(speeds) == 0.0), speeds  # a hover, unless it escaped
