@@ -1,6 +1,7 @@
 """The issue's long network-fault run: lossy, delayed radios for a whole patrol.
 
     sudo .venv/bin/python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2
+    sudo .venv/bin/python benchmarks/netfaults.py --scenario FILE ...   # e.g. other timeouts
 
 Root (network namespaces). The same set-up as tests/test_netfaults.py (tests/netns.py:
 the ground's router, planner, recorder and sim; a namespace per UAV with its router and
@@ -26,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from patrol import wire
 from patrol.analysis import report
 from tests import netns
-from tests.test_netfaults import UAVS, separation, team, until
+from tests.test_netfaults import SCENARIO, UAVS, separation, team, until
 
 
 def main() -> int:
@@ -34,6 +35,9 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=600.0, help="sim = wall seconds")
     p.add_argument("--loss", type=float, default=0.3, help="per packet, each way, in [0, 1]")
     p.add_argument("--delay", type=float, default=0.2, help="[s] wall, each way")
+    p.add_argument(
+        "--scenario", default=SCENARIO, help="built-in name or file (vehicles uav1..uav3)"
+    )
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
     args = p.parse_args()
     # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces are deleted
@@ -44,7 +48,7 @@ def main() -> int:
     with netns.net(UAVS) as net:
         for u in UAVS:
             net.set_radio(u, args.loss, args.delay)
-        with team(tmp, net, duration=args.duration) as t:
+        with team(tmp, net, duration=args.duration, scenario=args.scenario) as t:
             until(
                 t,
                 lambda: t.procs["sim"].p.poll() is not None,
@@ -56,6 +60,7 @@ def main() -> int:
     rep = separation(t.log_path)
     recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
     out = {
+        "scenario": args.scenario,
         "duration": args.duration,
         "loss": args.loss,
         "delay": args.delay,

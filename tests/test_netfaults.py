@@ -100,12 +100,14 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
 
 
 @contextmanager
-def team(tmp: Path, net: netns.Net, duration: float) -> Iterator[Team]:
-    """Router, planner, recorder, sim (ground) and one onboard per UAV namespace."""
+def team(tmp: Path, net: netns.Net, duration: float, scenario: str = SCENARIO) -> Iterator[Team]:
+    """Routers, planner, recorder, sim (ground) and an onboard per UAV namespace.
+
+    `scenario`: built-in name or file, with the vehicles uav1, uav2, uav3."""
     g = net.exec_prefix(None)
     t = Team(net, tmp, tmp / "run.mcap")
     local = ["--mode", "client", "--connect", net.router_local()]
-    sc = ["--scenario", SCENARIO]
+    sc = ["--scenario", scenario]
     try:
         listen = [a for ep in net.router_listen() for a in ("--listen", ep)]
         t.procs["router"] = Proc(
