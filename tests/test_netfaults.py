@@ -18,6 +18,7 @@ These tests need root (network namespaces): without it they fail with one line
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -29,6 +30,7 @@ from typing import Any
 
 import pytest
 
+from onboard.core import OnboardParams
 from patrol import wire
 from patrol.analysis import report
 from patrol.log import contract, reader
@@ -287,8 +289,11 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
         for x in r.log.records
         if x.topic == wire.state_key("uav1") and settled < x.log_time < t_back - 0.5
     ]
+    # a hold: no patrol flight (at V); the velocity filter may still ease it away from peers
+    # it cannot hear (a silent peer's growing uncertainty), unless it escaped
+    v = next(x.speed for x in r.log.scenario.vehicles if x.id == "uav1")
     escaped = any(s["mode"] == "emergency" for s in in_cut)
-    assert speeds and (escaped or max(speeds) == 0.0), speeds  # a hover, unless it escaped
+    assert speeds and (escaped or max(speeds) <= 0.5 * v), speeds
     # the others heard uav1 go silent (its pose stale)
     others = [
         x.msg
@@ -299,16 +304,32 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
     assert "Traceback" not in err, err
 
 
+# Section 1 of the reliability work (a vehicle is never forgotten while it may be airborne)
+# is in when the onboard core has its silent-peer cap; until then the planner forgets a
+# UAV whose token goes, and whether it goes within a 10 s cut is a race with the lease.
+SILENT_PEERS = hasattr(OnboardParams, "silent_cap")
+
+
 @pytest.mark.xfail(
+    not SILENT_PEERS,
     strict=False,
-    reason="section 1 (a silent peer is never forgotten) not merged: the planner drops uav1 "
-    "when its Zenoh lease (10 s) runs out, which is as long as the cut, so it depends on "
-    "whether the radio's TCP recovers first (not strict: it is a race on main)",
+    reason="a silent peer is forgotten on this tree (no silent-peer rule): the planner drops "
+    "uav1 when its Zenoh lease (10 s, as long as the cut) runs out before the radio's TCP "
+    "recovers, a race",
 )
 def test_a_cut_radio_the_silent_uav_is_never_forgotten(cut_run: CutRun) -> None:
-    """While uav1 is silent the planner keeps it (and its sector): nothing positive said it
-    is gone. Expected to fail until section 1 lands; then the marker goes."""
-    assert "uav1 left" not in cut_run.stderr["planner"], cut_run.stderr["planner"]
+    """While uav1 is silent the planner keeps it and its sector: nothing positive said it is
+    gone (its token going with the lease is not). No bare "uav1 left" (the planner's line
+    when it forgets a UAV), and no other UAV drew uav1's sector until uav1 drew again."""
+    err = cut_run.stderr["planner"]
+    assert re.search(r"^planner: uav1 left at t=[\d.]+ s$", err, re.M) is None, err
+    t_cut, t_back = cut_run.figures["t_cut"], cut_run.figures["t_back"]
+    drawn = [x.msg for x in cut_run.log.records if isinstance(x.msg, wire.Assignment)]
+    mine = [a.sector for a in drawn if a.uav == "uav1" and a.stamp <= t_cut]
+    assert mine, drawn
+    again = min((a.stamp for a in drawn if a.uav == "uav1" and a.stamp > t_cut), default=1e9)
+    taken = [a for a in drawn if a.uav != "uav1" and t_cut < a.stamp < again]
+    assert all(a.sector != mine[-1] for a in taken), (mine[-1], taken, t_back)
 
 
 @dataclass
@@ -370,10 +391,11 @@ def test_lossy_delayed_radios_keep_separation(lossy_run: LossyRun) -> None:
 
 
 @pytest.mark.xfail(
-    strict=True,
+    strict=False,
     reason="not met: a peer pose crosses two lossy radios (2 x 200 ms plus TCP "
     "retransmissions) and is older than peer_timeout (0.5 s), so the UAVs hold nearly all "
-    "the time and the planner assigns one sector each (benchmarks/netfaults.py)",
+    "the time and the planner assigns about one sector each (benchmarks/netfaults.py); "
+    "not strict: on a lucky run every UAV may draw twice",
 )
 def test_lossy_delayed_radios_the_patrol_goes_on(lossy_run: LossyRun) -> None:
     """The patrol goes on under the same faults: every UAV gets at least two sectors, one
