@@ -41,6 +41,11 @@ from tests.procs import DEADLINE, Proc, wait_for
 SCENARIO = "three_uavs"  # built in: three helicopters over a 4 x 4 grid, 0.5 m/s
 UAVS = ["uav1", "uav2", "uav3"]
 
+# Section 1 of the reliability work (a vehicle is never forgotten while it may be airborne)
+# is in when the onboard core has its silent-peer cap; until then the planner forgets a
+# UAV whose token goes, and whether it goes within a 10 s cut is a race with the lease.
+SILENT_PEERS = hasattr(OnboardParams, "silent_cap")
+
 # A Zenoh session in a UAV's namespace, a client of that UAV's router: what the UAV
 # says while its radio is cut.
 WATCH = """
@@ -137,6 +142,11 @@ def team(tmp: Path, net: netns.Net, duration: float, scenario: str = SCENARIO) -
             t.procs[f"onboard {u}"] = Proc(
                 tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *local, prefix=ns
             )
+        # the sim hears the onboards over the vehicle buses; the clock starts once the planner
+        # has heard each of them over its radio too (a lossy radio can take seconds to join)
+        planner = t.procs["planner"]
+        for u in UAVS:
+            until(t, lambda u=u: f"{u} joined" in planner.stderr(), f"the planner to hear {u}")
         waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
         waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
         bus = ["--listen", net.sim_listen(), "--connect", net.router_local()]
@@ -294,20 +304,19 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
     v = next(x.speed for x in r.log.scenario.vehicles if x.id == "uav1")
     escaped = any(s["mode"] == "emergency" for s in in_cut)
     assert speeds and (escaped or max(speeds) <= 0.5 * v), speeds
-    # the others heard uav1 go silent (its pose stale)
+    # the others treat uav1 as silent: on this tree's rule they hold on its stale pose (a
+    # status naming it); with the silent-peer rule they patrol on round it (transit)
     others = [
         x.msg
         for x in r.log.records
-        if isinstance(x.msg, wire.Status) and x.msg.uav != "uav1" and t_cut < x.msg.stamp < t_back
+        if isinstance(x.msg, wire.Status) and x.msg.uav != "uav1" and settled < x.msg.stamp < t_back
     ]
-    assert any("uav1" in s.reason for s in others), [(s.uav, s.mode, s.reason) for s in others]
+    seen = [(s.uav, s.mode, s.reason) for s in others]
+    if SILENT_PEERS:
+        assert any(s.mode == "transit" for s in others), seen
+    else:
+        assert any(s.mode == "hold" and "uav1" in s.reason for s in others), seen
     assert "Traceback" not in err, err
-
-
-# Section 1 of the reliability work (a vehicle is never forgotten while it may be airborne)
-# is in when the onboard core has its silent-peer cap; until then the planner forgets a
-# UAV whose token goes, and whether it goes within a 10 s cut is a race with the lease.
-SILENT_PEERS = hasattr(OnboardParams, "silent_cap")
 
 
 @pytest.mark.xfail(
