@@ -62,6 +62,30 @@ with zenoh.open(cfg) as s:
 """
 
 
+# A client of the ground's router that waits (up to argv[2] s) for liveliness tokens.
+ALIVE = """
+import json, sys, time, zenoh
+cfg = zenoh.Config()
+cfg.insert_json5("mode", '"client"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+want = set(sys.argv[3:])
+with zenoh.open(cfg) as s:
+    sub = s.liveliness().declare_subscriber(
+        "patrol/alive/**", zenoh.handlers.FifoChannel(1024), history=True
+    )
+    end = time.monotonic() + float(sys.argv[2])
+    while want and time.monotonic() < end:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.05)  # the poll period of a deadline loop
+        elif sample.kind == zenoh.SampleKind.PUT:
+            want.discard(str(sample.key_expr))
+    print(" ".join(sorted(want)), flush=True)
+sys.exit(1 if want else 0)
+"""
+
+
 @dataclass
 class Team:
     """The processes of one run and the log they write."""
@@ -142,11 +166,16 @@ def team(tmp: Path, net: netns.Net, duration: float, scenario: str = SCENARIO) -
             t.procs[f"onboard {u}"] = Proc(
                 tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *local, prefix=ns
             )
-        # the sim hears the onboards over the vehicle buses; the clock starts once the planner
-        # has heard each of them over its radio too (a lossy radio can take seconds to join)
-        planner = t.procs["planner"]
-        for u in UAVS:
-            until(t, lambda u=u: f"{u} joined" in planner.stderr(), f"the planner to hear {u}")
+        # the sim hears the onboards over the vehicle buses; the clock starts once the ground
+        # hears each of them over its radio too (a lossy radio can take seconds to join)
+        tokens = [wire.alive_key("onboard", u) for u in UAVS]
+        heard = subprocess.run(
+            [*g, sys.executable, "-c", ALIVE, net.router_local(), str(DEADLINE), *tokens],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE * 2,
+        )
+        assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
         waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
         waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
         bus = ["--listen", net.sim_listen(), "--connect", net.router_local()]
