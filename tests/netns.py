@@ -19,11 +19,8 @@ join a UAV's namespace to the ground's:
   peer (a peer does not forward between routers: nothing crosses from one UAV to
   another or to the ground through the sim). A cut radio leaves a UAV its own
   vehicle, as on a real helicopter whose flight controller is wired to the
-  companion computer. The vehicle's traffic (``patrol/sim/**``: the clock and the
-  states; ``patrol/uav/*/command``) is kept off the radio by the UAV router's access
-  control (:func:`uav_router_config`): else the sim's messages would also reach the
-  ground a second time through every UAV's router and radio, late, and the radio
-  backlog after a cut replays ten seconds of old clock ticks.
+  companion computer. The UAV router's access control keeps each kind of traffic
+  on its own link (:func:`uav_router_config`).
 
 Names carry a per-run prefix (``pt<pid>x<n>``): helpers run the suite at the same
 time on one machine, and every namespace (so every device in it) is deleted and
@@ -230,25 +227,48 @@ class Net:
         self._made.clear()
 
 
-VEHICLE_KEYS = ["patrol/sim/**", "patrol/uav/*/command"]
+def uav_router_config(path: Path, uav: str, uavs: list[str], ground_poses: bool = True) -> Path:
+    """`uav`'s router's Zenoh config: access control by interface (module docstring).
 
+    - the **vehicle bus** carries this vehicle's own traffic only: the clock, its state,
+      its commands. Every vehicle's state is on the sim's side of every bus (one sim for
+      all); the others' are dropped here, since on a real helicopter they would not be
+      on its wires.
+    - the **radio** carries everything else, never the vehicle's own traffic (which
+      would otherwise also reach the ground a second time, late, and replay ten seconds
+      of old clock ticks after a cut). With `ground_poses` the other vehicles' states
+      (``patrol/sim/*/state``, the independent pose source: in a real deployment the
+      motion capture on the ground) reach the UAV over it; without, a UAV knows its
+      peers only from their onboards' poses, so a cut radio makes a UAV truly silent
+      to the others.
+    """
+    own = ["patrol/sim/clock", f"patrol/sim/{uav}/state", "patrol/uav/*/command"]
+    others = [f"patrol/sim/{u}/state" for u in uavs if u != uav]
+    radio_deny = own + ([] if ground_poses else others)
 
-def uav_router_config(path: Path) -> Path:
-    """A UAV router's Zenoh config: the vehicle's keys never cross the radio (either way)."""
-    deny = {
-        "id": "vehicle-off-the-radio",
-        "permission": "deny",
-        "flows": ["egress", "ingress"],
-        "messages": ["put", "delete", "declare_subscriber"],
-        "key_exprs": VEHICLE_KEYS,
-    }
+    def deny(rid: str, keys: list[str]) -> dict[str, Any]:
+        return {
+            "id": rid,
+            "permission": "deny",
+            "flows": ["egress", "ingress"],
+            "messages": ["put", "delete", "declare_subscriber"],
+            "key_exprs": keys,
+        }
+
+    rules = [deny("radio-deny", radio_deny), deny("bus-deny", others)]
     cfg = {
         "access_control": {
             "enabled": True,
             "default_permission": "allow",
-            "rules": [deny],
-            "subjects": [{"id": "radio", "interfaces": ["radio"]}],
-            "policies": [{"id": "radio", "rules": [deny["id"]], "subjects": ["radio"]}],
+            "rules": rules,
+            "subjects": [
+                {"id": "radio", "interfaces": ["radio"]},
+                {"id": "bus", "interfaces": ["bus"]},
+            ],
+            "policies": [
+                {"id": "radio", "rules": ["radio-deny"], "subjects": ["radio"]},
+                {"id": "bus", "rules": ["bus-deny"], "subjects": ["bus"]},
+            ],
         }
     }
     path.write_text(json.dumps(cfg, indent=2))

@@ -131,10 +131,18 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
 
 
 @contextmanager
-def team(tmp: Path, net: netns.Net, duration: float, scenario: str = SCENARIO) -> Iterator[Team]:
+def team(
+    tmp: Path,
+    net: netns.Net,
+    duration: float,
+    scenario: str = SCENARIO,
+    ground_poses: bool = True,
+) -> Iterator[Team]:
     """Routers, planner, recorder, sim (ground) and an onboard per UAV namespace.
 
-    `scenario`: built-in name or file, with the vehicles uav1, uav2, uav3."""
+    `scenario`: built-in name or file, with the vehicles uav1, uav2, uav3.
+    `ground_poses`: the vehicles' states reach the UAVs over their radios (the
+    independent pose source; tests/netns.py ``uav_router_config``)."""
     g = net.exec_prefix(None)
     t = Team(net, tmp, tmp / "run.mcap")
     local = ["--mode", "client", "--connect", net.router_local()]
@@ -159,7 +167,8 @@ def team(tmp: Path, net: netns.Net, duration: float, scenario: str = SCENARIO) -
                 "router",
                 *listen,
                 *("--connect", net.router_radio(u), "--no-multicast-scouting"),
-                *("--zenoh-config", str(netns.uav_router_config(tmp / f"router-{u}.json5"))),
+                "--zenoh-config",
+                str(netns.uav_router_config(tmp / f"router-{u}.json5", u, UAVS, ground_poses)),
                 prefix=ns,
             )
             wait_for(lambda u=u: "listening on" in t.procs[f"router {u}"].stderr(), f"{u}'s router")
@@ -251,7 +260,9 @@ def cut_run(tmp_path_factory: pytest.TempPathFactory) -> CutRun:
     """uav1's radio silent for 10 s (wall) mid-patrol, then back; one run for the tests below."""
     tmp = tmp_path_factory.mktemp("cut")
     cut_for = 10.0  # [s] wall (= sim time at speed-up 1)
-    with netns.net(UAVS) as net, team(tmp, net, duration=120.0) as t:
+    # no vehicle states over the radios: the others know uav1 only from its onboard's poses,
+    # so the cut makes it silent to them (with the ground's states they would still see it)
+    with netns.net(UAVS) as net, team(tmp, net, duration=120.0, ground_poses=False) as t:
         until(
             t,
             lambda: (
