@@ -441,10 +441,11 @@ def test_lossy_delayed_radios_keep_separation(lossy_run: LossyRun) -> None:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="not met: a peer pose crosses two lossy radios (2 x 200 ms plus TCP "
-    "retransmissions) and is older than peer_timeout (0.5 s), so the UAVs hold nearly all "
-    "the time and the planner assigns about one sector each (benchmarks/netfaults.py); "
-    "not strict: on a lucky run every UAV may draw twice",
+    reason="not met: over TCP, 30 % loss holds back every segment behind a lost one, so "
+    "onboard poses reach the planner (and peers) older than peer_timeout (0.5 s) most of "
+    "the time: the planner takes the UAVs for silent and holds them ('planner hold'), "
+    "about one sector each in 30 s (benchmarks/netfaults.py); not strict: a lucky run "
+    "may give every UAV two",
 )
 def test_lossy_delayed_radios_the_patrol_goes_on(lossy_run: LossyRun) -> None:
     """The patrol goes on under the same faults: every UAV gets at least two sectors, one
