@@ -17,7 +17,9 @@ These tests need root (network namespaces): without it they fail with one line
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import re
 import subprocess
 import sys
@@ -30,7 +32,6 @@ from typing import Any
 
 import pytest
 
-from onboard.core import OnboardParams
 from patrol import wire
 from patrol.analysis import report
 from patrol.log import contract, reader
@@ -41,10 +42,6 @@ from tests.procs import DEADLINE, Proc, wait_for
 SCENARIO = "three_uavs"  # built in: three helicopters over a 4 x 4 grid, 0.5 m/s
 UAVS = ["uav1", "uav2", "uav3"]
 
-# Section 1 of the reliability work (a vehicle is never forgotten while it may be airborne)
-# is in when the onboard core has its silent-peer cap; until then the planner forgets a
-# UAV whose token goes, and whether it goes within a 10 s cut is a race with the lease.
-SILENT_PEERS = hasattr(OnboardParams, "silent_cap")
 
 # A Zenoh session in a UAV's namespace, a client of that UAV's router: what the UAV
 # says while its radio is cut.
@@ -276,10 +273,12 @@ def cut_run(tmp_path_factory: pytest.TempPathFactory) -> CutRun:
             before = net.cut("uav1")
             end = time.monotonic() + cut_for
             wait_for(lambda: time.monotonic() >= end, "the cut", cut_for + 5.0)
-            during = net.restore("uav1")
-            w.terminate()
+            w.terminate()  # before the radio returns: all it heard is from the cut
             said = [json.loads(line) for line in w.communicate(timeout=DEADLINE)[0].splitlines()]
-        t_back = clock_of(t.records())
+            during = net.restore("uav1")
+        # the sim time of the restore, from what uav1 said last (a status a second at least):
+        # the log's clock lags while the ground router waits on the cut radio
+        t_back = max((s["stamp"] for s in said), default=clock_of(t.records()))
         until(
             t,
             lambda: any(
@@ -313,8 +312,8 @@ def cut_run(tmp_path_factory: pytest.TempPathFactory) -> CutRun:
 
 def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: CutRun) -> None:
     """uav1's radio cut for 10 s: its onboard, still on its vehicle, finds the planner silent
-    and holds; the others hold on its stale pose; no sample below r_s; after the radio
-    returns the planner assigns uav1 sectors again (the fixture waits for that)."""
+    and holds; the others patrol on round it; no sample below r_s; after the radio returns
+    the planner assigns uav1 sectors again (the fixture waits for that)."""
     r, rep, figures = cut_run, cut_run.rep, cut_run.figures
     t_cut, t_back = figures["t_cut"], figures["t_back"]
     err = "\n".join(r.stderr.values())
@@ -326,46 +325,40 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
         assert r.during[way]["delivered"] == r.before[way]["delivered"], figures
     # uav1 on its own: its onboard saw the planner silent and held (or escaped), commanding
     # its vehicle all along (the sim's failsafe never had to hover it)
-    # t_cut is the log's clock when the radio went, up to a second behind the sim (the
-    # recorder flushes every second); the hold starts target_timeout (1.5 s) after the cut
-    settled = t_cut + 3.5
-    in_cut = [s for s in r.said if s["stamp"] > settled]
-    assert in_cut, r.said
+    # the first "planner silent" uav1 said, heard in its own namespace as it said it (the
+    # log's clock lags the sim's by a second or more while the ground router waits on the
+    # cut radio, so t_cut and t_back are only bounds); everything after it is a hold
+    silent = [s["stamp"] for s in r.said if s["reason"] == "planner silent"]
+    assert silent, r.said
+    settled = min(silent)
+    in_cut = [s for s in r.said if s["stamp"] >= settled]
     assert all(s["mode"] in ("hold", "emergency") for s in in_cut), in_cut
-    assert any(s["reason"] == "planner silent" for s in in_cut), in_cut
+    assert t_cut < settled < t_cut + 10.0, (t_cut, settled)
     assert "uav1: no command since" not in r.stderr["sim"], err
-    speeds = [
-        x.msg.speed
+    states = [
+        x.msg
         for x in r.log.records
-        if x.topic == wire.state_key("uav1") and settled < x.log_time < t_back - 0.5
+        if x.topic == wire.state_key("uav1") and settled + 0.25 < x.log_time < t_back - 0.5
     ]
-    # a hold: no patrol flight (at V); the velocity filter may still ease it away from peers
-    # it cannot hear (a silent peer's growing uncertainty), unless it escaped
-    v = next(x.speed for x in r.log.scenario.vehicles if x.id == "uav1")
-    escaped = any(s["mode"] == "emergency" for s in in_cut)
-    assert speeds and (escaped or max(speeds) <= 0.5 * v), speeds
-    # the others treat uav1 as silent: on this tree's rule they hold on its stale pose (a
-    # status naming it); with the silent-peer rule they patrol on round it (transit)
+    # a hold, not patrol flight: it stays within r_a of where it stopped (its velocity filter
+    # may still ease it away from the others' growing uncertainty while it cannot hear them;
+    # patrol flight at V over the window would be several metres)
+    assert len(states) > 20, len(states)
+    path = sum(math.dist((a.x, a.y), (b.x, b.y)) for a, b in itertools.pairwise(states))
+    figures["uav1 path while holding [m]"] = path
+    assert path <= rep.r_a, figures
+    # the others treat uav1 as silent: an obstacle where it was last heard, not a reason
+    # to hold (README, "A vehicle is never forgotten"): they patrol on round it
     others = [
         x.msg
         for x in r.log.records
         if isinstance(x.msg, wire.Status) and x.msg.uav != "uav1" and settled < x.msg.stamp < t_back
     ]
     seen = [(s.uav, s.mode, s.reason) for s in others]
-    if SILENT_PEERS:
-        assert any(s.mode == "transit" for s in others), seen
-    else:
-        assert any(s.mode == "hold" and "uav1" in s.reason for s in others), seen
+    assert {s.uav for s in others if s.mode == "transit"} == {"uav2", "uav3"}, seen
     assert "Traceback" not in err, err
 
 
-@pytest.mark.xfail(
-    not SILENT_PEERS,
-    strict=False,
-    reason="a silent peer is forgotten on this tree (no silent-peer rule): the planner drops "
-    "uav1 when its Zenoh lease (10 s, as long as the cut) runs out before the radio's TCP "
-    "recovers, a race",
-)
 def test_a_cut_radio_the_silent_uav_is_never_forgotten(cut_run: CutRun) -> None:
     """While uav1 is silent the planner keeps it and its sector: nothing positive said it is
     gone (its token going with the lease is not). No bare "uav1 left" (the planner's line
