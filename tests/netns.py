@@ -144,6 +144,10 @@ class Net:
         _ip("-n", ns, "addr", "add", cidr, "dev", dev)
         _ip("-n", ns, "link", "set", dev, "up")
 
+    def forwarders(self) -> list[subprocess.Popen[str]]:
+        """The radios' forwarder processes."""
+        return list(self._links.values())
+
     # --- endpoints -------------------------------------------------------------------
 
     def router_listen(self) -> list[str]:

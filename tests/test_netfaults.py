@@ -446,3 +446,15 @@ def test_lossy_delayed_radios_the_patrol_goes_on(lossy_run: LossyRun) -> None:
     for u in UAVS:
         assert lossy_run.per_uav[u] >= 2, lossy_run.figures
         assert lossy_run.late[u] > LOSSY_DURATION / 2, lossy_run.figures
+
+
+def test_namespaces_and_radios_go_on_close() -> None:
+    """Teardown: every namespace of the run is deleted and every radio forwarder ends
+    (other runs on the machine use the same addresses in their own namespaces)."""
+    with netns.net(UAVS) as net:
+        prefix = net.prefix
+        assert len(netns.leftover(prefix)) == 1 + len(UAVS)
+        links = net.forwarders()
+        assert links and all(p.poll() is None for p in links)
+    assert netns.leftover(prefix) == []
+    assert all(p.poll() is not None for p in links)
