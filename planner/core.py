@@ -81,6 +81,11 @@ class PlannerParams:
     # silent UAVs (module docstring); False = paper mode: a UAV whose token goes is removed
     silent_rule: bool = False
     peer_timeout: float = 0.5  # [s] an onboard pose older than this: the UAV is silent
+    # [s] of sim time, if longer than peer_timeout: the silence threshold instead. The
+    # planner process sets it to the clock's wall-time jitter at the speed-up
+    # (patrol.runtime.clock.WALL_JITTER): at 10x, 0.5 s of sim time is 50 ms of wall time,
+    # which a loaded machine's scheduler alone can exceed (a false silence holds a UAV).
+    silent_after: float = 0.0
     peer_speed: float = 0.0  # [m/s] the fastest vehicle (a silent UAV's radius grows so)
     silent_cap: float = 0.0  # [m] cap of that radius (onboard.core.SILENT_FLIGHT)
 
@@ -220,7 +225,7 @@ class PlannerCore:
         out: list[msgspec.Struct] = []
         plans = self.plans
         if self.heard_at:  # onboard poses that stopped: silent (module docstring)
-            timeout = self.p.peer_timeout
+            timeout = max(self.p.peer_timeout, self.p.silent_after)
             for u, t in self.heard_at.items():
                 if now - t > timeout and u not in self.silent:
                     self.silence(u, now)

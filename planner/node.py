@@ -27,11 +27,13 @@ Without it, a restarted planner begins afresh from the scenario.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 from patrol import wire
 from patrol.runtime import process, zenoh_config
+from patrol.runtime.clock import WALL_JITTER
 from patrol.wire import Pose
 from patrol.wire import scenario as scen
 from planner import checkpoint, operator_node
@@ -162,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
                 if not isinstance(tick, wire.Clock):
                     continue
                 now = tick.stamp
+                after = WALL_JITTER * clock_follower.speedup  # [s] sim (planner.core)
+                if after != core.p.silent_after:
+                    core.p = dataclasses.replace(core.p, silent_after=after)
                 for _role, uav, is_alive in process.liveliness_events(alive):
                     if uav not in inbox.known:
                         inbox.reject(wire.alive_key("onboard", uav), "unknown UAV token")

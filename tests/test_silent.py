@@ -8,6 +8,7 @@ token going away. The planner keeps its sector and position reserved (planner.co
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -249,6 +250,22 @@ def test_the_planner_silences_a_uav_whose_onboard_poses_stop() -> None:
     assert core.silent == {"uav1": 0.6}
     hold = [m for m in out if isinstance(m, Target) and m.uav == "uav1"]
     assert hold and hold[0].mode == "hold" and hold[0].target == (0.2, 0.2)
+
+
+def test_the_planner_waits_silent_after_when_it_is_longer_than_peer_timeout() -> None:
+    """The process sets silent_after to the clock's wall-time jitter at the speed-up (at 10x,
+    5 s of sim time): a pose 0.6 s old is then no silence; one older than 5 s is."""
+    core = _planner()
+    core.p = dataclasses.replace(core.p, silent_after=5.0)
+    p1, p2 = hover("uav1", 0.2, 0.2, 0.0), hover("uav2", 5.8, 5.8, 0.0)
+    core.heard("uav1", 0.0)
+    for now in (0.0, 0.6, 2.0, 5.0):
+        core.heard("uav2", now)
+        _fly(core, now, {"uav1": p1, "uav2": p2})
+        assert core.silent == {}, now
+    core.heard("uav2", 5.1)
+    _fly(core, 5.1, {"uav1": p1, "uav2": p2})  # uav1's onboard: 5.1 s > silent_after
+    assert core.silent == {"uav1": 5.1}
 
 
 def _patrol_round_a_silent_uav(
