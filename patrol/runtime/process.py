@@ -80,7 +80,11 @@ def quiet_stop() -> None:
 
 
 def say(name: str, text: str) -> None:
-    print(f"{name}: {text}", file=sys.stderr, flush=True)
+    # One write of the whole line: print() writes the text and the newline separately,
+    # and Python's stderr is write-through, so two processes sharing one stderr (patrol
+    # up's children) could interleave as "a: ...b: ...\n\n".
+    sys.stderr.write(f"{name}: {text}\n")
+    sys.stderr.flush()
 
 
 class StampCheck(Protocol):
