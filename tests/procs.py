@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import signal
 import socket
 import subprocess
@@ -184,6 +185,14 @@ def bus(port: int) -> Iterator[Bus]:
 
 def stop_all(procs: list[Proc]) -> dict[str, int]:
     return {p.name: p.stop() for p in procs}
+
+
+def dropped_in_summary(err: str, proc: str) -> int:
+    """The bad messages `proc` says it dropped in its summary line on stderr `err` (its
+    ``stopped ... dropped N bad messages``, one line per process, process.say)."""
+    m = re.search(rf"^{proc}: stopped .* dropped (\d+) bad messages$", err, re.M)
+    assert m is not None, f"no summary line from {proc}\n{err}"
+    return int(m.group(1))
 
 
 def elapsed(t0: float) -> float:

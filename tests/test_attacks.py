@@ -46,7 +46,7 @@ from patrol.log import reader
 from patrol.log.recover import read_complete
 from patrol.runtime import process, secure
 from patrol.wire.operator import GetStatus, SetWeights, decode_reply
-from tests.procs import DEADLINE, free_port, wait_for
+from tests.procs import DEADLINE, dropped_in_summary, free_port, wait_for
 
 ATTEMPTS = 1000  # per kind of attack
 # Sessions: Zenoh's TLS listener pauses its accept loop 100 ms after every failed handshake
@@ -500,11 +500,10 @@ def test_zz_after_every_attack_the_patrol_went_on(team: Team) -> None:
     assert alive == {wire.alive_key(r, n) for r, n in TEAM_TOKENS}, alive
     # not one malformed payload reached a process: each reports what it could not decode
     for proc in ("sim", "planner", "recorder", "onboard uav1", "onboard uav2"):
-        m = re.search(rf"^{proc}: stopped .* dropped (\d+) bad messages$", err, re.M)
-        assert m is not None, f"no summary from {proc}\n{err}"
+        dropped = dropped_in_summary(err, proc)
         checks = re.search(rf"^{proc}: .* (\d+) targets and (\d+) peer poses failed", err, re.M)
         guarded = int(checks.group(1)) + int(checks.group(2)) if checks else 0
-        assert int(m.group(1)) - guarded == 0, f"{proc} received a malformed message\n{err}"
+        assert dropped - guarded == 0, f"{proc} received a malformed message\n{err}"
     # the patrol went on: separation kept, assignments all along
     rep = report.analyse(log, team.log)
     assert rep.time_below_r_s == 0.0 and rep.min_separation is not None

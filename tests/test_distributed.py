@@ -14,7 +14,17 @@ import pytest
 from patrol import wire
 from patrol.log import contract, reader
 from patrol.log.recover import read_complete
-from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
+from tests.procs import (
+    DEADLINE,
+    Proc,
+    bus,
+    dropped_in_summary,
+    free_port,
+    hub,
+    node_args,
+    sim_args,
+    wait_for,
+)
 
 GRID = """
 [region.grid]
@@ -266,15 +276,10 @@ def test_malformed_messages_are_dropped_counted_and_harmless(tmp_path: Path) -> 
     assert rc == 0, err
     assert "Traceback" not in err
 
-    def dropped(proc: str) -> int:
-        m = re.search(rf"^{proc}: stopped .* dropped (\d+) bad messages$", err, re.M)
-        assert m is not None, f"no summary line from {proc}"
-        return int(m.group(1))
-
     # the recorder subscribes to everything: it rejected every bad message
-    assert dropped("recorder") == sent
+    assert dropped_in_summary(err, "recorder") == sent
     for proc in per_key:
-        assert dropped(proc) > 0
+        assert dropped_in_summary(err, proc) > 0
     assert "unknown UAV 'ghost'" in err
     assert "malformed JSON" in err
     # the run went on unharmed: full duration, a clean log, separation kept
