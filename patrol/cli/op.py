@@ -42,19 +42,30 @@ def _line(exc: BaseException) -> str:
     return str(exc).split(" at /", 1)[0]
 
 
-def cmd_vehicle(args: argparse.Namespace) -> int:
-    """``patrol op takeoff|land UAV``: asks that UAV's onboard process (onboard/vehicle_ops.py)."""
+def _check_timeout(args: argparse.Namespace) -> None:
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise UserError(f"--timeout: {args.timeout} is not a finite number > 0")
-    who = operator_link.operator_name(args.operator)
+
+
+def _open(args: argparse.Namespace) -> Any | None:
+    """The operator's Zenoh session, or None after one line on stderr."""
     import zenoh
 
-    from onboard.vehicle_ops import ask as ask_vehicle
-
     try:
-        session = zenoh.open(zenoh_config.config(args, identity="operator"))
+        return zenoh.open(zenoh_config.config(args, identity="operator"))
     except zenoh.ZError as exc:  # a client whose router does not answer
         print(f"patrol op: cannot open the Zenoh session: {_line(exc)}", file=sys.stderr)
+        return None
+
+
+def cmd_vehicle(args: argparse.Namespace) -> int:
+    """``patrol op takeoff|land UAV``: asks that UAV's onboard process (onboard/vehicle_ops.py)."""
+    _check_timeout(args)
+    who = operator_link.operator_name(args.operator)
+    from onboard.vehicle_ops import ask as ask_vehicle
+
+    session = _open(args)
+    if session is None:
         return EXIT_NO_PLANNER
     with session:
         rep = ask_vehicle(session, args.uav, args.op_verb, who, args.timeout)
@@ -75,15 +86,10 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
 def cmd_op(args: argparse.Namespace) -> int:
     if args.op_verb in ("takeoff", "land"):
         return cmd_vehicle(args)
-    if not (math.isfinite(args.timeout) and args.timeout > 0):
-        raise UserError(f"--timeout: {args.timeout} is not a finite number > 0")
+    _check_timeout(args)
     request = build_request(args)
-    import zenoh
-
-    try:
-        session = zenoh.open(zenoh_config.config(args, identity="operator"))
-    except zenoh.ZError as exc:  # a client whose router does not answer
-        print(f"patrol op: cannot open the Zenoh session: {_line(exc)}", file=sys.stderr)
+    session = _open(args)
+    if session is None:
         return EXIT_NO_PLANNER
     with session:
         try:
