@@ -507,12 +507,7 @@ class OnboardCore:
         ):
             return speed  # on no collision course at the filter's radius: the nominal command
         vx, vy = own.speed * math.cos(own.heading), own.speed * math.sin(own.heading)
-        own_v, ox, oy, dt = (vx, vy), own.x, own.y, p.control_period
-        line = orca.orca_line
-        lines = [
-            line((qx - ox, qy - oy), (vx - qvx, vy - qvy), own_v, r, tau, dt)
-            for qx, qy, qvx, qvy in near
-        ]
+        lines = orca.orca_lines(near, here, (vx, vy), r, tau, p.control_period)
         for qx, qy, rq in silent:
             # the combined radius grows with the silent peer's uncertainty; it does not
             # reciprocate, so this UAV takes the whole change u: own_v + u = 2 p - own_v

@@ -44,10 +44,12 @@ on the left of ``d``, det(d, v - p) >= 0 (RVO2's convention). Pure: no I/O.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 Vec = tuple[float, float]
 Line = tuple[float, float, float, float]  # point (x, y), unit direction (x, y)
@@ -64,7 +66,8 @@ def linear_program1(
 ) -> Vec | None:
     """RVO2 linearProgram1: the optimum on line ``line_no`` subject to the lines before it
     and the disc of ``radius``; None if infeasible."""
-    # hot path of the filter: _det inlined (the same products in the same order)
+    # hot path of the filter: _det inlined (the same products in the same order), the
+    # interval tested only when it shrinks (it starts non-empty: -dot - sq <= -dot + sq)
     px, py, dx, dy = lines[line_no]
     dot = px * dx + py * dy
     disc = dot * dot + radius * radius - (px * px + py * py)
@@ -72,11 +75,11 @@ def linear_program1(
         return None  # the speed disc fully invalidates this line
     sq = math.sqrt(disc)
     t_left, t_right = -dot - sq, -dot + sq
-    for i in range(line_no):
-        qx, qy, ex, ey = lines[i]
+    eps, neg_eps = EPS, -EPS
+    for qx, qy, ex, ey in lines[:line_no]:
         denom = dx * ey - dy * ex  # det(d, e)
         numer = ex * (py - qy) - ey * (px - qx)  # det(e, p - q)
-        if abs(denom) <= EPS:  # (almost) parallel
+        if neg_eps <= denom <= eps:  # (almost) parallel: abs(denom) <= EPS
             if numer < 0.0:
                 return None
             continue
@@ -84,10 +87,12 @@ def linear_program1(
         if denom >= 0.0:
             if t < t_right:  # min(t_right, t): line i bounds this line on the right
                 t_right = t
+                if t_left > t_right:
+                    return None
         elif t > t_left:  # max(t_left, t)
             t_left = t
-        if t_left > t_right:
-            return None
+            if t_left > t_right:
+                return None
     if direction_opt:
         t = t_right if opt[0] * dx + opt[1] * dy > 0.0 else t_left
     else:
@@ -123,14 +128,14 @@ def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Ve
     violation of the half-planes, starting from line ``begin``."""
     distance = 0.0
     hypot = math.hypot
+    eps, neg_eps = EPS, -EPS
     for i in range(begin, len(lines)):
         px, py, dx, dy = lines[i]
         if dx * (py - result[1]) - dy * (px - result[0]) > distance:
             proj: list[Line] = []
-            for j in range(i):
-                qx, qy, ex, ey = lines[j]
+            for qx, qy, ex, ey in lines[:i]:
                 determinant = dx * ey - dy * ex  # det(d, e)
-                if abs(determinant) <= EPS:
+                if neg_eps <= determinant <= eps:  # abs(determinant) <= EPS
                     if dx * ex + dy * ey > 0.0:
                         continue  # parallel, same direction
                     point_x, point_y = 0.5 * (px + qx), 0.5 * (py + qy)
@@ -196,6 +201,57 @@ def orca_line(rel_p: Vec, rel_v: Vec, own_v: Vec, radius: float, horizon: float,
         k = radius * inv_dt - w_len
         ux, uy = k * ux_, k * uy_
     return (own_v[0] + 0.5 * ux, own_v[1] + 0.5 * uy, dx, dy)
+
+
+def orca_lines(
+    near: Sequence[tuple[float, float, float, float]],
+    own: Vec,
+    own_v: Vec,
+    radius: float,
+    horizon: float,
+    dt: float,
+) -> list[Line]:
+    """The half-planes of every peer (x, y, vx, vy) of ``near`` for this UAV at ``own``
+    flying ``own_v``: ``[orca_line((x, y) - own, own_v - (vx, vy), own_v, ...)]``.
+
+    ``orca_line`` inlined (the filter's hot loop: one call and two tuples a peer saved),
+    the same operations in the same order, so the same bits; ``tests/test_orca.py`` pins
+    it to ``orca_line``.
+    """
+    ox, oy = own
+    vx, vy = own_v
+    r_sq = radius * radius
+    inv_tau = 1.0 / horizon
+    r_tau = radius * inv_tau
+    sqrt = math.sqrt
+    lines: list[Line] = []
+    append = lines.append
+    for qx, qy, qvx, qvy in near:
+        rpx, rpy = qx - ox, qy - oy
+        rvx, rvy = vx - qvx, vy - qvy
+        dist_sq = rpx * rpx + rpy * rpy
+        if dist_sq > r_sq:
+            wx, wy = rvx - inv_tau * rpx, rvy - inv_tau * rpy
+            w_sq = wx * wx + wy * wy
+            dot = wx * rpx + wy * rpy
+            if dot < 0.0 and dot * dot > r_sq * w_sq:  # the cut-off circle
+                w_len = sqrt(w_sq)
+                ux_, uy_ = wx / w_len, wy / w_len
+                k = r_tau - w_len
+                append((vx + 0.5 * (k * ux_), vy + 0.5 * (k * uy_), uy_, -ux_))
+                continue
+            leg = sqrt(dist_sq - r_sq)
+            if rpx * wy - rpy * wx >= 0.0:  # _det(rel_p, w): RVO2's left leg
+                dx = (rpx * leg - rpy * radius) / dist_sq
+                dy = (rpx * radius + rpy * leg) / dist_sq
+            else:  # right leg
+                dx = -(rpx * leg + rpy * radius) / dist_sq
+                dy = -(-rpx * radius + rpy * leg) / dist_sq
+            k = rvx * dx + rvy * dy
+            append((vx + 0.5 * (k * dx - rvx), vy + 0.5 * (k * dy - rvy), dx, dy))
+        else:  # inside the radius: the rare case, orca_line itself
+            append(orca_line((rpx, rpy), (rvx, rvy), own_v, radius, horizon, dt))
+    return lines
 
 
 def in_obstacle(
@@ -293,33 +349,48 @@ def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float
     lo, hi = 0.0, v_max
     a_s: list[float] = []
     b_s: list[float] = []
+    append_a, append_b = a_s.append, b_s.append
     feasible = True
     for px, py, dx, dy in lines:
         a = dx * cy - dy * cx  # det(d, c): det(d, s c - p) >= 0  <=>  s a >= det(d, p)
         b = dx * py - dy * px  # det(d, p)
-        a_s.append(a)
-        b_s.append(b)
+        append_a(a)
+        append_b(b)
+        # lo = max(lo, b / a), hi = min(hi, b / a) without the calls (the same results)
         if a > 1e-12:
-            lo = max(lo, b / a)
+            q = b / a
+            if q > lo:
+                lo = q
         elif a < -1e-12:
-            hi = min(hi, b / a)
+            q = b / a
+            if q < hi:
+                hi = q
         elif b > 0.0:
             feasible = False
     if feasible and lo <= hi:
         return lo if s_pref < lo else hi if s_pref > hi else s_pref
     # the largest violation b - s a at each sample s = v_max k / n, all at once: numpy does
     # the same two IEEE operations per element as the scalar expression, so the same values
-    n = _RAY_SAMPLES
-    s_k = v_max * np.arange(n + 1, dtype=np.float64) / n
-    worst_k = (np.array(b_s)[None, :] - s_k[:, None] * np.array(a_s)[None, :]).max(axis=1).tolist()
+    s_k, s_list = _ray_samples(v_max)
+    worst_k = (np.array(b_s) - np.multiply.outer(s_k, a_s)).max(axis=1).tolist()
     best_s, best_v = 0.0, math.inf
-    for s, worst in zip(s_k.tolist(), worst_k, strict=True):
+    for s, worst in zip(s_list, worst_k, strict=True):
         if worst < best_v - 1e-12:
             best_s, best_v = s, worst
     return best_s
 
 
 _RAY_SAMPLES = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
+
+
+@functools.lru_cache(maxsize=16)
+def _ray_samples(v_max: float) -> tuple[npt.NDArray[np.float64], tuple[float, ...]]:
+    """ray_speed's sample speeds v_max k / n [m/s], k = 0..n, as an array and as floats:
+    the same for every step of a vehicle, so made once (read only)."""
+    n = _RAY_SAMPLES
+    s_k = v_max * np.arange(n + 1, dtype=np.float64) / n
+    s_k.flags.writeable = False
+    return s_k, tuple(s_k.tolist())
 
 
 def track(

@@ -95,3 +95,56 @@ def test_track_flies_a_velocity_the_unicycle_reaches_next_period(
     # heading turned by at most 0.3 rad towards `want`; speed = projection (0 if > 90 deg off)
     assert abs(math.remainder(nxt.psi - psi, 2.0 * math.pi)) <= 0.3 + 1e-9
     assert s == pytest.approx(max(0.0, v * math.cos(want - nxt.psi)), abs=1e-9)
+
+
+peer = st.tuples(small, small, small, small)  # (x, y, vx, vy) [m, m/s]
+
+
+@settings(max_examples=300)
+@given(st.lists(peer, max_size=16), vec, vec, st.sampled_from([0.8, 1.3]))
+def test_orca_lines_is_orca_line_of_every_peer_bit_for_bit(
+    near: list[tuple[float, float, float, float]],
+    own: tuple[float, float],
+    own_v: tuple[float, float],
+    radius: float,
+) -> None:
+    """orca_lines inlines orca_line for the filter's loop: the same floats (repr: -0.0 too),
+    peers beyond the radius (legs, cut-off circle) and inside it alike."""
+    near = [*near, (own[0] + 0.1, own[1], 0.0, 0.0), (own[0] + 2.0, own[1], *own_v)]
+    plain = [
+        orca.orca_line(
+            (x - own[0], y - own[1]), (own_v[0] - vx, own_v[1] - vy), own_v, radius, 2.0, 0.1
+        )
+        for x, y, vx, vy in near
+    ]
+    assert repr(orca.orca_lines(near, own, own_v, radius, 2.0, 0.1)) == repr(plain)
+
+
+def plain_ray_speed(lines: list[orca.Line], heading: float, s_pref: float, v_max: float) -> float:
+    """ray_speed as its docstring reads it, one speed and one half-plane at a time."""
+    c = (math.cos(heading), math.sin(heading))
+    ab = [(dx * c[1] - dy * c[0], dx * py - dy * px) for px, py, dx, dy in lines]
+    lo = max([0.0] + [b / a for a, b in ab if a > 1e-12])
+    hi = min([v_max] + [b / a for a, b in ab if a < -1e-12])
+    if lo <= hi and not any(b > 0.0 for a, b in ab if -1e-12 <= a <= 1e-12):
+        return min(max(s_pref, lo), hi)
+    best_s, best_v = 0.0, math.inf
+    for k in range(21):
+        s = v_max * k / 20
+        worst = max(b - s * a for a, b in ab)
+        if worst < best_v - 1e-12:
+            best_s, best_v = s, worst
+    return best_s
+
+
+@settings(max_examples=300)
+@given(st.lists(st.tuples(vec, angle), min_size=1, max_size=16), angle, speed)
+def test_ray_speed_is_the_plain_sampled_minimum_bit_for_bit(
+    raw: list[tuple[tuple[float, float], float]], heading: float, s_pref: float
+) -> None:
+    """ray_speed's loop without min/max calls and its numpy samples (the infeasible case)
+    give the floats of the plain computation."""
+    lines = [(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
+    for v_max in (0.5, 1.0):
+        s = orca.ray_speed(lines, heading, min(s_pref, v_max), v_max)
+        assert repr(s) == repr(plain_ray_speed(lines, heading, min(s_pref, v_max), v_max))
