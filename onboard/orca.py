@@ -125,31 +125,80 @@ def linear_program2(
 
 def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Vec) -> Vec:
     """RVO2 linearProgram3 (no obstacle lines): the velocity that minimises the largest
-    violation of the half-planes, starting from line ``begin``."""
+    violation of the half-planes, starting from line ``begin``.
+
+    The slow path of the filter (dense traffic; several re-solves of up to N - 1
+    projected lines each), so RVO2's ``linearProgram2(projLines, ..., true)`` and its
+    ``linearProgram1`` are inlined: each projected line is checked as it is made, and
+    the first one that fails ends that re-solve (RVO2 then keeps the current result and
+    ignores the rest). The same operations in the same order as the composition with
+    ``linear_program2``; ``tests/test_orca.py`` pins the two bit for bit.
+    """
     distance = 0.0
-    hypot = math.hypot
+    hypot, sqrt = math.hypot, math.sqrt
     eps, neg_eps = EPS, -EPS
+    r_sq = radius * radius
+    rx, ry = result
     for i in range(begin, len(lines)):
         px, py, dx, dy = lines[i]
-        if dx * (py - result[1]) - dy * (px - result[0]) > distance:
+        if dx * (py - ry) - dy * (px - rx) > distance:
+            # linear_program2(proj, radius, opt, True): optimise in direction opt, from
+            # opt * radius; proj holds the projected lines made so far
             proj: list[Line] = []
+            append = proj.append
+            opt_x, opt_y = -dy, dx
+            nx, ny = opt_x * radius, opt_y * radius
+            ok = True
             for qx, qy, ex, ey in lines[:i]:
                 determinant = dx * ey - dy * ex  # det(d, e)
                 if neg_eps <= determinant <= eps:  # abs(determinant) <= EPS
                     if dx * ex + dy * ey > 0.0:
                         continue  # parallel, same direction
-                    point_x, point_y = 0.5 * (px + qx), 0.5 * (py + qy)
+                    lx, ly = 0.5 * (px + qx), 0.5 * (py + qy)
                 else:
                     k = (ex * (py - qy) - ey * (px - qx)) / determinant  # det(e, p - q) / det
-                    point_x, point_y = px + k * dx, py + k * dy
+                    lx, ly = px + k * dx, py + k * dy
                 ux, uy = ex - dx, ey - dy
                 n = hypot(ux, uy)
-                proj.append((point_x, point_y, ux / n, uy / n))
-            fail, new = linear_program2(proj, radius, (-dy, dx), True)
-            if fail >= len(proj):  # else floating-point trouble: keep the current result
-                result = new
-            distance = dx * (py - result[1]) - dy * (px - result[0])
-    return result
+                ldx, ldy = ux / n, uy / n
+                if ldx * (ly - ny) - ldy * (lx - nx) > 0.0:  # the result is outside it
+                    # linear_program1(proj + [this line], len(proj), radius, opt, True)
+                    dot = lx * ldx + ly * ldy
+                    disc = dot * dot + r_sq - (lx * lx + ly * ly)
+                    if disc < 0.0:
+                        ok = False
+                        break
+                    sq = sqrt(disc)
+                    t_left, t_right = -dot - sq, -dot + sq
+                    for sx, sy, fx, fy in proj:
+                        denom = ldx * fy - ldy * fx  # det(d, e)
+                        numer = fx * (ly - sy) - fy * (lx - sx)  # det(e, p - q)
+                        if neg_eps <= denom <= eps:
+                            if numer < 0.0:
+                                ok = False
+                                break
+                            continue
+                        t = numer / denom
+                        if denom >= 0.0:
+                            if t < t_right:
+                                t_right = t
+                                if t_left > t_right:
+                                    ok = False
+                                    break
+                        elif t > t_left:
+                            t_left = t
+                            if t_left > t_right:
+                                ok = False
+                                break
+                    if not ok:
+                        break
+                    t = t_right if opt_x * ldx + opt_y * ldy > 0.0 else t_left
+                    nx, ny = lx + t * ldx, ly + t * ldy
+                append((lx, ly, ldx, ldy))
+            if ok:  # else floating-point trouble: keep the current result
+                rx, ry = nx, ny
+            distance = dx * (py - ry) - dy * (px - rx)
+    return (rx, ry)
 
 
 def orca_line(rel_p: Vec, rel_v: Vec, own_v: Vec, radius: float, horizon: float, dt: float) -> Line:

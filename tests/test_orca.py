@@ -148,3 +148,68 @@ def test_ray_speed_is_the_plain_sampled_minimum_bit_for_bit(
     for v_max in (0.5, 1.0):
         s = orca.ray_speed(lines, heading, min(s_pref, v_max), v_max)
         assert repr(s) == repr(plain_ray_speed(lines, heading, min(s_pref, v_max), v_max))
+
+
+def rvo2_linear_program3(
+    lines: list[orca.Line], begin: int, radius: float, result: tuple[float, float]
+) -> tuple[float, float]:
+    """RVO2's linearProgram3 as written there: the projected lines, then linearProgram2."""
+    distance = 0.0
+    for i in range(begin, len(lines)):
+        px, py, dx, dy = lines[i]
+        if dx * (py - result[1]) - dy * (px - result[0]) > distance:
+            proj: list[orca.Line] = []
+            for j in range(i):
+                qx, qy, ex, ey = lines[j]
+                determinant = dx * ey - dy * ex
+                if abs(determinant) <= orca.EPS:
+                    if dx * ex + dy * ey > 0.0:
+                        continue
+                    point = (0.5 * (px + qx), 0.5 * (py + qy))
+                else:
+                    k = (ex * (py - qy) - ey * (px - qx)) / determinant
+                    point = (px + k * dx, py + k * dy)
+                u = (ex - dx, ey - dy)
+                n = math.hypot(*u)
+                proj.append((point[0], point[1], u[0] / n, u[1] / n))
+            fail, new = orca.linear_program2(proj, radius, (-dy, dx), True)
+            if fail >= len(proj):
+                result = new
+            distance = dx * (py - result[1]) - dy * (px - result[0])
+    return result
+
+
+@settings(max_examples=400)
+@given(
+    st.lists(peer, min_size=2, max_size=16),
+    st.lists(st.tuples(vec, angle, st.sampled_from([0, 1, 2])), max_size=6),
+    vec,
+    vec,
+)
+def test_linear_program3_is_rvo2s_composition_bit_for_bit(
+    near: list[tuple[float, float, float, float]],
+    raw: list[tuple[tuple[float, float], float, int]],
+    own_v: tuple[float, float],
+    pref: tuple[float, float],
+) -> None:
+    """linear_program3 inlines linearProgram2/1 on the projected lines: the same floats as
+    the composition, in crowds (the filter's half-planes, mostly infeasible) and with
+    parallel and anti-parallel lines (the EPS branches)."""
+    lines = orca.orca_lines(
+        [(x, y, 0.5 * vx, 0.5 * vy) for x, y, vx, vy in near],
+        (0.0, 0.0),
+        (0.5 * own_v[0], 0.5 * own_v[1]),
+        0.8,
+        2.0,
+        0.1,
+    )
+    for p, a, twin in raw:
+        lines.append((p[0], p[1], math.cos(a), math.sin(a)))
+        if twin:  # a parallel line (1: same direction, 2: opposite) elsewhere
+            sign = 1.0 if twin == 1 else -1.0
+            lines.append((p[0] + 0.3, p[1] - 0.2, sign * math.cos(a), sign * math.sin(a)))
+    for v_max in (0.5, 1.0):
+        fail, v = orca.linear_program2(lines, v_max, pref, False)
+        for begin in {fail, 0, len(lines) // 2}:
+            fast = orca.linear_program3(lines, begin, v_max, v)
+            assert repr(fast) == repr(rvo2_linear_program3(lines, begin, v_max, v))
