@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(session, int):
         return session
     try:
-        pose_pub = session.declare_publisher(wire.pose_key(uav), **zenoh_config.control_qos())
+        pose_pub = session.declare_publisher(wire.pose_key(uav), **zenoh_config.stream_qos())
         status_pub = session.declare_publisher(wire.status_key(uav), **zenoh_config.event_qos())
         try:
             link = _open_link(args, sc, session, uav, inbox)

@@ -23,7 +23,7 @@ start and release.
 
 Silent UAVs (every mode but ``paper``, the README's "A vehicle is never forgotten"):
 a UAV whose onboard stops (its token goes, ``silence``, or its onboard's poses are
-older than ``peer_timeout``, ``heard``) may still be flying, so it is not removed. Its
+older than ``peer_timeout`` plus the delay they arrive with, ``heard``) may still be flying, so it is not removed. Its
 plan keeps its sector, which no other UAV may draw, and it is not re-assigned; it is
 a hovering UAV at its last known position (the freshest of its onboard's pose and the
 vehicle's own telemetry, which the planner process merges) for the deconfliction, with
@@ -86,6 +86,9 @@ class PlannerParams:
     # (patrol.runtime.clock.WALL_JITTER): at 10x, 0.5 s of sim time is 50 ms of wall time,
     # which a loaded machine's scheduler alone can exceed (a false silence holds a UAV).
     silent_after: float = 0.0
+    # [s] the most of a UAV's measured pose delay (``heard``) added to the silence threshold:
+    # a link slower than this is taken for a silence all the same (a cut radio is one)
+    delay_cap: float = 1.0
     peer_speed: float = 0.0  # [m/s] the fastest vehicle (a silent UAV's radius grows so)
     silent_cap: float = 0.0  # [m] cap of that radius (onboard.core.SILENT_FLIGHT)
 
@@ -117,6 +120,9 @@ class _Conflict:
 # [s] a silent UAV may fly on this long before its failsafe hovers it (the same bound as
 # onboard.core.SILENT_FLIGHT, which this layer cannot import: the roles do not import each other)
 SILENT_FLIGHT = 3.0
+# weight of one pose's age in the moving average of a UAV's pose delay (PlannerCore.heard):
+# about the last ten poses, a second at 10 Hz
+DELAY_WEIGHT = 0.1
 TEAM_PAIRWISE_MAX = 2  # default mode: pairwise deconfliction for teams of at most this size
 
 _NO_CONFLICTS: Mapping[str, _Conflict] = {}  # read only: _targets with no active conflict
@@ -150,6 +156,8 @@ class PlannerCore:
         # silent UAVs (module docstring): uav -> sim time [s] it fell silent
         self.silent: dict[str, float] = {}
         self.heard_at: dict[str, float] = {}  # uav -> stamp [s] of its onboard's latest pose
+        # uav -> [s] its onboard's poses' delay, a moving average of their age on arrival
+        self.delay: dict[str, float] = {}
         self._poses: Mapping[str, Pose] = {}  # the last step's poses (any source)
 
     # --- membership (liveliness) ------------------------------------------
@@ -162,6 +170,7 @@ class PlannerCore:
         out: list[msgspec.Struct] = []
         self.silent.pop(uav, None)
         self.heard_at.pop(uav, None)
+        self.delay.pop(uav, None)
         if self.plans.pop(uav, None) is None:
             return out
         for c in [c for c in self.conflicts if uav in (c.leader, c.follower)]:
@@ -180,11 +189,25 @@ class PlannerCore:
             plan.last_sent = None  # its hold target goes out at the next step
         return []
 
-    def heard(self, uav: str, stamp: float) -> bool:
-        """A pose from `uav`'s onboard, stamped `stamp` [s]; True if it ended its silence (one
-        sent before the silence began does not)."""
+    def heard(self, uav: str, stamp: float, now: float | None = None) -> bool:
+        """A pose from `uav`'s onboard, stamped `stamp` [s], received at sim time `now` [s]
+        (None: its delay is not measured); True if it ended its silence (one sent before the
+        silence began does not).
+
+        The silence threshold knows the link's latency: ``step`` takes the UAV for silent
+        when its newest pose is older than ``peer_timeout`` (or ``silent_after``) *plus* the
+        delay its poses arrive with, a moving average of ``now - stamp`` (weight
+        ``DELAY_WEIGHT`` per pose, at most ``delay_cap``). Over a radio with 200 ms of delay
+        every pose is already 0.2-0.3 s old when it arrives, so 0.5 s from the stamp was
+        two or three lost poses in a row: at 30 % loss a false silence (a hold) every few
+        seconds. With the delay added, it takes ``peer_timeout`` of poses lost in a row (5 at
+        10 Hz: 0.3^5 = 0.24 % of the periods), as on a link without delay."""
         if uav not in self.plans:
             return False
+        if now is not None:
+            age = min(max(now - stamp, 0.0), self.p.delay_cap)
+            d = self.delay.get(uav)
+            self.delay[uav] = age if d is None else d + DELAY_WEIGHT * (age - d)
         self.heard_at[uav] = max(stamp, self.heard_at.get(uav, -math.inf))
         since = self.silent.get(uav)
         if since is None or stamp < since:
@@ -226,8 +249,9 @@ class PlannerCore:
         plans = self.plans
         if self.heard_at:  # onboard poses that stopped: silent (module docstring)
             timeout = max(self.p.peer_timeout, self.p.silent_after)
+            delay = self.delay
             for u, t in self.heard_at.items():
-                if now - t > timeout and u not in self.silent:
+                if now - t > timeout + delay.get(u, 0.0) and u not in self.silent:
                     self.silence(u, now)
         silent = self.silent
         self._poses = poses

@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         for u in ids:
             pubs[wire.target_key(u)] = session.declare_publisher(
-                wire.target_key(u), **zenoh_config.control_qos()
+                wire.target_key(u), **zenoh_config.stream_qos()
             )
 
         def publish(msgs: list[Any]) -> None:
@@ -251,7 +251,9 @@ def _poses(
                 core.add_uav(u)
                 gone.pop(u, None)
                 process.say(NAME, f"{u} heard again at t={now:.2f} s")
-            if onboard and core.heard(u, msg.stamp):
+            # `now`, the tick these poses are read at, as their arrival: a pose that came
+            # during the period counts up to one period late (a silence a period later)
+            if onboard and core.heard(u, msg.stamp, now):
                 process.say(NAME, f"{u} heard again at t={now:.2f} s: patrols on")
             last = poses.get(u)
             if last is None or msg.stamp >= last.stamp:

@@ -20,7 +20,9 @@ join a UAV's namespace to the ground's:
   another or to the ground through the sim). A cut radio leaves a UAV its own
   vehicle, as on a real helicopter whose flight controller is wired to the
   companion computer. The UAV router's access control keeps each kind of traffic
-  on its own link (:func:`uav_router_config`).
+  on its own link (:func:`uav_router_config`). The UAV's router joins the ground's
+  over two links of the radio, TCP and UDP (``Net.router_radio``, ``RADIO_TRANSPORT``):
+  the real-time streams go best effort over UDP, never behind a lost TCP segment.
 
 Names carry a per-run prefix (``pt<pid>x<n>``): helpers run the suite at the same
 time on one machine, and every namespace (so every device in it) is deleted and
@@ -150,19 +152,24 @@ class Net:
 
     # --- endpoints -------------------------------------------------------------------
 
-    def router_listen(self) -> list[str]:
-        """The ground router's endpoints: the ground's loopback and each UAV's radio."""
-        return [self.router_local()] + [
-            f"tcp/10.0.{k}.1:{ROUTER_PORT}" for k in self.index.values()
-        ]
+    def router_listen(self, udp: bool = True) -> list[str]:
+        """The ground router's endpoints: the ground's loopback and each UAV's radio (TCP,
+        and with `udp` UDP on the same port: the radio's best-effort link)."""
+        radios = [f"tcp/10.0.{k}.1:{ROUTER_PORT}" for k in self.index.values()]
+        if udp:
+            radios += [f"udp/10.0.{k}.1:{ROUTER_PORT}" for k in self.index.values()]
+        return [self.router_local(), *radios]
 
     def router_local(self) -> str:
         """A router in its own namespace, on that namespace's loopback."""
         return f"tcp/127.0.0.1:{ROUTER_PORT}"
 
-    def router_radio(self, uav: str) -> str:
-        """The ground router, seen from `uav`'s namespace (over its radio)."""
-        return f"tcp/10.0.{self.index[uav]}.1:{ROUTER_PORT}"
+    def router_radio(self, uav: str, udp: bool = True) -> list[str]:
+        """The ground router, seen from `uav`'s namespace (over its radio): a TCP link for the
+        reliable traffic and, with `udp`, a UDP link for the best-effort streams, both in
+        one Zenoh transport (``RADIO_TRANSPORT``)."""
+        host = f"10.0.{self.index[uav]}.1:{ROUTER_PORT}"
+        return [f"tcp/{host}?rel=1"] + ([f"udp/{host}?rel=0"] if udp else [])
 
     def uav_router_listen(self, uav: str) -> list[str]:
         """`uav`'s router: its namespace's loopback (the onboard) and its vehicle bus (the sim)."""
@@ -231,6 +238,20 @@ class Net:
         self._made.clear()
 
 
+# Both routers of a radio admit two links per transport (Zenoh's multilink: the default is
+# one): the TCP link carries what is reliable (declarations, liveliness, statuses,
+# assignments), the UDP link the best-effort streams (patrol.runtime.zenoh_config.stream_qos),
+# so a lost segment of one never holds the others back. Zenoh picks the link of each
+# message by its reliability (zenoh-transport ``TransportUnicastUniversal::select``).
+RADIO_TRANSPORT = {"transport": {"unicast": {"max_links": 2}}}
+
+
+def ground_router_config(path: Path) -> Path:
+    """The ground router's Zenoh config: the radio's two links (``RADIO_TRANSPORT``)."""
+    path.write_text(json.dumps(RADIO_TRANSPORT, indent=2))
+    return path
+
+
 def uav_router_config(path: Path, uav: str, uavs: list[str], ground_poses: bool = True) -> Path:
     """`uav`'s router's Zenoh config: access control by interface (module docstring).
 
@@ -261,6 +282,7 @@ def uav_router_config(path: Path, uav: str, uavs: list[str], ground_poses: bool 
 
     rules = [deny("radio-deny", radio_deny), deny("bus-deny", others)]
     cfg = {
+        **RADIO_TRANSPORT,
         "access_control": {
             "enabled": True,
             "default_permission": "allow",

@@ -134,20 +134,30 @@ def team(
     duration: float,
     scenario: str = SCENARIO,
     ground_poses: bool = True,
+    udp: bool = True,
 ) -> Iterator[Team]:
     """Routers, planner, recorder, sim (ground) and an onboard per UAV namespace.
 
     `scenario`: built-in name or file, with the vehicles uav1, uav2, uav3.
     `ground_poses`: the vehicles' states reach the UAVs over their radios (the
-    independent pose source; tests/netns.py ``uav_router_config``)."""
+    independent pose source; tests/netns.py ``uav_router_config``).
+    `udp`: each radio has a UDP link for the best-effort streams beside its TCP link
+    (tests/netns.py ``RADIO_TRANSPORT``); without, TCP only (the set-up of before)."""
     g = net.exec_prefix(None)
     t = Team(net, tmp, tmp / "run.mcap")
     local = ["--mode", "client", "--connect", net.router_local()]
     sc = ["--scenario", scenario]
     try:
-        listen = [a for ep in net.router_listen() for a in ("--listen", ep)]
+        listen = [a for ep in net.router_listen(udp) for a in ("--listen", ep)]
+        ground_cfg = str(netns.ground_router_config(tmp / "router.json5"))
         t.procs["router"] = Proc(
-            tmp, "router", "patrol.cli", "router", *listen, "--no-multicast-scouting", prefix=g
+            tmp,
+            "router",
+            "patrol.cli",
+            "router",
+            *listen,
+            *("--no-multicast-scouting", "--zenoh-config", ground_cfg),
+            prefix=g,
         )
         wait_for(lambda: "listening on" in t.procs["router"].stderr(), "the router")
         t.procs["planner"] = Proc(tmp, "planner", "planner", *sc, *local, prefix=g)
@@ -163,7 +173,8 @@ def team(
                 "patrol.cli",
                 "router",
                 *listen,
-                *("--connect", net.router_radio(u), "--no-multicast-scouting"),
+                *[a for ep in net.router_radio(u, udp) for a in ("--connect", ep)],
+                "--no-multicast-scouting",
                 "--zenoh-config",
                 str(netns.uav_router_config(tmp / f"router-{u}.json5", u, UAVS, ground_poses)),
                 prefix=ns,
