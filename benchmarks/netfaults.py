@@ -38,6 +38,11 @@ def main() -> int:
     p.add_argument(
         "--scenario", default=SCENARIO, help="built-in name or file (vehicles uav1..uav3)"
     )
+    p.add_argument(
+        "--tcp-only",
+        action="store_true",
+        help="the radios without their UDP link (the set-up of before, for comparison)",
+    )
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
     args = p.parse_args()
     # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces are deleted
@@ -45,10 +50,10 @@ def main() -> int:
     tmp = Path(args.keep or tempfile.mkdtemp(prefix="netfaults-"))
     tmp.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
+    faults = (args.loss, args.delay)
+    udp = not args.tcp_only
     with netns.net(UAVS) as net:
-        for u in UAVS:
-            net.set_radio(u, args.loss, args.delay)
-        with team(tmp, net, duration=args.duration, scenario=args.scenario) as t:
+        with team(tmp, net, args.duration, args.scenario, udp=udp, faults=faults) as t:
             until(
                 t,
                 lambda: t.procs["sim"].p.poll() is not None,
@@ -64,6 +69,7 @@ def main() -> int:
         "duration": args.duration,
         "loss": args.loss,
         "delay": args.delay,
+        "radio": "tcp" if args.tcp_only else "tcp+udp",
         "wall": round(time.monotonic() - t0, 1),
         "min_separation": rep.min_separation,
         "min_separation_pair": rep.min_separation_pair,

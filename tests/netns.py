@@ -206,6 +206,21 @@ class Net:
         its own (loss in [0, 1], delay [s] wall); the counters so far."""
         return self._ask(uav, f"set {loss!r} {delay!r}")
 
+    def links(self, deadline: float) -> dict[str, list[str]]:
+        """Wait (up to `deadline` s) until the ground router has a TCP and a UDP link to every
+        UAV's router; their protocols by router zid. Fails with what it saw."""
+        r = subprocess.run(
+            [*self.exec_prefix(None), sys.executable, "-c", LINKS, self.router_local()]
+            + [str(deadline), str(len(self.uavs))],
+            capture_output=True,
+            text=True,
+            timeout=deadline * 2 + 30,
+        )
+        seen = r.stdout.strip().splitlines()
+        if r.returncode != 0:
+            raise NetnsError(f"the radios' links: {seen[-1:] or r.stderr.strip()}")
+        return dict(json.loads(seen[-1]))
+
     def cut(self, uav: str) -> dict[str, Any]:
         """The radio goes silent both ways (loss 100 %)."""
         return self.set_radio(uav, 1.0, 0.0)
@@ -242,14 +257,55 @@ class Net:
 # one): the TCP link carries what is reliable (declarations, liveliness, statuses,
 # assignments), the UDP link the best-effort streams (patrol.runtime.zenoh_config.stream_qos),
 # so a lost segment of one never holds the others back. Zenoh picks the link of each
-# message by its reliability (zenoh-transport ``TransportUnicastUniversal::select``).
+# message by its reliability (zenoh-transport ``TransportUnicastUniversal::select``; a
+# message with no link of its reliability takes any link, so until the UDP link is up the
+# streams ride the TCP link as before).
+#
+# Not tried over a lossy radio: joining. Zenoh does not retransmit a UDP link's handshake
+# (four messages: at 30 % loss one attempt in four gets through, and a failed one waits
+# transport/unicast/open_timeout, 10 s), and a transport whose UDP link came up before its
+# TCP link would send its first declarations over UDP, unreliably. The tests join over a
+# clean radio and then apply the faults (``Net.links`` waits for both links).
+# Tried and not kept: Zenoh's QUIC over UDP in mixed reliability (``udp/...?rel=1;
+# mixed_rel=1``: reliable streams and unreliable datagrams in one connection, no race):
+# its datagrams are congestion controlled, and at 30 % loss QUIC's window collapses, so
+# poses queued for seconds (3.8 s late in a 30 s run) as over TCP.
 RADIO_TRANSPORT = {"transport": {"unicast": {"max_links": 2}}}
 
 
 def ground_router_config(path: Path) -> Path:
-    """The ground router's Zenoh config: the radio's two links (``RADIO_TRANSPORT``)."""
-    path.write_text(json.dumps(RADIO_TRANSPORT, indent=2))
+    """The ground router's Zenoh config: the radio's two links (``RADIO_TRANSPORT``), and its
+    admin space readable (``Net.links`` reads the links there)."""
+    cfg = {**RADIO_TRANSPORT, "adminspace": {"enabled": True, "permissions": {"read": True}}}
+    path.write_text(json.dumps(cfg, indent=2))
     return path
+
+
+# A client of the ground's router: until argv[2] s have passed, the radio links of its
+# router peers (admin space), one JSON line {router zid: [protocol, ...]} a second
+LINKS = """
+import json, sys, time, zenoh
+cfg = zenoh.Config()
+cfg.insert_json5("mode", '"client"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+want = int(sys.argv[3])
+with zenoh.open(cfg) as s:
+    end = time.monotonic() + float(sys.argv[2])
+    while True:
+        links = {}
+        for r in s.get("@/*/router", timeout=2.0):
+            if r.ok is None:
+                continue
+            for x in json.loads(r.ok.payload.to_string()).get("sessions", []):
+                if x.get("whatami") == "router":
+                    links[x["peer"]] = sorted(l["dst"].split("/")[0] for l in x["links"])
+        print(json.dumps(links), flush=True)
+        done = len(links) == want and all(v == ["tcp", "udp"] for v in links.values())
+        if done or time.monotonic() > end:
+            sys.exit(0 if done else 1)
+        time.sleep(1.0)  # the poll period of a deadline loop
+"""
 
 
 def uav_router_config(path: Path, uav: str, uavs: list[str], ground_poses: bool = True) -> Path:

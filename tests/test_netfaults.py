@@ -135,6 +135,7 @@ def team(
     scenario: str = SCENARIO,
     ground_poses: bool = True,
     udp: bool = True,
+    faults: tuple[float, float] = (0.0, 0.0),
 ) -> Iterator[Team]:
     """Routers, planner, recorder, sim (ground) and an onboard per UAV namespace.
 
@@ -142,7 +143,10 @@ def team(
     `ground_poses`: the vehicles' states reach the UAVs over their radios (the
     independent pose source; tests/netns.py ``uav_router_config``).
     `udp`: each radio has a UDP link for the best-effort streams beside its TCP link
-    (tests/netns.py ``RADIO_TRANSPORT``); without, TCP only (the set-up of before)."""
+    (tests/netns.py ``RADIO_TRANSPORT``); without, TCP only (the set-up of before).
+    `faults`: (loss, delay [s]) on every radio once the team has joined (both links up,
+    every onboard heard on the ground) and before the clock starts: the whole patrol runs
+    under them (joining over a lossy radio is not covered: tests/netns.py)."""
     g = net.exec_prefix(None)
     t = Team(net, tmp, tmp / "run.mcap")
     local = ["--mode", "client", "--connect", net.router_local()]
@@ -193,6 +197,10 @@ def team(
             timeout=DEADLINE * 2,
         )
         assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
+        if udp:
+            net.links(DEADLINE)
+        for u in UAVS:
+            net.set_radio(u, *faults)
         waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
         waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
         bus = ["--listen", net.sim_listen(), "--connect", net.router_local()]
@@ -403,18 +411,15 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
     (benchmarks/netfaults.py runs the issue's 600 s)."""
     tmp = tmp_path_factory.mktemp("lossy")
     duration = LOSSY_DURATION
-    with netns.net(UAVS) as net:
-        for u in UAVS:
-            net.set_radio(u, 0.3, 0.2)
-        with team(tmp, net, duration=duration) as t:
-            until(
-                t,
-                lambda: t.procs["sim"].p.poll() is not None,
-                "the sim to run its duration",
-                timeout=duration * 3 + DEADLINE,
-                may_end="sim",
-            )
-            counters = {u: net.radio_counters(u) for u in UAVS}
+    with netns.net(UAVS) as net, team(tmp, net, duration=duration, faults=(0.3, 0.2)) as t:
+        until(
+            t,
+            lambda: t.procs["sim"].p.poll() is not None,
+            "the sim to run its duration",
+            timeout=duration * 3 + DEADLINE,
+            may_end="sim",
+        )
+        counters = {u: net.radio_counters(u) for u in UAVS}
     rep = separation(t.log_path)
     recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
     per_uav = {u: len([a for a in recs if a.uav == u]) for u in UAVS}
