@@ -52,16 +52,18 @@ def main() -> int:
     t0 = time.monotonic()
     faults = (args.loss, args.delay)
     udp = not args.tcp_only
-    with netns.net(UAVS) as net:
-        with team(tmp, net, args.duration, args.scenario, udp=udp, faults=faults) as t:
-            until(
-                t,
-                lambda: t.procs["sim"].p.poll() is not None,
-                "the sim to run its duration",
-                timeout=args.duration * 2 + 120.0,
-                may_end="sim",
-            )
-            counters = {u: net.radio_counters(u) for u in UAVS}
+    with (
+        netns.net(UAVS) as net,
+        team(tmp, net, args.duration, args.scenario, udp=udp, faults=faults) as t,
+    ):
+        until(
+            t,
+            lambda: t.procs["sim"].p.poll() is not None,
+            "the sim to run its duration",
+            timeout=args.duration * 2 + 120.0,
+            may_end="sim",
+        )
+        counters = {u: net.radio_counters(u) for u in UAVS}
     rep = separation(t.log_path)
     recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
     out = {

@@ -21,17 +21,18 @@ Outputs are wire messages: a ``Target`` per UAV (sent when it changes and at
 least every ``target_period``), ``Assignment`` on every draw, ``Conflict`` on
 start and release.
 
-Silent UAVs (every mode but ``paper``, the README's "A vehicle is never forgotten"):
-a UAV whose onboard stops (its token goes, ``silence``, or its onboard's poses are
-older than ``peer_timeout`` plus the delay they arrive with, ``heard``) may still be flying, so it is not removed. Its
-plan keeps its sector, which no other UAV may draw, and it is not re-assigned; it is
-a hovering UAV at its last known position (the freshest of its onboard's pose and the
-vehicle's own telemetry, which the planner process merges) for the deconfliction, with
-the uncertainty radius of patrol.geometry.silent_radius once that position is stale too
-(a waypoint it may cover counts as reached at r_a + that radius, as a hovering peer's
-does at r_a), and its Target is a hold at that position. It ends only on its onboard's
-pose again (``heard``), a status saying it landed (``landed``) or the operator's removal
-(``forget``). In ``paper`` mode a UAV whose token goes is removed (``remove_uav``).
+Silent UAVs (every mode but ``paper``, the README's "A vehicle is never forgotten"): a
+UAV whose onboard stops (its token goes, ``silence``, or its onboard's poses are older
+than ``peer_timeout`` plus the delay they arrive with, ``heard``) may still be flying,
+so it is not removed. Its plan keeps its sector, which no other UAV may draw, and it is
+not re-assigned; it is a hovering UAV at its last known position (the freshest of its
+onboard's pose and the vehicle's own telemetry, which the planner process merges) for
+the deconfliction, with the uncertainty radius of patrol.geometry.silent_radius once
+that position is stale too (a waypoint it may cover counts as reached at r_a + that
+radius, as a hovering peer's does at r_a), and its Target is a hold at that position. It
+ends only on its onboard's pose again (``heard``), a status saying it landed
+(``landed``) or the operator's removal (``forget``). In ``paper`` mode a UAV whose token
+goes is removed (``remove_uav``).
 
 Modes (``mode``): ``default`` and ``paper`` (see planner.deconfliction), or
 ``none`` (no deconfliction: the `none` and `emergency` batch configurations).

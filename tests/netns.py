@@ -210,8 +210,11 @@ class Net:
         """Wait (up to `deadline` s) until the ground router has a TCP and a UDP link to every
         UAV's router; their protocols by router zid. Fails with what it saw."""
         r = subprocess.run(
-            [*self.exec_prefix(None), sys.executable, "-c", LINKS, self.router_local()]
-            + [str(deadline), str(len(self.uavs))],
+            [
+                *self.exec_prefix(None),
+                *(sys.executable, "-c", LINKS, self.router_local()),
+                *(str(deadline), str(len(self.uavs))),
+            ],
             capture_output=True,
             text=True,
             timeout=deadline * 2 + 30,
@@ -351,7 +354,7 @@ def uav_router_config(path: Path, uav: str, uavs: list[str], ground_poses: bool 
                 {"id": "radio", "rules": ["radio-deny"], "subjects": ["radio"]},
                 {"id": "bus", "rules": ["bus-deny"], "subjects": ["bus"]},
             ],
-        }
+        },
     }
     path.write_text(json.dumps(cfg, indent=2))
     return path

@@ -448,11 +448,24 @@ def test_lossy_delayed_radios_keep_separation(lossy_run: LossyRun) -> None:
             assert 0.2 < got < 0.4, (u, way, figures)
 
 
-# "The patrol goes on" under 30 % loss and 200 ms delay is NOT met and not asserted here:
-# over TCP a lost segment holds back every one behind it, so onboard poses reach the
-# planner older than peer_timeout most of the time, and it holds the UAVs as silent
-# (about one sector each in 30 s). benchmarks/netfaults.py measures it (assignments and
-# time in hold per UAV); README "Known limitations" and the reliability issue say so.
+# The same 30 s unperturbed (``benchmarks/netfaults.py --duration 30 --loss 0 --delay 0``):
+# 4 assignments per UAV, 0.2 s in hold each (waiting for the first target). The lossy run
+# must keep at least half of that patrol going, every UAV to the end.
+MIN_ASSIGNMENTS = 2  # per UAV in LOSSY_DURATION: half the unperturbed 4
+MAX_HOLD = 0.2 * LOSSY_DURATION  # [s] per UAV: a fifth of the run (unperturbed 0.2 s)
+
+
+def test_lossy_delayed_radios_the_patrol_goes_on(lossy_run: LossyRun) -> None:
+    """30 % loss and 200 ms delay on every radio: the patrol goes on. The real-time streams
+    (poses, vehicle states, targets) go best effort over each radio's UDP link, so a lost
+    packet holds nothing back, and the planner's silence threshold adds the delay poses
+    arrive with (planner.core ``heard``). Over TCP alone (``--tcp-only``) every UAV had one
+    assignment and 21-28 s of the 30 in hold: the planner took them for silent."""
+    figures = lossy_run.figures
+    for u in UAVS:
+        assert lossy_run.per_uav[u] >= MIN_ASSIGNMENTS, (u, figures)
+        assert lossy_run.rep.idle_time[u] <= MAX_HOLD, (u, figures)
+        assert lossy_run.late[u] > LOSSY_DURATION / 2, (u, figures)  # not stalled early
 
 
 def test_namespaces_and_radios_go_on_close() -> None:

@@ -268,6 +268,25 @@ def test_the_planner_waits_silent_after_when_it_is_longer_than_peer_timeout() ->
     assert core.silent == {"uav1": 5.1}
 
 
+def test_the_planner_silence_threshold_adds_the_delay_poses_arrive_with() -> None:
+    """Over a radio with 200 ms of delay every pose is 0.2 s old when it arrives: uav1's
+    poses arrive so (heard with the arrival time), uav2's at once. uav1's newest pose 0.6 s
+    old is then no silence (0.5 s of peer_timeout + 0.2 s of delay), uav2's is; past the
+    threshold uav1 falls silent too. The delay counted is capped (delay_cap)."""
+    core = _planner()
+    p1, p2 = hover("uav1", 0.2, 0.2, 0.0), hover("uav2", 5.8, 5.8, 0.0)
+    for k in range(20):  # 2 s of poses at 10 Hz: the moving average settles at 0.2 s
+        core.heard("uav1", k / 10, k / 10 + 0.2)
+        core.heard("uav2", k / 10, k / 10)
+    assert core.delay["uav1"] == pytest.approx(0.2) and core.delay["uav2"] == 0.0
+    _fly(core, 2.5, {"uav1": p1, "uav2": p2})  # both newest stamped 1.9 s: 0.6 s old
+    assert core.silent == {"uav2": 2.5}
+    _fly(core, 2.65, {"uav1": p1, "uav2": p2})  # 0.75 s > 0.5 + 0.2
+    assert set(core.silent) == {"uav1", "uav2"}
+    core.heard("uav1", 3.0, 30.0)  # a pose 27 s late counts as delay_cap (1 s)
+    assert core.delay["uav1"] <= core.p.delay_cap
+
+
 def _patrol_round_a_silent_uav(
     scenario: str, mode: str, t_kill: float, duration: float
 ) -> tuple[float, int, float]:
