@@ -374,10 +374,10 @@ def run(args: argparse.Namespace, sc: Any, wait_for: Callable[..., bool]) -> int
     try:
         token = session.liveliness().declare_token(wire.alive_key("sim", "sim"))
         state_pub = {
-            u: session.declare_publisher(wire.state_key(u), **zenoh_config.stream_qos())
+            u: session.declare_publisher(wire.state_key(u), **zenoh_config.control_qos())
             for u in ids
         }
-        clock_pub = session.declare_publisher(wire.CLOCK_KEY, **zenoh_config.stream_qos())
+        clock_pub = session.declare_publisher(wire.CLOCK_KEY, **zenoh_config.control_qos())
         # another sim's clock on this bus: two runs would mix (refused, patrol.runtime.clock)
         other_clocks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
         beat_at = -math.inf

@@ -123,10 +123,10 @@ def main(argv: list[str] | None = None) -> int:
             wire.command_key("*"), zenoh.handlers.RingChannel(16 * len(ids))
         )
         state_pub = {
-            u: session.declare_publisher(wire.state_key(u), **zenoh_config.stream_qos())
+            u: session.declare_publisher(wire.state_key(u), **zenoh_config.control_qos())
             for u in ids
         }
-        clock_pub = session.declare_publisher(wire.CLOCK_KEY, **zenoh_config.stream_qos())
+        clock_pub = session.declare_publisher(wire.CLOCK_KEY, **zenoh_config.control_qos())
         # another sim's clock on this bus: two runs would mix (refused, patrol.runtime.clock)
         other_clocks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
         if not _wait_for(session, args.wait, args.wait_timeout, state_pub):

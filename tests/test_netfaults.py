@@ -457,10 +457,11 @@ MAX_HOLD = 0.2 * LOSSY_DURATION  # [s] per UAV: a fifth of the run (unperturbed 
 
 def test_lossy_delayed_radios_the_patrol_goes_on(lossy_run: LossyRun) -> None:
     """30 % loss and 200 ms delay on every radio: the patrol goes on. The real-time streams
-    (poses, vehicle states, targets) go best effort over each radio's UDP link, so a lost
-    packet holds nothing back, and the planner's silence threshold adds the delay poses
-    arrive with (planner.core ``heard``). Over TCP alone (``--tcp-only``) every UAV had one
-    assignment and 21-28 s of the 30 in hold: the planner took them for silent."""
+    that cross the radio (poses, targets) go best effort over each radio's UDP link, so a
+    lost packet holds nothing back, and the planner's silence threshold adds the delay
+    poses arrive with (planner.core ``heard``). With the set-up of before (TCP radios,
+    every stream reliable) every UAV had one assignment and 21-28 s of the 30 in hold: the
+    planner took them for silent, their poses 2.5-3.2 s late."""
     figures = lossy_run.figures
     for u in UAVS:
         assert lossy_run.per_uav[u] >= MIN_ASSIGNMENTS, (u, figures)

@@ -27,6 +27,15 @@ listens with ``enable_mtls``: a client without a certificate signed by this CA, 
 with an expired one, cannot open a session. Every process is a *client* of the
 router: peers would link to each other directly and bypass the router's ACL.
 
+A lossy radio in this profile: the real-time streams are best effort
+(patrol.runtime.zenoh_config.stream_qos), but with TLS over TCP the only link they ride
+it, behind every lost segment, as everything did before. The insecure radio set-up's
+second link, plain UDP (README "Reliability", "Network faults"), would carry poses and
+targets unauthenticated around TLS, so this profile does not open one; Zenoh offers no
+DTLS, and its QUIC datagrams (``quic/...?mixed_rel=1``, TLS 1.3) are congestion controlled
+and queued seconds at 30 % loss (measured without certificates). So under 30 % loss the
+secure profile's patrol holds, safely, as in README "Known limitations".
+
 Access control (on the router, Zenoh's ``access_control``): default deny; rules by
 certificate common name; ingress (what a client may send to the router) and egress
 (what the router may forward to it) are separate rules. Pitfalls from the Zenoh

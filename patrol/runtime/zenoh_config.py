@@ -176,10 +176,12 @@ def config_or_exit(
 
 
 def control_qos() -> dict[str, Any]:
-    """Publisher options of the control loop's commands (onboard to vehicle): express,
+    """Publisher options of the control loop (clock, vehicle state, command): express,
     reliable, and a priority above the default, so that bulk or junk traffic at the default
-    priority queues behind them on every link and cannot make them drop. The streams that
-    cross the radio are best effort (``stream_qos``)."""
+    priority queues behind them on every link and cannot make them drop. The sim's clock and
+    states are the log's truth (the report's separation): under a junk flood the recorder
+    must get every one (tests/test_faults.py), so they wait for room (BLOCK) rather than
+    drop, which best effort would (``stream_qos``)."""
     import zenoh
 
     return {
@@ -190,20 +192,22 @@ def control_qos() -> dict[str, Any]:
 
 
 def stream_qos() -> dict[str, Any]:
-    """Publisher options of the real-time streams (clock, vehicle state, pose, target): those
-    of the control loop, but best effort. Each sample is superseded by the next one a control
-    period later (a target is re-sent every ``target_period`` as a heartbeat), so a lost one
-    is not worth waiting for: over TCP a lost segment holds back every sample behind it
-    (head-of-line blocking, then retransmission back-off), and on a lossy radio (30 % loss,
-    200 ms) poses reached the planner seconds old and it held the UAVs as silent. Zenoh puts
-    best-effort samples on a best-effort link where the session has one (a UDP link beside
-    the TCP one: README "Reliability", "Network faults"), else on the same reliable link as
-    before, where nothing is lost (loopback, a wired vehicle bus, the secure profile's TLS).
+    """Publisher options of the real-time streams that cross the radio, the onboards' poses
+    and the planner's targets: those of the control loop, but best effort. Each sample is
+    superseded by the next one a control period later (a target is re-sent every
+    ``target_period`` as a heartbeat), so a lost one is not worth waiting for: over TCP a
+    lost segment holds back every sample behind it (head-of-line blocking, then
+    retransmission back-off), and on a lossy radio (30 % loss, 200 ms) poses reached the
+    planner seconds old and it held the UAVs as silent. Zenoh puts best-effort samples on a
+    best-effort link where the session has one (a UDP link beside the TCP one: README
+    "Reliability", "Network faults"), else on the same reliable link as before, where
+    nothing is lost to the network (loopback, a wired vehicle bus, the secure profile's
+    TLS: patrol.runtime.secure).
 
     Best effort is droppable in Zenoh's queues (``is_droppable``: a full queue drops the
-    sample instead of blocking), whatever the congestion control says: DROP says so. At the
-    control loop's priority, bulk or junk traffic at the default priority (its own queue)
-    does not congest them."""
+    sample after ``wait_before_drop`` instead of blocking), whatever the congestion control
+    says: DROP says so. Under a junk flood the recorder may therefore miss poses and
+    targets (never clock ticks or states: ``control_qos``)."""
     import zenoh
 
     return {
