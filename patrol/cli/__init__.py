@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from collections.abc import Sequence
 
 from patrol.errors import UserError
-from patrol.runtime import process
+from patrol.runtime import native, process
 from patrol.wire import scenario as scen
 
 
@@ -44,7 +45,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"simulated {st.t_end:.1f} s of scenario {sc.name!r} (mode {sc.mode}, seed {sc.seed}"
         + (f", strategy {sc.strategy}" if sc.strategy != "paper" else "")
         + ") "
-        f"in {wall:.2f} s wall ({st.t_end / wall:.0f}x real time)"
+        f"in {wall:.2f} s wall ({st.t_end / wall:.0f}x real time; {native.describe()})"
     )
     print(
         f"min separation {st.min_sep:.3f} m at t={st.min_sep_time:.1f} s; "
@@ -90,6 +91,10 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    if os.environ.get("PATROL_PURE") == "1":
+        # the Python sources even where mypyc extensions are built (patrol.runtime.native);
+        # before build_parser, whose command modules import the cores
+        native.prefer_source()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
@@ -93,6 +93,21 @@ class RunStats:
     stopped_early: bool = False
 
 
+class LogSink(Protocol):
+    """Where a run writes what it would publish: a LogWriter, or a test's stand-in.
+
+    A Protocol, not LogWriter: compiled by mypyc (patrol.runtime.native) the run checks
+    a parameter's class at the call, and takes any object with these methods only for a
+    Protocol, as Python does.
+    """
+
+    def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None: ...
+
+    def write_all(
+        self, keys: Sequence[str], msgs: Sequence[msgspec.Struct], stamp: float
+    ) -> None: ...
+
+
 class InProcess:
     """One run's cores and bus; ``tick()`` advances one control period."""
 
@@ -100,7 +115,7 @@ class InProcess:
         self,
         sc: Scenario,
         mode: str = "default",
-        log: LogWriter | None = None,
+        log: LogSink | None = None,
         perturb: Perturb | None = None,
         after_script: str = "patrol",
         perturb_seed: int = 0,
@@ -330,7 +345,7 @@ def simulate(
     sc: Scenario,
     mode: str | None = None,
     duration: float | None = None,
-    log: LogWriter | None = None,
+    log: LogSink | None = None,
     perturb: Perturb | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> RunStats:
