@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -91,10 +90,9 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    if os.environ.get("PATROL_PURE") == "1":
-        # the Python sources even where mypyc extensions are built (patrol.runtime.native);
-        # before build_parser, whose command modules import the cores
-        native.prefer_source()
+    # PATROL_PURE=1: the Python sources even where mypyc extensions are built
+    # (patrol.runtime.native); before build_parser, whose command modules import the cores
+    native.honour_pure_env()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -197,8 +197,11 @@ def _on_pool(workers: int, tasks: list[_Task]) -> Iterator[list[tuple[str, int, 
     """Each task's results as it finishes, from local worker processes ('spawn')."""
     import multiprocessing
 
+    from patrol.runtime import native
+
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers) as pool:
+    # PATROL_PURE=1 reaches the workers: they import the cores afresh
+    with ctx.Pool(workers, initializer=native.honour_pure_env) as pool:
         yield from pool.imap_unordered(_work, tasks)
 
 

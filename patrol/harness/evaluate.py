@@ -89,8 +89,10 @@ def run(
         else:
             import multiprocessing
 
+            from patrol.runtime import native
+
             ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(workers, len(tasks))) as pool:
+            with ctx.Pool(min(workers, len(tasks)), initializer=native.honour_pure_env) as pool:
                 for r in pool.imap_unordered(_work, tasks):
                     results.append(r)
                     if progress is not None:

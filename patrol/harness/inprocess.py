@@ -68,6 +68,11 @@ class Perturb:
     def active(self) -> bool:
         return self.pose_noise > 0 or self.latency > 0 or self.drop > 0
 
+    def __reduce__(self) -> tuple[type[Perturb], tuple[float, float, float]]:
+        # pickled (to batch's worker processes) through the constructor: compiled by mypyc
+        # (patrol.runtime.native) the default unpickling sets fields, which frozen refuses
+        return (Perturb, (self.pose_noise, self.latency, self.drop))
+
     @classmethod
     def from_args(cls, args: Any) -> Perturb:
         """--pose-noise, --latency, --drop of a command line; UserError naming a bad one."""

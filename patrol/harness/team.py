@@ -212,8 +212,10 @@ def run_all(
     else:
         import multiprocessing
 
+        from patrol.runtime import native
+
         ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(tasks))) as pool:
+        with ctx.Pool(min(workers, len(tasks)), initializer=native.honour_pure_env) as pool:
             for batch in pool.imap_unordered(_work, tasks):
                 for config, i, r in batch:
                     out[config][i] = r

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import importlib.machinery
 import importlib.util
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,6 +49,7 @@ MODULES: tuple[str, ...] = (
 # mypyc's shared library, inside the patrol package (a top-level one would not be found
 # by an editable install's finder): patrol/_native__mypyc.*.so
 GROUP = "patrol._native"
+PURE_ENV = "PATROL_PURE"
 ROOT = Path(__file__).resolve().parent.parent.parent  # the tree that holds patrol/, onboard/...
 
 
@@ -70,14 +72,32 @@ def compiled_modules() -> list[str]:
     return [m for m in MODULES if (_origin(m) or "").endswith(suffixes)]
 
 
+def stale_modules() -> list[str]:
+    """Compiled modules whose source changed after the build: they run the old code."""
+    stale = []
+    for m in compiled_modules():
+        # next to the source, not the module's __file__: a module a compiled group-mate
+        # imported gets a __file__ under mypyc's shared library's directory
+        src = ROOT / Path(*m.split(".")).with_suffix(".py")
+        exts = [src.with_suffix(s) for s in importlib.machinery.EXTENSION_SUFFIXES]
+        built = [e.stat().st_mtime for e in exts if e.is_file()]
+        if built and src.is_file() and src.stat().st_mtime > max(built):
+            stale.append(m)
+    return stale
+
+
 def describe() -> str:
     """One phrase for a speed line: ``pure Python`` or ``mypyc-compiled cores``."""
     n = len(compiled_modules())
     if n == 0:
         return "pure Python"
-    if n == len(MODULES):
-        return "mypyc-compiled cores"
-    return f"mypyc-compiled cores: {n} of {len(MODULES)} modules"
+    what = "mypyc-compiled cores"
+    if n < len(MODULES):
+        what += f": {n} of {len(MODULES)} modules"
+    stale = stale_modules()
+    if stale:
+        what += f" (STALE, older than their source: {', '.join(stale)}; rebuild)"
+    return what
 
 
 class _SourceFirst:
@@ -107,6 +127,13 @@ def prefer_source() -> None:
         raise RuntimeError(f"prefer_source() after {', '.join(loaded)} were imported")
     if not any(f is _SourceFirst for f in sys.meta_path):
         sys.meta_path.insert(0, _SourceFirst)
+
+
+def honour_pure_env() -> None:
+    """``prefer_source()`` if ``PATROL_PURE=1``: the ``patrol`` command and the local
+    worker processes of ``patrol batch`` (spawned: they import the cores afresh)."""
+    if os.environ.get(PURE_ENV) == "1":
+        prefer_source()
 
 
 def built_files(root: Path = ROOT) -> list[Path]:

@@ -31,9 +31,9 @@ GOLDEN: dict[str, tuple[str, str, float]] = {
 }
 
 
-def record(name: str, scenario: str, mode: str, duration: float) -> Path:
+def record(name: str, scenario: str, mode: str, duration: float, out: Path = HERE) -> Path:
     sc = msgspec.structs.replace(scen.load(scenario), mode=mode, duration=duration)  # type: ignore[arg-type]
-    path = HERE / f"{name}.mcap"
+    path = out / f"{name}.mcap"
     tmp = path.with_suffix(".tmp")
     with LogWriter(tmp, scen.to_json(sc)) as log:
         simulate(sc, log=log)
