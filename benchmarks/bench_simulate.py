@@ -10,6 +10,9 @@ baseline: the log's cost does not drift with the machine the way absolute
 times do). Not a test.
 
     .venv/bin/python benchmarks/bench_simulate.py [--runs 15]
+
+With a mypyc build (patrol.runtime.native) it runs the compiled cores; PATROL_PURE=1
+runs the Python sources of the same tree.
 """
 
 from __future__ import annotations
@@ -21,14 +24,17 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from patrol.harness.inprocess import simulate, simulate_to_log
-from patrol.wire import scenario
+from patrol.runtime import native
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=15)
     args = ap.parse_args()
+    native.honour_pure_env()  # before the cores are imported
+    from patrol.harness.inprocess import simulate, simulate_to_log
+    from patrol.wire import scenario
+
     sc = scenario.load("paper")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "x.mcap"
@@ -48,7 +54,10 @@ def main() -> None:
                 walls[name].append(time.perf_counter() - w0)
                 cpus[name].append(time.process_time() - c0)
     base = statistics.median(walls["no log (baseline)"])
-    print(f"paper scenario, {sc.duration:.0f} s at {sc.control_rate:.0f} Hz, {args.runs} runs each")
+    print(
+        f"paper scenario, {sc.duration:.0f} s at {sc.control_rate:.0f} Hz, {args.runs} runs each"
+        f" ({native.describe()})"
+    )
     for name in cases:
         w, c = statistics.median(walls[name]), statistics.median(cpus[name])
         print(

@@ -389,9 +389,12 @@ class PlannerCore:
             return False
         # default: a waypoint occupied by a hovering peer (within r_a of it) counts as reached
         # once this UAV is within r_a + tolerance of that peer; it cannot get closer safely.
-        for v, rv in pos.items():
+        for v in pos:
             if v == u or poses[v].speed > 0.0:
                 continue
+            # the position only past the filter: compiled (patrol.runtime.native), an
+            # items() loop unpacks every peer's (x, y) into C doubles first
+            rv = pos[v]
             if (
                 math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
                 and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
