@@ -4,9 +4,31 @@ Hypothesis' per-example deadline (200 ms) measures wall time, which a loaded 2-c
 machine (other jobs, a batch run) exceeds now and then for reasons that are not the
 code's: the suite must pass there, so the deadline is off; speed is measured in
 benchmarks/.
+
+A test marked ``patches_cores`` replaces a method of a class that the opt-in mypyc build
+compiles (patrol.runtime.native: a compiled class's methods cannot be replaced); it is
+skipped on such a build and runs on the pure one (CI).
 """
 
+import pytest
 from hypothesis import settings
+
+from patrol.runtime import native
 
 settings.register_profile("patrol", deadline=None)
 settings.load_profile("patrol")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "patches_cores: replaces a method of a core class (pure build only)"
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not native.compiled_modules():
+        return
+    skip = pytest.mark.skip(reason="patches a method of a mypyc-compiled class: pure build only")
+    for item in items:
+        if "patches_cores" in item.keywords:
+            item.add_marker(skip)

@@ -117,6 +117,7 @@ def test_draws_are_stratified_and_rejections_counted() -> None:
     )
 
 
+@pytest.mark.patches_cores
 def test_early_stop_is_exact() -> None:
     sc = scen.load("paper")
     items, _ = encounters.generate(40, 11, sc.r_a, (0.5, 0.5))
@@ -138,6 +139,7 @@ def test_early_stop_is_exact() -> None:
             assert fast.extra_path == pytest.approx(slow.extra_path, abs=1e-12)
 
 
+@pytest.mark.patches_cores
 def test_fast_forward_skips_most_quiet_ticks() -> None:
     """The cores' quiet_until lets the harness skip: a crossing flown with early stop
     runs the planner on a small share of its ticks (else the exactness test above

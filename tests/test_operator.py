@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import msgspec
 import pytest
@@ -418,18 +419,24 @@ def test_invariants_hold_under_any_request_sequence(ops: list[tuple[str, object]
 # --- a patrol in which the operator excludes a sector mid-way ------------------------
 
 
+class _Assignments:
+    """A log (InProcess's LogSink) that keeps the planner's assignments of every tick."""
+
+    def __init__(self, log: list[Assignment]) -> None:
+        self.log = log
+
+    def write(self, key: str, msg: msgspec.Struct, stamp: float | None = None) -> None:
+        if isinstance(msg, Assignment):
+            self.log.append(msg)
+
+    def write_all(self, keys: Sequence[str], msgs: Sequence[msgspec.Struct], stamp: float) -> None:
+        pass
+
+
 def test_excluded_mid_patrol_is_never_assigned_until_included() -> None:
     sc = scenario.load("paper")
-    proc = InProcess(sc)
     log: list[Assignment] = []
-    step = proc.planner.step
-
-    def recording_step(now: float, poses: dict[str, Pose]) -> list[msgspec.Struct]:
-        out = step(now, poses)
-        log.extend(m for m in out if isinstance(m, Assignment))
-        return out
-
-    proc.planner.step = recording_step  # type: ignore[method-assign]
+    proc = InProcess(sc, log=_Assignments(log))
 
     def operate(request: Request) -> None:
         rep, out = operator.apply(proc.planner, request, proc.now)

@@ -131,6 +131,7 @@ def test_a_bad_state_is_counted_and_commands_nothing(onboard: Onboard) -> None:
     ] * 2
 
 
+@pytest.mark.patches_cores
 def test_after_close_no_step_and_a_failure_reaches_the_main_loop(onboard: Onboard) -> None:
     def boom(now: float, own: wire.Pose) -> Any:
         raise RuntimeError("core bug")
