@@ -53,8 +53,8 @@ PURE_ENV = "PATROL_PURE"
 ROOT = Path(__file__).resolve().parent.parent.parent  # the tree that holds patrol/, onboard/...
 
 
-def source_paths(root: Path = ROOT) -> list[str]:
-    """The ``.py`` files of ``MODULES``, relative to ``root`` (for mypycify)."""
+def source_paths() -> list[str]:
+    """The ``.py`` files of ``MODULES``, relative to the tree's root (for mypycify)."""
     return [str(Path(*m.split(".")).with_suffix(".py")) for m in MODULES]
 
 
