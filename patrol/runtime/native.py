@@ -153,6 +153,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="which form of the cores is in use (build: PATROL_MYPYC=1 pip install -e .)",
     )
     p.add_argument("--clean", action="store_true", help="delete the built extensions")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="exit 1 unless every module is compiled and none is older than its source",
+    )
     args = p.parse_args(argv)
     if args.clean:
         for f in built_files():
@@ -163,6 +168,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(describe())
     for m in MODULES:
         print(f"  {m}: {'compiled' if m in compiled else 'source'}")
+    if args.check and (len(compiled) < len(MODULES) or stale_modules()):
+        # a build that compiled nothing would let tests/test_native.py skip and pass
+        print("not a complete, current mypyc build", file=sys.stderr)
+        return 1
     return 0
 
 
