@@ -532,18 +532,19 @@ class OnboardCore:
         peer (``order``), extrapolated to now, a silent one scored less its radius
         (``radii``); sets self.heading, returns the speed [m/s]."""
         p = self.p
-        rows = []
+        rows: list[float] = []  # x, y, vx, vy of each peer, flat (one np.array call)
+        peers, timeout, cos, sin = self.peers, p.peer_timeout, math.cos, math.sin
         for pid in order:
-            peer = self.peers[pid]
+            peer = peers[pid]
             age = now - peer.stamp
             # stale, or from the future (suspect, as in step): unknown motion, its last position
-            if age > p.peer_timeout or -age > p.peer_timeout:
-                rows.append((peer.x, peer.y, 0.0, 0.0))
+            if age > timeout or -age > timeout:
+                rows += (peer.x, peer.y, 0.0, 0.0)
                 continue
-            vx = peer.speed * math.cos(peer.heading)
-            vy = peer.speed * math.sin(peer.heading)
+            vx = peer.speed * cos(peer.heading)
+            vy = peer.speed * sin(peer.heading)
             a = age if age > 0.0 else 0.0
-            rows.append((peer.x + vx * a, peer.y + vy * a, vx, vy))
+            rows += (peer.x + vx * a, peer.y + vy * a, vx, vy)
         heading, speed, _, _ = escape.choose(
             (own.x, own.y, own.heading, own.speed),
             np.array(rows, dtype=np.float64).reshape(-1, 4),

@@ -78,14 +78,19 @@ def candidates(
 
 
 class _Samples(NamedTuple):
-    """The arrays that depend only on (turn rate, dt, K, C)."""
+    """The arrays that depend only on (turn rate, dt, K, C), made once."""
 
     t: Arr  # (K,) sample times k dt [s]
     lim: Arr  # (K, 1) turn limits turn_rate dt k [rad] (0 with no limit)
     lim_both: Arr  # (2K,) [lim, -1.0 lim]
-    # indices into the turn table [final headings (C), right (K), left (K)]
+    # the turn table is [final headings (C), right (K), left (K)]: the index of each
+    # (sample, command) is that of pattern's column searchsorted(bounds, err), or the
+    # command's own final heading where the column says -1 (module docstring, Speed)
+    bounds: Arr  # (2K + 1,) [below -lim_K, ..., below -lim_1, lim_1, ..., lim_K, +inf]
+    pattern: IntArr  # (K, 2K + 2)
     final_i: IntArr  # (1, C)
-    right_i: IntArr  # (K, 1)
+    sorted: bool  # bounds ascending (a turn rate >= 0): else _turn_index_plain
+    right_i: IntArr  # (K, 1) for _turn_index_plain
     left_i: IntArr  # (K, 1)
 
 
@@ -95,17 +100,33 @@ def _samples(turn_rate: float | None, dt: float, steps: int, c: int) -> _Samples
     k = np.arange(1, steps + 1, dtype=np.float64)
     t = k * dt
     lim = (turn_rate if turn_rate is not None else 0.0) * dt * k
+    # err < 0 turns at sample k iff lim_k < -err iff below(-lim_k) >= err, below(y) the
+    # float next below y; err > 0 iff lim_k < err. So the count of bounds below err is
+    # K - (left turns) for err < 0, K + (right turns) for err >= 0, 2K + 1 for NaN
+    bounds = np.concatenate((np.nextafter(-lim[::-1], -np.inf), lim, [np.inf]))
     ks = np.arange(steps)[:, None]
+    code = np.arange(2 * steps + 2)[None, :]
+    right, left = c + ks, c + steps + ks
+    pattern = np.where(
+        code < steps,
+        np.where(ks < steps - code, left, -1),
+        np.where(ks < code - steps, right, -1),
+    )
+    pattern[:, -1] = left[:, 0]  # NaN: sign(err) > 0 is false, no sample is done: left
     out = _Samples(
         t=t,
         lim=lim[:, None],
         lim_both=np.concatenate((lim, -1.0 * lim)),
+        bounds=bounds,
+        pattern=pattern,
         final_i=np.arange(c)[None, :],
-        right_i=c + ks,
-        left_i=c + steps + ks,
+        sorted=bool((bounds[1:] >= bounds[:-1]).all()),
+        right_i=right,
+        left_i=left,
     )
     for a in out:
-        a.flags.writeable = False  # shared by every call (a memo, not state)
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False  # shared by every call (a memo, not state)
     return out
 
 
@@ -130,7 +151,7 @@ def predicted_min_separation(
     if peers.shape[0] == 0:
         return np.full(c, np.inf)
     s = _samples(turn_rate, dt, steps, c)
-    pt = peers.T  # (4, P): x, y, vx, vy
+    pt = peers.T.copy()  # (4, P): x, y, vx, vy, rows contiguous
     at = pt[2:, :, None] * s.t  # (2, P, K): the peers at the samples, p0 + v t
     at += pt[:2, :, None]
     if peers.shape[0] >= _PRUNE_FROM:
@@ -168,25 +189,27 @@ def _trajectories(
         trig *= speeds * dt  # the step of each period, speed dt (cos, sin) (eqs 1-2)
         xy = np.broadcast_to(trig[:, None, :], (2, steps, c)).cumsum(axis=1)
     else:
+        # psi[c, k] = psi0 + sign(err_c) min(|err_c|, turn_rate dt k) takes few values: the
+        # final heading of each command once its turn is done, psi0 + err_c (sign(err) |err|
+        # = err: err is never -0.0), else psi0 +- turn_rate dt k. cos and sin of those
+        # C + 2K angles (instead of C K), each the same float as computed in place: a table
+        # [final (C), right (K), left (K)] and an index into it
+        turn = np.empty(c + 2 * steps)
+        err = turn[:c]
         # wrapped to (-pi, pi] as sim.unicycle.wrap does (the sign at exactly pi matters)
-        err = headings - psi0
+        np.subtract(headings, psi0, out=err)
         np.subtract(math.pi, err, out=err)
         np.remainder(err, 2.0 * math.pi, out=err)
         np.subtract(math.pi, err, out=err)
-        # psi[c, k] = psi0 + sign(err_c) min(|err_c|, turn_rate dt k) takes few values: the
-        # final heading of each command once its turn is done, else psi0 +- turn_rate dt k.
-        # cos and sin of those C + 2K angles (instead of C K), each the same float as
-        # computed in place: a table [final (C), right (K), left (K)] and an index into it
-        abs_err, sign = np.abs(err), np.sign(err)
-        turn = np.empty(c + 2 * steps)
-        np.multiply(sign, abs_err, out=turn[:c])
+        if s.sorted:
+            idx = np.maximum(s.pattern.take(s.bounds.searchsorted(err), axis=1), s.final_i)
+        else:
+            idx = _turn_index_plain(err, s)
         turn[c:] = s.lim_both
-        np.add(psi0, turn, out=turn)  # final psi0 + sign |err|; turning psi0 + (+-lim)
+        np.add(psi0, turn, out=turn)  # final psi0 + err; turning psi0 + lim, psi0 + -1.0 lim
         table = np.empty((2, c + 2 * steps))
         np.cos(turn, out=table[0])
         np.sin(turn, out=table[1])
-        # done (K, C): min(|err|, lim k) = |err|; sign +1 turns right, else left
-        idx = np.where(abs_err <= s.lim, s.final_i, np.where(sign > 0.0, s.right_i, s.left_i))
         xy = table.take(idx, axis=1)  # (2, K, C), C-contiguous: cos psi, sin psi
         xy *= speeds * dt  # the step of each period, speed dt (cos, sin) (eqs 1-2)
         xy.cumsum(axis=1, out=xy)
@@ -194,8 +217,18 @@ def _trajectories(
     return xy
 
 
-# from this many peers on, those that cannot be the nearest are dropped first
-_PRUNE_FROM = 3
+def _turn_index_plain(err: Arr, s: _Samples) -> IntArr:
+    """The turn table's index (K, C) from the comparisons themselves: done where
+    |err| <= lim_k (the final heading), else sign(err) > 0 turns right, else left."""
+    turning = np.where(np.sign(err) > 0.0, s.right_i, s.left_i)
+    return np.where(np.abs(err) <= s.lim, s.final_i, turning)
+
+
+# from this many peers on, those that cannot be the nearest are dropped first: with
+# fewer, the pruning's own calls cost more than the pass it shortens (about 2 us a peer;
+# measured on the benchmark's and team16's escape inputs, 15 peers: 84 us without it,
+# 92-96 us with it)
+_PRUNE_FROM = 24
 
 
 def _contenders(
