@@ -92,38 +92,101 @@ def test_onboard_emergency_beats_the_sum_of_unit_vectors_with_two_peers() -> Non
 
 
 far = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
+# the vehicles' limits, and none at all (0 rad/s)
+any_turn = st.one_of(turn, st.sampled_from([0.0, 3.0]))
 
 
-@settings(max_examples=300)
-@given(angle, st.floats(min_value=0.0, max_value=0.5), st.lists(st.tuples(far, far, vel, vel),
-       min_size=0, max_size=12), turn, angle, st.booleans())  # fmt: skip
-def test_scores_equal_the_plain_c_by_p_by_k_computation(
-    psi: float, v: float, peers: list, turn_rate: float | None, away: float, silent: bool
-) -> None:
-    """The shortcuts (distinct headings' cos/sin, peers that cannot be nearest dropped)
-    give bit for bit the scores of the straightforward computation, silent radii too."""
-    arr = np.array(peers, dtype=np.float64).reshape(-1, 4)
-    radii = np.abs(arr[:, 0] * 0.3) if silent else None  # some radius per peer [m]
-    heads, speeds = escape.candidates(psi, v, 0.5, away, 24)
-    got = escape.predicted_min_separation(
-        (0.3, -0.2, psi), heads, speeds, arr, turn_rate, 0.1, 15, radii
-    )
-    if arr.shape[0] == 0:
-        assert np.all(np.isinf(got))
-        return
+def plain_scores(
+    own: tuple[float, float, float],
+    heads: np.ndarray,
+    speeds: np.ndarray,
+    arr: np.ndarray,
+    turn_rate: float | None,
+    dt: float,
+    steps: int,
+    radii: np.ndarray | None,
+) -> np.ndarray:
+    """The readable form of escape.predicted_min_separation: every command's heading at
+    every sample, flown (eqs 1-3, sim.unicycle's wrap and turn limit), against every
+    peer at every sample, the C x P x K distances and their minimum per command."""
+    x0, y0, psi = own
     err = math.pi - np.remainder(math.pi - (heads - psi), 2.0 * math.pi)
-    k = np.arange(1, 16, dtype=np.float64)
+    k = np.arange(1, steps + 1, dtype=np.float64)
     if turn_rate is None:
-        ang = np.repeat(heads[:, None], 15, axis=1)
+        ang = np.repeat(heads[:, None], steps, axis=1)
     else:
-        ang = psi + np.sign(err)[:, None] * np.minimum(np.abs(err)[:, None], turn_rate * 0.1 * k)
-    xs = 0.3 + np.cumsum(speeds[:, None] * 0.1 * np.cos(ang), axis=1)
-    ys = -0.2 + np.cumsum(speeds[:, None] * 0.1 * np.sin(ang), axis=1)
-    t = k * 0.1
+        ang = psi + np.sign(err)[:, None] * np.minimum(np.abs(err)[:, None], turn_rate * dt * k)
+    xs = x0 + np.cumsum(speeds[:, None] * dt * np.cos(ang), axis=1)
+    ys = y0 + np.cumsum(speeds[:, None] * dt * np.sin(ang), axis=1)
+    t = k * dt
     dx = xs[:, None, :] - (arr[:, 0:1] + arr[:, 2:3] * t)[None]
     dy = ys[:, None, :] - (arr[:, 1:2] + arr[:, 3:4] * t)[None]
     if radii is not None:
-        want = (np.sqrt(dx * dx + dy * dy) - radii[None, :, None]).reshape(len(heads), -1).min(1)
-    else:
-        want = np.sqrt((dx * dx + dy * dy).reshape(len(heads), -1).min(axis=1))
+        return (np.sqrt(dx * dx + dy * dy) - radii[None, :, None]).reshape(len(heads), -1).min(1)
+    return np.sqrt((dx * dx + dy * dy).reshape(len(heads), -1).min(axis=1))
+
+
+@settings(max_examples=400)
+@given(angle, st.floats(min_value=0.0, max_value=0.5), st.lists(st.tuples(far, far, vel, vel),
+       min_size=0, max_size=30), any_turn, angle, st.booleans(),
+       st.sampled_from([(0.1, 15), (0.1, 1), (0.05, 30)]), st.sampled_from([24, 7, 1]))  # fmt: skip
+def test_scores_equal_the_plain_c_by_p_by_k_computation(
+    psi: float,
+    v: float,
+    peers: list,
+    turn_rate: float | None,
+    away: float,
+    silent: bool,
+    dt_steps: tuple[float, int],
+    n_headings: int,
+) -> None:
+    """The fast form (the turn table and its index, x and y side by side, the peers
+    repeated into the commands' layout, from 24 peers those that cannot be the nearest
+    dropped) gives bit for bit the scores of the readable one, silent radii too."""
+    arr = np.array(peers, dtype=np.float64).reshape(-1, 4)
+    radii = np.abs(arr[:, 0] * 0.3) if silent else None  # some radius per peer [m]
+    dt, steps = dt_steps
+    heads, speeds = escape.candidates(psi, v, 0.5, away, n_headings)
+    own = (0.3, -0.2, psi)
+    got = escape.predicted_min_separation(own, heads, speeds, arr, turn_rate, dt, steps, radii)
+    if arr.shape[0] == 0:
+        assert np.all(np.isinf(got))
+        return
+    want = plain_scores(own, heads, speeds, arr, turn_rate, dt, steps, radii)
     assert np.array_equal(got, want)
+    # and choose picks the first of the largest of those scores
+    h, s, best, hold = escape.choose(
+        (*own, v), arr, 0.5, away, turn_rate, dt, dt * steps, n_headings, radii
+    )
+    i = int(np.argmax(want))
+    assert (h, s, best, hold) == (heads[i], speeds[i], want[i], want[0])
+
+
+@settings(max_examples=300)
+@given(st.lists(st.one_of(angle, st.sampled_from([0.0, math.pi, 0.3, -0.3, 0.9])), min_size=1,
+       max_size=60), st.one_of(st.floats(min_value=0.0, max_value=40.0), st.just(3.0)),
+       st.sampled_from([(0.1, 15), (0.1, 1), (0.05, 30)]))  # fmt: skip
+def test_turn_index_by_searchsorted_is_the_comparisons(
+    errs: list, turn_rate: float, dt_steps: tuple[float, int]
+) -> None:
+    """The turn table's index from one searchsorted into the cached pattern is the one the
+    comparisons give (done where |err| <= turn_rate dt k, else right for err > 0), exact
+    ties with the turn limits and NaN included."""
+    dt, steps = dt_steps
+    lim = turn_rate * dt * np.arange(1, steps + 1, dtype=np.float64)
+    err = np.concatenate((errs, lim[:3], -lim[:3], [math.nan]))  # ties with the limits
+    s = escape._samples(turn_rate, dt, steps, err.shape[0])
+    assert s.sorted
+    fast = np.maximum(s.pattern.take(s.bounds.searchsorted(err), axis=1), s.final_i)
+    assert np.array_equal(fast, escape._turn_index_plain(err, s))
+
+
+def test_candidates_are_the_documented_commands() -> None:
+    heads, speeds = escape.candidates(0.3, 0.2, 0.5, -1.0, 4)
+    ring = -1.0 + (2.0 * math.pi / 4) * np.arange(4)
+    assert np.array_equal(heads, np.concatenate(([0.3, 0.3], ring, ring)))
+    assert np.array_equal(speeds, [0.2, 0.0, 0.5, 0.5, 0.5, 0.5, 0.25, 0.25, 0.25, 0.25])
+    # the memoised ring arrays are not handed out to be changed
+    heads[2] = speeds[2] = 99.0
+    again, speeds2 = escape.candidates(0.3, 0.2, 0.5, -1.0, 4)
+    assert again[2] == ring[0] and speeds2[2] == 0.5
