@@ -423,20 +423,18 @@ class OnboardCore:
         if self.mode == "emergency":
             # Escape from every peer inside the avoidance band (eqs 19-20), else from the
             # nearest; (id, x, y, separation) in id order, as in the loop above
-            known = [
-                (
-                    pid,
-                    peers[pid].x,
-                    peers[pid].y,
-                    math.hypot(peers[pid].x - own.x, peers[pid].y - own.y)
-                    - (radii.get(pid, 0.0) if radii else 0.0),  # a silent peer's radius
-                )
-                for pid in order
-            ]
-            # the nearest over every known peer (min_sep when the loop visited them all):
-            # the loop may have visited only the peers within scan_radius, and the
-            # emergency's dwell can outlast r_a
-            nearest = min((k[3] for k in known), default=math.inf)
+            # and the nearest over every known peer (min_sep when the loop visited them
+            # all): the loop may have visited only the peers within scan_radius, and the
+            # emergency's dwell can outlast r_a. One pass; nearest as min() takes it: the
+            # first separation, then each smaller one
+            known: list[tuple[str, float, float, float]] = []
+            nearest = math.inf
+            for pid in order:
+                q = peers[pid]
+                sep = hypot(q.x - ox, q.y - oy) - (radii.get(pid, 0.0) if radii else 0.0)
+                if not known or sep < nearest:
+                    nearest = sep
+                known.append((pid, q.x, q.y, sep))
             close = [(k[0], k[1], k[2]) for k in known if k[3] < p.r_a] or [
                 (k[0], k[1], k[2]) for k in known if k[3] == nearest
             ]
