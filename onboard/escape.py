@@ -24,13 +24,14 @@ present separation is the same for every command, so it would tie them all.
 
 Speed (the onboard step runs this every control period of an emergency): numpy's
 cost here is per call, not per element (C = 50 commands, P <= 15 peers, K = 15
-samples), so the work is laid out for few calls: the sample times and turn limits
-are made once per (turn rate, dt, K); the cos and sin of the C + 2K distinct
-headings of the trajectories in one call each; both coordinates of every array
-side by side on a leading axis of 2; the (sample, peer, command) pass with the
-commands innermost. Every element gets the IEEE operations of the plain
-C x P x K computation in the same order (tests/test_escape.py pins it bit for bit);
-the minimum, the only reduction, is exact in any order.
+samples), so the work is laid out for few calls: the ring offsets, speeds, sample
+times, turn limits and turn-index patterns are made once per (V, turn rate, dt, K);
+the cos and sin of the C + 2K distinct headings of the trajectories in one call each,
+indexed by one searchsorted per call; x and y side by side on a leading axis of 2;
+the peers repeated into the commands' (sample, command) layout, so that every operand
+of the (peer, sample, command) pass is contiguous. Every element gets the IEEE
+operations of the plain C x P x K computation in the same order (tests/test_escape.py
+pins it bit for bit); the minimum, the only reduction, is exact in any order.
 
 Positions [m, NED], headings [rad], speeds [m/s]. Pure: numpy only, no I/O.
 """
@@ -226,8 +227,8 @@ def _turn_index_plain(err: Arr, s: _Samples) -> IntArr:
 
 # from this many peers on, those that cannot be the nearest are dropped first: with
 # fewer, the pruning's own calls cost more than the pass it shortens (about 2 us a peer;
-# measured on the benchmark's and team16's escape inputs, 15 peers: 84 us without it,
-# 92-96 us with it)
+# measured on the benchmark's and team16's escape inputs, 15 peers: 86-87 us a search
+# without it, 92-98 us with it)
 _PRUNE_FROM = 24
 
 
