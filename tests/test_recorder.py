@@ -145,8 +145,12 @@ def test_sigkill_loses_at_most_a_second_of_sim_time_at_speedup_20(tmp_path: Path
         with bus(port) as b:
             clock = b.session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
             b.until(lambda: b.t >= 15.0, "15 s of sim time")
-            rec.kill()
+            # the newest tick heard just before the kill: read after it, the clock would
+            # also count the sim time that passed while the kill was delivered and the
+            # process reaped (at 20x, 5 ms of wall time is a tick; once 1.3 s against the
+            # 1.2 s bound at a load of ~10)
             last = clock.try_recv()
+            rec.kill()
             assert last is not None
             t_kill = wire.decode(wire.CLOCK_KEY, last.payload.to_bytes()).stamp  # type: ignore[attr-defined]
     finally:
@@ -155,5 +159,7 @@ def test_sigkill_loses_at_most_a_second_of_sim_time_at_speedup_20(tmp_path: Path
     clocks = [t for k, t, _ in read_complete(log) if k == wire.CLOCK_KEY]
     assert clocks
     lost = t_kill - max(clocks)
-    # one second of sim time, plus the ticks in flight when the kill landed (two periods)
-    assert lost <= 1.0 + 0.2, (t_kill, max(clocks))
+    # one second of sim time, plus the ticks in flight when the kill landed (two periods);
+    # the stamps are multiples of 0.1 s, so their difference is compared at 1 us (a full
+    # run at a load of ~5 failed on 1.2000000000000001 s against 1.2)
+    assert round(lost, 6) <= 1.0 + 0.2, (t_kill, max(clocks))
