@@ -315,7 +315,7 @@ def cut_run(tmp_path_factory: pytest.TempPathFactory) -> CutRun:
         "time_below_r_s": rep.time_below_r_s,
         "assignments": rep.assignments,
         "radio uav1 during the cut": {k: during[k] for k in ("a->b", "b->a")},
-        "radio uav1 before": {k: before[k] for k in ("a->b", "b->a")},
+        "radio uav1 before": {k: before[k] for k in ("a->b", "b->a", "queued")},
     }
     print(json.dumps(figures))
     return CutRun(
@@ -338,10 +338,14 @@ def test_a_cut_radio_the_uav_holds_on_its_own_and_the_patrol_goes_on(cut_run: Cu
     err = "\n".join(r.stderr.values())
     assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
     assert rep.time_below_r_s == 0.0, figures
-    # the cut was a cut: the radio dropped packets both ways and delivered none
+    # the cut was a cut: the radio dropped packets both ways and delivered none but those
+    # already past its loss draw when the cut came (in flight, as netem's queue would still
+    # deliver them: a full run once delivered 2 of them after the cut)
+    in_flight = r.before["queued"]
     for way in ("a->b", "b->a"):
         assert r.during[way]["dropped"] > r.before[way]["dropped"], figures
-        assert r.during[way]["delivered"] == r.before[way]["delivered"], figures
+        delivered = r.during[way]["delivered"] - r.before[way]["delivered"]
+        assert 0 <= delivered <= in_flight, (delivered, in_flight, figures)
     # uav1 on its own: its onboard saw the planner silent and held (or escaped), commanding
     # its vehicle all along (the sim's failsafe never had to hover it)
     # the first "planner silent" uav1 said, heard in its own namespace as it said it (the
