@@ -42,6 +42,7 @@ from patrol.harness import encounters as enc_mod
 from patrol.harness import progress
 from patrol.harness.encounters import Encounter, Leg, RunResult, Summary
 from patrol.harness.inprocess import InProcess, Perturb
+from patrol.harness.workers import spawn_pool
 from patrol.wire import scenario as scen
 from patrol.wire.scenario import Scenario
 
@@ -195,13 +196,7 @@ def run_all(
 
 def _on_pool(workers: int, tasks: list[_Task]) -> Iterator[list[tuple[str, int, RunResult]]]:
     """Each task's results as it finishes, from local worker processes ('spawn')."""
-    import multiprocessing
-
-    from patrol.runtime import native
-
-    ctx = multiprocessing.get_context("spawn")
-    # PATROL_PURE=1 reaches the workers: they import the cores afresh
-    with ctx.Pool(workers, initializer=native.honour_pure_env) as pool:
+    with spawn_pool(workers) as pool:
         yield from pool.imap_unordered(_work, tasks)
 
 

@@ -26,6 +26,7 @@ import msgspec
 
 from patrol.analysis import compare, defense
 from patrol.errors import UserError
+from patrol.harness.workers import spawn_pool
 from patrol.wire import scenario as scen
 
 SAFETY_KEYS = (
@@ -87,12 +88,7 @@ def run(
                 if progress is not None:
                     progress(len(results), len(tasks), results[-1])
         else:
-            import multiprocessing
-
-            from patrol.runtime import native
-
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(workers, len(tasks)), initializer=native.honour_pure_env) as pool:
+            with spawn_pool(min(workers, len(tasks))) as pool:
                 for r in pool.imap_unordered(_work, tasks):
                     results.append(r)
                     if progress is not None:

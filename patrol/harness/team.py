@@ -34,6 +34,7 @@ import msgspec
 import numpy as np
 
 from patrol.harness.encounters import Leg
+from patrol.harness.workers import spawn_pool
 
 KINDS: tuple[str, ...] = ("swap", "converge", "random")
 
@@ -210,12 +211,7 @@ def run_all(
             for config, i, r in batch:
                 out[config][i] = r
     else:
-        import multiprocessing
-
-        from patrol.runtime import native
-
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(min(workers, len(tasks)), initializer=native.honour_pure_env) as pool:
+        with spawn_pool(min(workers, len(tasks))) as pool:
             for batch in pool.imap_unordered(_work, tasks):
                 for config, i, r in batch:
                     out[config][i] = r
