@@ -147,6 +147,11 @@ services:
       - paper
       - --seed
       - "1"
+      # its token (which the sim waits for) once the recorder hears its first draws
+      - --wait
+      - recorder/recorder
+      - --wait-timeout
+      - "0"
     volumes:
       - secure-planner:/secure:ro
 

@@ -39,7 +39,8 @@ services:
               --wait, onboard/uav4, --wait, planner/planner, --wait, recorder/recorder,
               --wait-timeout, "0"]
   planner:
-    command: [python, -m, planner, --scenario, team4]
+    command: [python, -m, planner, --scenario, team4, --wait, recorder/recorder,
+              --wait-timeout, "0"]
   recorder:
     command: [python, -m, recorder, --scenario, team4, --duration, "${PATROL_DURATION:-600}",
               --log, /data/logs/compose.mcap]

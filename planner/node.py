@@ -22,12 +22,22 @@ before anything that follows from it is published or confirmed to the
 operator (planner.checkpoint), and restored at start: a planner killed and
 restarted goes on with exactly the weights and operator changes it had.
 Without it, a restarted planner begins afresh from the scenario.
+
+``--wait ROLE/NAME`` (``patrol up`` gives ``recorder/recorder``): the planner declares
+its own liveliness token only once it sees these, and, for a recorder, once its event
+publisher matches a subscriber. The sim starts the clock when it sees the planner's
+token, so the planner's first draws (t = 0) reach the recorder: in the peer mesh the
+hub does not route between peers, and a recorder the sim already hears may not be
+linked to the planner yet (its token then reaches the planner with its subscriptions,
+over their own link). A planner's one-shot events (assignments, conflicts) are the ones
+a late link loses for good; the other streams repeat.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -51,12 +61,29 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="checkpoint file: restored at start, rewritten atomically at every change",
     )
+    p.add_argument(
+        "--wait",
+        action="append",
+        type=process.token_name,
+        default=[],
+        metavar="ROLE/NAME",
+        help="liveliness token patrol/alive/ROLE/NAME to see before declaring the planner's own",
+    )
+    p.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=60.0,
+        help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
+    )
     zenoh_config.add_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not (math.isfinite(args.wait_timeout) and args.wait_timeout >= 0):
+        process.say(NAME, f"error: --wait-timeout {args.wait_timeout} is not a finite number >= 0")
+        return 2
     sc = process.load_or_exit(NAME, args)
     if isinstance(sc, int):
         return sc
@@ -155,6 +182,20 @@ def main(argv: list[str] | None = None) -> int:
 
         port = operator_node.declare(session)  # operator requests (patrol op), docs/operator.md
         port.commit = commit
+        events = pubs[wire.ASSIGNMENT_KEY]
+        if args.wait:
+            process.say(NAME, f"waiting for {', '.join(args.wait)} before joining")
+        recorder = any(w.startswith("recorder/") for w in args.wait)
+        missing = process.wait_for_tokens(
+            session,
+            args.wait,
+            args.wait_timeout,
+            (lambda: bool(events.matching_status.matching)) if recorder else None,
+            "a subscriber of the planner's events",
+        )
+        if missing:
+            process.say(NAME, f"error: gave up after {args.wait_timeout} s waiting for {missing}")
+            return 1
         token = session.liveliness().declare_token(wire.alive_key("planner", "planner"))
         try:
             while True:

@@ -58,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait",
         action="append",
+        type=process.token_name,
         default=[],
         metavar="ROLE/NAME",
         help="liveliness token patrol/alive/ROLE/NAME to wait for before starting the clock",
@@ -185,27 +186,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def _wait_for(session: object, names: list[str], timeout: float, state_pub: dict) -> bool:
     """Wait for the --wait liveliness tokens and, if onboards are awaited, state subscribers."""
-    import zenoh
-
-    if not names:
-        return True
-    want = set(names)
-    seen: set[str] = set()
-    sub = session.liveliness().declare_subscriber(  # type: ignore[attr-defined]
-        f"{wire.PREFIX}/alive/**", zenoh.handlers.FifoChannel(1024), history=True
+    onboards = any(w.startswith("onboard/") for w in names)
+    missing = process.wait_for_tokens(
+        session,
+        names,
+        timeout,
+        (lambda: all(p.matching_status.matching for p in state_pub.values())) if onboards else None,
+        "the onboards' state subscribers",
     )
-
-    def ready() -> bool:
-        for role, name, alive in process.liveliness_events(sub):
-            (seen.add if alive else seen.discard)(f"{role}/{name}")
-        if not want <= seen:
-            return False
-        if any(w.startswith("onboard/") for w in want):
-            return all(p.matching_status.matching for p in state_pub.values())
-        return True
-
-    ok = process.wait_until(ready, timeout)
-    sub.undeclare()
-    if not ok:
-        process.say(NAME, f"error: gave up after {timeout} s waiting for {sorted(want - seen)}")
-    return ok
+    if missing:
+        process.say(NAME, f"error: gave up after {timeout} s waiting for {missing}")
+    return not missing

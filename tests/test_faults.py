@@ -255,7 +255,9 @@ def test_a_vehicle_whose_onboard_dies_is_never_forgotten(tmp_path: Path, how: st
         *sim_args(port, scenario, "--speedup", "10", "--duration", "150", *waits),
     )
     rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, scenario, "--log", str(log_path)))
-    planner = Proc(tmp_path, "planner", "planner", *node_args(port, scenario))
+    # the planner declares its token once the recorder hears it: the t = 0 draws are logged
+    planner_args = node_args(port, scenario, "--wait", "recorder/recorder")
+    planner = Proc(tmp_path, "planner", "planner", *planner_args)
     uav1 = Proc(tmp_path, "onboard uav1", "onboard", *node_args(port, scenario, "--uav", "uav1"))
     uav2 = Proc(tmp_path, "onboard uav2", "onboard", *node_args(port, scenario, "--uav", "uav2"))
     try:

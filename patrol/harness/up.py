@@ -222,7 +222,16 @@ def cmd_up(args: argparse.Namespace) -> int:
             "recorder",
             ["recorder", *common, "--duration", repr(duration), "--log", args.log],
         ),
-        ("planner", ["planner", *common]),
+        # the planner declares its token once the recorder's subscription reached it, so the
+        # clock's first draws are in the log (planner/node.py)
+        (
+            "planner",
+            [
+                "planner",
+                *common,
+                *("--wait", "recorder/recorder", "--wait-timeout", repr(args.start_timeout)),
+            ],
+        ),
         *[(f"onboard {u}", ["onboard", "--uav", u, *common, *onboard_link[u]]) for u in ids],
     ]
     if args.foxglove is not None:

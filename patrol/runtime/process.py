@@ -24,6 +24,8 @@ Zenoh is imported inside functions only.
 
 from __future__ import annotations
 
+import argparse
+import re
 import signal
 import sys
 import time
@@ -239,6 +241,52 @@ def liveliness_event(sample: Any) -> tuple[str, str, bool] | None:
     if len(parts) != 4 or parts[0] != wire.PREFIX or parts[1] != "alive":
         return None
     return parts[2], parts[3], sample.kind == zenoh.SampleKind.PUT
+
+
+TOKEN_NAME = re.compile(r"[A-Za-z0-9_.-]+/[A-Za-z0-9_.-]+")
+
+
+def token_name(text: str) -> str:
+    """argparse type of ``--wait ROLE/NAME``: two plain key chunks (no wildcards)."""
+    if not TOKEN_NAME.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not ROLE/NAME (e.g. recorder/recorder)")
+    return text
+
+
+def wait_for_tokens(
+    session: Any,
+    names: list[str],
+    timeout: float,
+    also: Callable[[], bool] | None = None,
+    also_what: str = "",
+) -> list[str]:
+    """Wait up to `timeout` [s] wall (<= 0: for ever) until this session sees the liveliness
+    tokens ``patrol/alive/ROLE/NAME`` of `names` and then `also` holds; what it did not see
+    (the names, or `also_what`), [] when it saw it all."""
+    import zenoh
+
+    want, seen = set(names), set[str]()
+    if not want:
+        return []
+    # one subscriber per token, on its own key: what the secure profile's access control
+    # grants (patrol.runtime.secure), where a planner may not watch every token
+    subs = [
+        session.liveliness().declare_subscriber(
+            f"{wire.PREFIX}/alive/{n}", zenoh.handlers.FifoChannel(16), history=True
+        )
+        for n in sorted(want)
+    ]
+
+    def ready() -> bool:
+        for sub in subs:
+            for role, name, alive in liveliness_events(sub):
+                (seen.add if alive else seen.discard)(f"{role}/{name}")
+        return want <= seen and (also is None or also())
+
+    ok = wait_until(ready, timeout)
+    for sub in subs:
+        sub.undeclare()
+    return [] if ok else sorted(want - seen) or [also_what]
 
 
 def wait_until(pred: Callable[[], bool], timeout: float, poll: float = 0.005) -> bool:

@@ -141,7 +141,8 @@ def grants(
             sub=(wire.CLOCK_KEY, wire.ALL_POSES, wire.ALL_STATES, wire.ALL_STATUS),
             queryable=(wire.OPERATOR_REQUEST_KEY,),
             token=(wire.alive_key("planner", "planner"),),
-            alive=(wire.alive_key("onboard", "*"),),
+            # the recorder's: the planner joins once it is heard (planner/node.py --wait)
+            alive=(wire.alive_key("onboard", "*"), wire.alive_key("recorder", "recorder")),
         ),
         # everything in, nothing out (its token tells the sim it is ready to record)
         RECORDER: Grants(
