@@ -169,7 +169,10 @@ class Net:
         reliable traffic and, with `udp`, a UDP link for the best-effort streams, both in
         one Zenoh transport (``RADIO_TRANSPORT``)."""
         host = f"10.0.{self.index[uav]}.1:{ROUTER_PORT}"
-        return [f"tcp/{host}?rel=1"] + ([f"udp/{host}?rel=0"] if udp else [])
+        # exit_on_failure: the router connects its TCP endpoint first and waits for it (with
+        # retries, for ever) before it opens the UDP one (``RADIO_TRANSPORT``: the join race)
+        tcp = f"tcp/{host}?rel=1" + ("#exit_on_failure=true" if udp else "")
+        return [tcp] + ([f"udp/{host}?rel=0"] if udp else [])
 
     def uav_router_listen(self, uav: str) -> list[str]:
         """`uav`'s router: its namespace's loopback (the onboard) and its vehicle bus (the sim)."""
@@ -264,11 +267,21 @@ class Net:
 # message with no link of its reliability takes any link, so until the UDP link is up the
 # streams ride the TCP link as before).
 #
+# Joining: the TCP link first, then the UDP link. Opened at once (Zenoh's default for a
+# router's connect endpoints: each in the background), a transport whose UDP link came up
+# first on either side, even 0.3 ms before the TCP one, sent the routers' first link-state
+# messages over both links; one overtook the other ("Received LinkState ... with unknown
+# link mapping 0" in the router's log), and the ground router then ignored every
+# declaration of that UAV's router for good: its onboard was never heard (3 runs of the
+# cut-radio fixture in 7 on a loaded machine, with RUST_LOG=zenoh=info). With
+# ``exit_on_failure=true`` on the TCP endpoint, Zenoh's orchestrator connects it and waits
+# (retrying for ever: a router's connect timeout is infinite) before the next endpoint, so
+# both sides' transports begin with the TCP link and reliable messages never ride the UDP
+# one. The router's start then waits for the ground: it is started after the ground router.
 # Not tried over a lossy radio: joining. Zenoh does not retransmit a UDP link's handshake
 # (four messages: at 30 % loss one attempt in four gets through, and a failed one waits
-# transport/unicast/open_timeout, 10 s), and a transport whose UDP link came up before its
-# TCP link would send its first declarations over UDP, unreliably. The tests join over a
-# clean radio and then apply the faults (``Net.links`` waits for both links).
+# transport/unicast/open_timeout, 10 s). The tests join over a clean radio and then apply
+# the faults (``Net.links`` waits for both links).
 # Tried and not kept: Zenoh's QUIC over UDP in mixed reliability (``udp/...?rel=1;
 # mixed_rel=1``: reliable streams and unreliable datagrams in one connection, no race):
 # its datagrams are congestion controlled, and at 30 % loss QUIC's window collapses, so
