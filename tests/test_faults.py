@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import signal
@@ -279,20 +280,31 @@ def test_a_vehicle_whose_onboard_dies_is_never_forgotten(tmp_path: Path, how: st
         codes = {p.name: p.stop() for p in (rec, planner, uav2, uav1, sim)}
     assert codes["planner"] == 0 and codes["onboard uav2"] == 0, codes
     log = reader.read(log_path)
-    seps = _separations(log, t_silent)
-    assert seps and seps[-1][0] > t_silent + 100.0  # the rest of the run is in the log
+    # when uav1's onboard went silent, from the log: its last pose (the test's own clock,
+    # b.t, may lag the run on a loaded machine, and uav1 may have drawn again meanwhile)
+    # (the first gap of its poses from then on: a frozen onboard, continued at the end,
+    # may still say a few from its backlog)
+    own = sorted(r.msg.stamp for r in log.records if r.topic == wire.pose_key("uav1"))
+    gaps = [a for a, b in itertools.pairwise(own) if b - a > 1.0 and a >= t_silent - 1.0]
+    assert own and own[-1] >= t_silent - 1.0, (own[-1:], t_silent)
+    t_frozen = gaps[0] if gaps else own[-1]
+    seps = _separations(log, t_frozen)
+    assert seps and seps[-1][0] > t_frozen + 100.0  # the rest of the run is in the log
     low = [(t, d) for t, d in seps if d <= SC_R_S]
-    print(f"{how}: min separation after t={t_silent:.1f} s: {min(d for _, d in seps):.3f} m")
+    print(f"{how}: min separation after t={t_frozen:.1f} s: {min(d for _, d in seps):.3f} m")
     assert low == [], (min(d for _, d in seps), low[:5], planner.stderr()[-2000:])
     draws = [r.msg for r in log.records if isinstance(r.msg, wire.Assignment)]
-    before = [a for a in draws if a.uav == "uav1" and a.stamp <= t_silent]
-    assert before
-    reserved = before[-1].sector
-    # the planner stepped through the silence (it drew for uav2 again and again) ...
-    later = [a for a in draws if a.stamp > t_silent + 1.0]
+    mine = [a for a in draws if a.uav == "uav1"]
+    assert mine
+    # uav1 never drew once silent (a draw within a period or two of its last pose is the
+    # planner's before it could know) ...
+    assert [a for a in mine if a.stamp > t_frozen + 1.0] == [], (t_frozen, mine[-3:])
+    reserved, reserved_at = mine[-1].sector, mine[-1].stamp
+    # ... the planner stepped through the silence (it drew for uav2 again and again) ...
+    later = [a for a in draws if a.stamp > t_frozen + 1.0]
     assert len([a for a in later if a.uav == "uav2"]) >= 3, [(a.uav, a.stamp) for a in draws]
-    # ... but never gave uav1's sector to another UAV, nor uav1 a new one
-    assert [a for a in later if a.sector == reserved] == [], (reserved, later)
-    assert [a for a in later if a.uav == "uav1"] == []
+    # ... but never gave uav1's sector to another UAV
+    taken = [a for a in draws if a.stamp > reserved_at and a.sector == reserved]
+    assert taken == [], (reserved, reserved_at, taken)
     # and uav2 never forgot it
     assert "forget" not in uav2.stderr()
