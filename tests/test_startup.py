@@ -90,3 +90,12 @@ def test_a_bad_wait_timeout_is_one_line(tmp_path: Path) -> None:
     assert (
         planner.stderr().strip() == "planner: error: --wait-timeout nan is not a finite number >= 0"
     )
+
+
+def test_a_wait_name_that_is_not_role_slash_name_is_refused(tmp_path: Path) -> None:
+    for module in ("planner", "sim"):
+        p = Proc(tmp_path, module, module, "--scenario", "paper", "--wait", "recorder/*")
+        assert p.wait() == 2
+        p.stop()
+        last = p.stderr().strip().splitlines()[-1]
+        assert last.endswith("'recorder/*' is not ROLE/NAME (e.g. recorder/recorder)"), last
