@@ -272,8 +272,9 @@ class Net:
 # first on either side, even 0.3 ms before the TCP one, sent the routers' first link-state
 # messages over both links; one overtook the other ("Received LinkState ... with unknown
 # link mapping 0" in the router's log), and the ground router then ignored every
-# declaration of that UAV's router for good: its onboard was never heard (3 runs of the
-# cut-radio fixture in 7 on a loaded machine, with RUST_LOG=zenoh=info). With
+# declaration of that UAV's router for good: its onboard was never heard (4 runs of the
+# cut-radio fixture in 7 on a loaded machine; the message is in the logs of both failed
+# runs that had RUST_LOG=zenoh=info). With
 # ``exit_on_failure=true`` on the TCP endpoint, Zenoh's orchestrator connects it and waits
 # (retrying for ever: a router's connect timeout is infinite) before the next endpoint, so
 # both sides' transports begin with the TCP link and reliable messages never ride the UDP
