@@ -61,20 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="checkpoint file: restored at start, rewritten atomically at every change",
     )
-    p.add_argument(
-        "--wait",
-        action="append",
-        type=process.token_name,
-        default=[],
-        metavar="ROLE/NAME",
-        help="liveliness token patrol/alive/ROLE/NAME to see before declaring the planner's own",
-    )
-    p.add_argument(
-        "--wait-timeout",
-        type=float,
-        default=60.0,
-        help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
-    )
+    process.wait_args(p, "declaring the planner's own")
     zenoh_config.add_args(p)
     return p
 

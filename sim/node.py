@@ -55,26 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--speedup", type=float, default=1.0, help="sim time per wall time (1 = real time)"
     )
     p.add_argument("--duration", type=float, help="sim time to run [s] (default: the scenario's)")
-    p.add_argument(
-        "--wait",
-        action="append",
-        type=process.token_name,
-        default=[],
-        metavar="ROLE/NAME",
-        help="liveliness token patrol/alive/ROLE/NAME to wait for before starting the clock",
-    )
+    process.wait_args(p, "starting the clock")
     p.add_argument(
         "--command-timeout",
         type=float,
         default=1.0,
         help="sim seconds without a fresh command after which a vehicle hovers "
         "(the flight controller's failsafe; 0 = never; default 1)",
-    )
-    p.add_argument(
-        "--wait-timeout",
-        type=float,
-        default=60.0,
-        help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
     )
     mavlink_vehicle.add_args(p)
     zenoh_config.add_args(p)

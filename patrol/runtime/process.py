@@ -253,6 +253,25 @@ def token_name(text: str) -> str:
     return text
 
 
+def wait_args(parser: Any, before: str) -> None:
+    """--wait ROLE/NAME (repeatable) and --wait-timeout S: the liveliness tokens a process
+    waits for `before` (what it then does: "starting the clock", ...)."""
+    parser.add_argument(
+        "--wait",
+        action="append",
+        type=token_name,
+        default=[],
+        metavar="ROLE/NAME",
+        help=f"liveliness token patrol/alive/ROLE/NAME to wait for before {before}",
+    )
+    parser.add_argument(
+        "--wait-timeout",
+        type=float,
+        default=60.0,
+        help="wall seconds to wait for --wait tokens (0 = for ever; default 60)",
+    )
+
+
 def wait_for_tokens(
     session: Any,
     names: list[str],
