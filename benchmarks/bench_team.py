@@ -9,7 +9,8 @@
    (the escape search); baseline: the step without the filter (``emergency``
    configuration, no emergency). Target p99 <= 200 us.
 3. ``patrol simulate`` of scenarios/team16.toml for 600 s with the log (and the
-   Foxglove scene), and without a log (baseline). Target >= 1000x real time.
+   Foxglove scene), with the log but no scene, and without a log (baseline). Target
+   >= 1000x real time.
 
     .venv/bin/python benchmarks/bench_team.py [--runs 3] [--cpu] [--no-simulate]
 """
@@ -150,6 +151,7 @@ def main() -> None:
         path = Path(tmp) / "t16.mcap"
         sims: dict[str, Callable[[], object]] = {
             "with the log (patrol simulate --log)": lambda: simulate_to_log(sc, path),
+            "the log without the Foxglove scene": lambda: simulate_to_log(sc, path, scene=False),
             "baseline: no log": lambda: simulate(sc),
         }
         walls: dict[str, list[float]] = {k: [] for k in sims}
