@@ -256,7 +256,7 @@ def test_a_vehicle_whose_onboard_dies_is_never_forgotten(tmp_path: Path, how: st
         *sim_args(port, scenario, "--speedup", "10", "--duration", "150", *waits),
     )
     rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, scenario, "--log", str(log_path)))
-    # the planner declares its token once the recorder hears it: the t = 0 draws are logged
+    # the planner declares its token once it hears the recorder: the t = 0 draws are logged
     planner_args = node_args(port, scenario, "--wait", "recorder/recorder")
     planner = Proc(tmp_path, "planner", "planner", *planner_args)
     uav1 = Proc(tmp_path, "onboard uav1", "onboard", *node_args(port, scenario, "--uav", "uav1"))
@@ -280,10 +280,10 @@ def test_a_vehicle_whose_onboard_dies_is_never_forgotten(tmp_path: Path, how: st
         codes = {p.name: p.stop() for p in (rec, planner, uav2, uav1, sim)}
     assert codes["planner"] == 0 and codes["onboard uav2"] == 0, codes
     log = reader.read(log_path)
-    # when uav1's onboard went silent, from the log: its last pose (the test's own clock,
-    # b.t, may lag the run on a loaded machine, and uav1 may have drawn again meanwhile)
-    # (the first gap of its poses from then on: a frozen onboard, continued at the end,
-    # may still say a few from its backlog)
+    # when uav1's onboard went silent, from the log: the first gap of its poses from the
+    # test's own clock on (that clock, b.t, may lag the run on a loaded machine, and uav1
+    # may have drawn again meanwhile; a frozen onboard, continued at the end, may still say
+    # a few poses from its backlog, so not simply its last pose)
     own = sorted(r.msg.stamp for r in log.records if r.topic == wire.pose_key("uav1"))
     gaps = [a for a, b in itertools.pairwise(own) if b - a > 1.0 and a >= t_silent - 1.0]
     assert own and own[-1] >= t_silent - 1.0, (own[-1:], t_silent)
