@@ -134,13 +134,19 @@ class Team:
             core.step(now, poses[u])
 
     def filter_inputs(self, states: list[Any]) -> list[Any]:
-        """Per UAV: (near, own_xy, own_v, pref) for the ORCA-only timing."""
+        """Per UAV: (near, own_xy, own_v, pref) for the ORCA-only timing; the peers as
+        orca's records (``orca.Line``), or tuples in a tree whose orca takes those."""
+        from onboard import orca
+
+        record = getattr(orca, "Line", None)
         out = []
         r2 = self.reach * self.reach
         for i, (x, y, vx, vy) in enumerate(states):
-            near = [
+            near: list[Any] = [
                 q for j, q in enumerate(states) if j != i and (q[0] - x) ** 2 + (q[1] - y) ** 2 < r2
             ]
+            if isinstance(record, type):
+                near = [record(x=qx, y=qy, vx=qvx, vy=qvy) for qx, qy, qvx, qvy in near]
             gx, gy = self.goals[self.ids[i]]
             d = math.hypot(gx - x, gy - y)
             pref = ((gx - x) / d * V, (gy - y) / d * V) if d > 1e-9 else (0.0, 0.0)

@@ -66,6 +66,17 @@ def trigger_separation(
         return math.hypot(dx, dy)
     wx = peer[3] * math.cos(peer[2]) - own[3] * math.cos(own[2])
     wy = peer[3] * math.sin(peer[2]) - own[3] * math.sin(own[2])
+    return closest_separation(dx, dy, wx, wy, horizon)
+
+
+def closest_separation(dx: float, dy: float, wx: float, wy: float, horizon: float) -> float:
+    """The smallest |d + w t| [m] over t in [0, horizon] [s]: a pair d [m] apart (peer -
+    own) with relative velocity w [m/s] (peer - own), both held (trigger_separation)."""
     ww = wx * wx + wy * wy
-    t = 0.0 if ww < 1e-12 else max(0.0, min(horizon, -(dx * wx + dy * wy) / ww))
+    if ww < 1e-12:
+        t = 0.0
+    else:
+        t = -(dx * wx + dy * wy) / ww
+        t = t if t < horizon else horizon  # min(horizon, t)
+        t = t if t > 0.0 else 0.0  # max(0.0, t)
     return math.hypot(dx + wx * t, dy + wy * t)

@@ -109,7 +109,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard import escape, orca
-from onboard.avoidance import escape_heading, escape_target, trigger_separation
+from onboard.avoidance import (
+    closest_separation,
+    escape_heading,
+    escape_target,
+    trigger_separation,
+)
 from onboard.guard import peer_problem, target_problem
 from onboard.neighbours import TeamView
 from patrol.geometry import QUIET_MARGIN, SILENT_FLIGHT, Vec, first_within, silent_radius
@@ -176,17 +181,18 @@ class Scan:
         self,
         order: list[str],
         stale: list[str],
-        near: list[tuple[float, float, float, float]],
-        silent_near: list[tuple[float, float, float]],
+        near: list[orca.Line],
+        silent_near: list[orca.Line],
         radii: dict[str, float],
         min_sep: float,
         trigger: float,
     ) -> None:
         self.order = order  # every obstacle peer (known, not landed), in id order
         self.stale = stale  # peers visited whose pose is stale or from the future
-        # the filter's fresh peers within its reach, at now: (x [m], y [m], vx [m/s], vy [m/s])
+        # the filter's fresh peers within its reach, at now: their records (x, y [m],
+        # vx, vy [m/s]; OnboardCore._record)
         self.near = near
-        self.silent_near = silent_near  # its silent ones: (x, y, radius) [m]
+        self.silent_near = silent_near  # its silent ones: x, y and the radius r [m]
         self.radii = radii  # [m] the uncertainty radius of every silent peer visited
         self.min_sep = min_sep  # [m] smallest present separation (a silent one's less its radius)
         self.trigger = trigger  # [m] eq 18's separation: min_sep, or less within the reaction time
@@ -226,6 +232,9 @@ class OnboardCore:
         # the scan's last scan_radius (speed_max, age) -> radius [m]
         self._scan_key: tuple[float, float] = (math.nan, math.nan)
         self._scan_r = math.inf
+        # peer -> its record for the velocity filter, filled in place by each scan that finds
+        # it within reach (orca.Line: the peer, then its half-plane)
+        self._records: dict[str, orca.Line] = {}
         # [m^2] the velocity filter's reach (the scan), squared; -1 = off
         r = params.orca_radius
         self._reach_sq = (r + params.orca_horizon * 2.0 * params.speed) ** 2 if r > 0.0 else -1.0
@@ -413,15 +422,17 @@ class OnboardCore:
             order = self._order = sorted(q for q in self.peers if q not in landed)
         visit = order if self._team is None else self._to_visit(now, own, order)
         stale: list[str] = []
-        near: list[tuple[float, float, float, float]] = []
-        silent_near: list[tuple[float, float, float]] = []
+        near: list[orca.Line] = []
+        silent_near: list[orca.Line] = []
         radii: dict[str, float] = {}
         soon = math.inf  # [m] smallest separation expected within the reaction time
         min_sep = math.inf  # [m] smallest present separation
         # the loop's constants in locals (it runs for every peer of every step)
-        peers = self.peers
+        peers, records = self.peers, self._records
         own_x, own_y, own_speed = own.x, own.y, own.speed
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
+        # own velocity [m/s], as trigger_separation computes it
+        own_vx, own_vy = own_speed * math.cos(own.heading), own_speed * math.sin(own.heading)
         reaction_time, timeout, silent_cap = p.reaction_time, p.peer_timeout, p.silent_cap
         orca_r = p.orca_radius
         reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
@@ -438,27 +449,46 @@ class OnboardCore:
                 r = radii[pid] = silent_radius(age, p.peer_speed, silent_cap)
                 min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
                 if orca_r > 0.0 and sep < reach + r:
-                    silent_near.append((px, py, r))
+                    silent_near.append(self._record(pid, px, py, 0.0, 0.0, r))
                 if reaction_time > 0.0:
                     them = (px, py, peer.heading, 0.0)
                     soon = min(soon, trigger_separation(own_motion, them, reaction_time) - r)
                 continue
             if sep < min_sep:
                 min_sep = sep
+            speed = peer.speed
             if age > timeout or -age > timeout:  # a pose from the future is suspect too
                 stale.append(pid)
-            elif sep * sep < reach_sq:
-                vx = peer.speed * cos(peer.heading)
-                vy = peer.speed * sin(peer.heading)
-                a = 0.0 if age < 0.0 else age  # max(age, 0.0)
-                near.append((px + vx * a, py + vy * a, vx, vy))
-            if reaction_time > 0.0:
-                horizon = reaction_time + (0.0 if age < 0.0 else age)
-                if sep - (own_speed + peer.speed) * horizon > r_s_eps:
-                    continue  # cannot come within r_s in the horizon: same decision, cheaper
-                them = (px, py, peer.heading, peer.speed)
-                soon = min(soon, trigger_separation(own_motion, them, horizon))
+                if reaction_time <= 0.0:
+                    continue
+                vx, vy = speed * cos(peer.heading), speed * sin(peer.heading)
+            else:
+                vx, vy = speed * cos(peer.heading), speed * sin(peer.heading)
+                if sep * sep < reach_sq:
+                    a = 0.0 if age < 0.0 else age  # max(age, 0.0)
+                    q = records.get(pid)
+                    if q is None:
+                        q = records[pid] = orca.Line()
+                    q.x, q.y, q.vx, q.vy = px + vx * a, py + vy * a, vx, vy
+                    near.append(q)
+                if reaction_time <= 0.0:
+                    continue
+            horizon = reaction_time + (0.0 if age < 0.0 else age)
+            if sep - (own_speed + speed) * horizon > r_s_eps:
+                continue  # cannot come within r_s in the horizon: same decision, cheaper
+            # trigger_separation(own_motion, peer's, horizon), its velocities made once
+            d = closest_separation(px - own_x, py - own_y, vx - own_vx, vy - own_vy, horizon)
+            if d < soon:
+                soon = d
         return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
+
+    def _record(self, pid: str, x: float, y: float, vx: float, vy: float, r: float) -> orca.Line:
+        """Peer ``pid``'s record for the velocity filter, set to the peer at (x, y) [m]
+        flying (vx, vy) [m/s], with the extra radius r [m]."""
+        q = self._records.get(pid)
+        if q is None:
+            q = self._records[pid] = orca.Line()
+        return q.peer(x, y, vx, vy, r)
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:
@@ -594,7 +624,7 @@ class OnboardCore:
         own_v = (own.speed * math.cos(own.heading), own.speed * math.sin(own.heading))
         lines = orca.orca_lines(near, own_xy, own_v, r, tau, dt)
         if silent:
-            lines += orca.static_lines(silent, own_xy, own_v, r, tau, dt)
+            lines = lines + orca.static_lines(silent, own_xy, own_v, r, tau, dt)
         pref_ok = orca.satisfies(lines, pref)
         if pref_ok and orca.satisfies(lines, flown):
             return heading, speed  # inside every half-plane: the nominal command, unchanged

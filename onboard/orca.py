@@ -37,35 +37,69 @@ Departures from RVO2, for a helicopter rather than a holonomic disc:
 - Inside ``radius`` RVO2 asks to be out within one time step; the same here, with
   the control period.
 
-Vectors are (x, y) tuples [m, NED] or [m/s]; a half-plane ``Line`` is (px, py, dx, dy):
-the point ``p`` on its boundary and the unit direction ``d``; the permitted side is
-on the left of ``d``, det(d, v - p) >= 0 (RVO2's convention). Pure: no I/O.
+Vectors are (x, y) tuples [m, NED] or [m/s]. A half-plane is a ``Line``: the point
+(px, py) on its boundary and the unit direction (dx, dy); the permitted side is on the left
+of d, det(d, v - p) >= 0 (RVO2's convention). A ``Line`` built from a peer also holds that
+peer (x, y [m], vx, vy [m/s] at now, and r [m], the extra radius of a silent one): the
+onboard core keeps one per peer between steps and fills it in place, so a step builds no
+Python object per peer (``orca_lines`` writes each peer's half-plane into its own record).
+Pure: no I/O.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Sequence
-
-import numpy as np
-import numpy.typing as npt
 
 from patrol.geometry import Vec
-
-Line = tuple[float, float, float, float]  # point (x, y), unit direction (x, y)
 
 EPS = 1e-5  # RVO2's RVO_EPSILON
 
 
+class Line:
+    """A half-plane (module docstring) and, for one built from a peer, that peer.
+
+    A plain class: compiled by mypyc its fields are C doubles, read and written in place.
+    """
+
+    __slots__ = ("dx", "dy", "px", "py", "r", "vx", "vy", "x", "y")
+
+    def __init__(
+        self,
+        px: float = 0.0,
+        py: float = 0.0,
+        dx: float = 0.0,
+        dy: float = 0.0,
+        x: float = 0.0,
+        y: float = 0.0,
+        vx: float = 0.0,
+        vy: float = 0.0,
+        r: float = 0.0,
+    ) -> None:
+        self.px, self.py = px, py  # [m/s] a point on the boundary
+        self.dx, self.dy = dx, dy  # its unit direction; permitted: the left side
+        self.x, self.y = x, y  # [m] the peer's position (a peer's line)
+        self.vx, self.vy = vx, vy  # [m/s] its velocity
+        self.r = r  # [m] its extra radius (a silent peer's uncertainty)
+
+    def peer(self, x: float, y: float, vx: float, vy: float, r: float) -> Line:
+        """This record, set to a peer at (x, y) [m] flying (vx, vy) [m/s]; its line unset."""
+        self.x, self.y, self.vx, self.vy, self.r = x, y, vx, vy, r
+        return self
+
+    def plane(self) -> tuple[float, float, float, float]:
+        """(px, py, dx, dy): the half-plane as a tuple."""
+        return (self.px, self.py, self.dx, self.dy)
+
+
 def linear_program1(
-    lines: Sequence[Line], line_no: int, radius: float, opt: Vec, direction_opt: bool
+    lines: list[Line], line_no: int, radius: float, opt: Vec, direction_opt: bool
 ) -> Vec | None:
     """RVO2 linearProgram1: the optimum on line ``line_no`` subject to the lines before it
     and the disc of ``radius``; None if infeasible."""
     # det(a, b) = ax by - ay bx written out; the interval [t_left, t_right] is tested only
     # when it shrinks (it starts non-empty: -dot - sq <= -dot + sq)
-    px, py, dx, dy = lines[line_no]
+    ln = lines[line_no]
+    px, py, dx, dy = ln.px, ln.py, ln.dx, ln.dy
     dot = px * dx + py * dy
     disc = dot * dot + radius * radius - (px * px + py * py)
     if disc < 0.0:
@@ -73,9 +107,11 @@ def linear_program1(
     sq = math.sqrt(disc)
     t_left, t_right = -dot - sq, -dot + sq
     eps, neg_eps = EPS, -EPS
-    for qx, qy, ex, ey in lines[:line_no]:
+    for i in range(line_no):
+        q = lines[i]
+        ex, ey = q.dx, q.dy
         denom = dx * ey - dy * ex  # det(d, e)
-        numer = ex * (py - qy) - ey * (px - qx)  # det(e, p - q)
+        numer = ex * (py - q.py) - ey * (px - q.px)  # det(e, p - q)
         if neg_eps <= denom <= eps:  # (almost) parallel: abs(denom) <= EPS
             if numer < 0.0:
                 return None
@@ -102,7 +138,7 @@ def linear_program1(
 
 
 def linear_program2(
-    lines: Sequence[Line], radius: float, opt: Vec, direction_opt: bool
+    lines: list[Line], radius: float, opt: Vec, direction_opt: bool
 ) -> tuple[int, Vec]:
     """RVO2 linearProgram2: (index of the first line that made it infeasible, or
     len(lines); the best velocity found)."""
@@ -111,8 +147,9 @@ def linear_program2(
     else:
         n = math.hypot(opt[0], opt[1])
         rx, ry = (opt[0] / n * radius, opt[1] / n * radius) if n > radius else opt
-    for i, (px, py, dx, dy) in enumerate(lines):
-        if dx * (py - ry) - dy * (px - rx) > 0.0:  # det(d, p - result): result outside
+    for i in range(len(lines)):
+        ln = lines[i]
+        if ln.dx * (ln.py - ry) - ln.dy * (ln.px - rx) > 0.0:  # det(d, p - result): outside
             new = linear_program1(lines, i, radius, opt, direction_opt)
             if new is None:
                 return i, (rx, ry)
@@ -120,13 +157,14 @@ def linear_program2(
     return len(lines), (rx, ry)
 
 
-def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Vec) -> Vec:
+def linear_program3(lines: list[Line], begin: int, radius: float, result: Vec) -> Vec:
     """RVO2 linearProgram3 (no obstacle lines): the velocity that minimises the largest
     violation of the half-planes, starting from line ``begin``."""
     distance = 0.0  # [m/s] the largest violation so far
     rx, ry = result
     for i in range(begin, len(lines)):
-        px, py, dx, dy = lines[i]
+        ln = lines[i]
+        px, py, dx, dy = ln.px, ln.py, ln.dx, ln.dy
         if dx * (py - ry) - dy * (px - rx) > distance:  # det(d, p - result)
             # violating line i less means violating none of the lines before it more:
             # optimise in the direction away from line i within the projected lines
@@ -138,12 +176,15 @@ def linear_program3(lines: Sequence[Line], begin: int, radius: float, result: Ve
     return (rx, ry)
 
 
-def _projected(lines: Sequence[Line], i: int) -> list[Line]:
+def _projected(lines: list[Line], i: int) -> list[Line]:
     """RVO2 linearProgram3's projected lines of line ``i``: for each line before it, the
     line on which violating both is equal (parallel lines of the same direction left out)."""
-    px, py, dx, dy = lines[i]
+    ln = lines[i]
+    px, py, dx, dy = ln.px, ln.py, ln.dx, ln.dy
     proj: list[Line] = []
-    for qx, qy, ex, ey in lines[:i]:
+    for j in range(i):
+        q = lines[j]
+        qx, qy, ex, ey = q.px, q.py, q.dx, q.dy
         determinant = dx * ey - dy * ex  # det(d, e)
         if -EPS <= determinant <= EPS:  # (almost) parallel
             if dx * ex + dy * ey > 0.0:
@@ -154,68 +195,79 @@ def _projected(lines: Sequence[Line], i: int) -> list[Line]:
             lx, ly = px + k * dx, py + k * dy
         ux, uy = ex - dx, ey - dy
         n = math.hypot(ux, uy)
-        proj.append((lx, ly, ux / n, uy / n))
+        proj.append(Line(lx, ly, ux / n, uy / n))
     return proj
 
 
 def orca_lines(
-    near: Sequence[tuple[float, float, float, float]],
-    own_xy: Vec,
-    own_v: Vec,
-    radius: float,
-    horizon: float,
-    dt: float,
+    near: list[Line], own_xy: Vec, own_v: Vec, radius: float, horizon: float, dt: float
 ) -> list[Line]:
-    """The ORCA half-plane of every peer (x, y, vx, vy) of ``near`` for this UAV at
-    ``own_xy`` flying ``own_v`` (RVO2 computeNewVelocity, its loop over the agents).
+    """The ORCA half-plane of every peer of ``near`` (its x, y, vx, vy) for this UAV at
+    ``own_xy`` flying ``own_v`` (RVO2 computeNewVelocity, its loop over the agents),
+    written into each peer's own record; returns ``near``.
 
     ``radius`` is the separation to keep [m] (RVO2's combined radius), ``horizon`` [s],
     ``dt`` the control period [s]. Each UAV takes half of the change u: a line's point
     is own_v + u / 2.
     """
     own_x, own_y = own_xy
+    for q in near:
+        _orca_line(q, q.x - own_x, q.y - own_y, own_v, q.vx, q.vy, radius, horizon, dt)
+    return near
+
+
+def _orca_line(
+    q: Line,
+    rpx: float,
+    rpy: float,
+    own_v: Vec,
+    qvx: float,
+    qvy: float,
+    radius: float,
+    horizon: float,
+    dt: float,
+) -> None:
+    """The reciprocal half-plane into ``q``, of a peer at ``rp`` [m] from this UAV (peer -
+    own) flying (qvx, qvy) [m/s]; this UAV flies ``own_v`` (orca_lines)."""
     vx, vy = own_v
     r_sq = radius * radius
+    rvx, rvy = vx - qvx, vy - qvy  # own - peer velocity [m/s]
+    dist_sq = rpx * rpx + rpy * rpy
+    if dist_sq <= r_sq:
+        _inside_line(q, rpx, rpy, rvx, rvy, own_v, radius, dt)
+        return
     inv_tau = 1.0 / horizon
-    lines: list[Line] = []
-    for qx, qy, qvx, qvy in near:
-        rpx, rpy = qx - own_x, qy - own_y  # peer - own position [m]
-        rvx, rvy = vx - qvx, vy - qvy  # own - peer velocity [m/s]
-        dist_sq = rpx * rpx + rpy * rpy
-        if dist_sq <= r_sq:
-            lines.append(_inside_line(rpx, rpy, rvx, rvy, own_v, radius, dt))
-            continue
-        wx, wy = rvx - inv_tau * rpx, rvy - inv_tau * rpy  # from the cut-off centre
-        w_sq = wx * wx + wy * wy
-        dot = wx * rpx + wy * rpy
-        if dot < 0.0 and dot * dot > r_sq * w_sq:
-            # project on the cut-off circle
-            w_len = math.sqrt(w_sq)
-            ux_, uy_ = wx / w_len, wy / w_len
-            k = radius * inv_tau - w_len
-            lines.append((vx + 0.5 * (k * ux_), vy + 0.5 * (k * uy_), uy_, -ux_))
-            continue
-        # project on the legs
-        leg = math.sqrt(dist_sq - r_sq)
-        # exactly on the axis (head-on) RVO2 takes its right leg (else branch), which in
-        # NED (x north, y east: the mirror of RVO2's x-y) is the pilot's left; >= makes
-        # the tie go right, the same side as the bias
-        if rpx * wy - rpy * wx >= 0.0:  # det(rel_p, w) >= 0: RVO2's left leg
-            dx = (rpx * leg - rpy * radius) / dist_sq
-            dy = (rpx * radius + rpy * leg) / dist_sq
-        else:  # right leg
-            dx = -(rpx * leg + rpy * radius) / dist_sq
-            dy = -(-rpx * radius + rpy * leg) / dist_sq
-        k = rvx * dx + rvy * dy
-        lines.append((vx + 0.5 * (k * dx - rvx), vy + 0.5 * (k * dy - rvy), dx, dy))
-    return lines
+    wx, wy = rvx - inv_tau * rpx, rvy - inv_tau * rpy  # from the cut-off centre
+    w_sq = wx * wx + wy * wy
+    dot = wx * rpx + wy * rpy
+    if dot < 0.0 and dot * dot > r_sq * w_sq:
+        # project on the cut-off circle
+        w_len = math.sqrt(w_sq)
+        ux_, uy_ = wx / w_len, wy / w_len
+        k = radius * inv_tau - w_len
+        q.px, q.py, q.dx, q.dy = vx + 0.5 * (k * ux_), vy + 0.5 * (k * uy_), uy_, -ux_
+        return
+    # project on the legs
+    leg = math.sqrt(dist_sq - r_sq)
+    # exactly on the axis (head-on) RVO2 takes its right leg (else branch), which in
+    # NED (x north, y east: the mirror of RVO2's x-y) is the pilot's left; >= makes
+    # the tie go right, the same side as the bias
+    if rpx * wy - rpy * wx >= 0.0:  # det(rel_p, w) >= 0: RVO2's left leg
+        dx = (rpx * leg - rpy * radius) / dist_sq
+        dy = (rpx * radius + rpy * leg) / dist_sq
+    else:  # right leg
+        dx = -(rpx * leg + rpy * radius) / dist_sq
+        dy = -(-rpx * radius + rpy * leg) / dist_sq
+    k = rvx * dx + rvy * dy
+    q.px, q.py, q.dx, q.dy = vx + 0.5 * (k * dx - rvx), vy + 0.5 * (k * dy - rvy), dx, dy
 
 
 def _inside_line(
-    rpx: float, rpy: float, rvx: float, rvy: float, own_v: Vec, radius: float, dt: float
-) -> Line:
-    """The ORCA half-plane of a peer already within ``radius`` (relative position rp [m],
-    velocity rv [m/s] as in orca_lines): out within one control period dt [s]."""
+    q: Line, rpx: float, rpy: float, rvx: float, rvy: float, own_v: Vec, radius: float, dt: float
+) -> None:
+    """The ORCA half-plane, into ``q``, of a peer already within ``radius`` (relative
+    position rp [m], velocity rv [m/s] as in _orca_line): out within one control period
+    dt [s]."""
     inv_dt = 1.0 / dt
     wx, wy = rvx - inv_dt * rpx, rvy - inv_dt * rpy
     w_len = math.hypot(wx, wy)
@@ -223,25 +275,19 @@ def _inside_line(
         wx, wy, w_len = -1.0, 0.0, 1.0
     ux_, uy_ = wx / w_len, wy / w_len
     k = radius * inv_dt - w_len
-    return (own_v[0] + 0.5 * (k * ux_), own_v[1] + 0.5 * (k * uy_), uy_, -ux_)
+    q.px, q.py, q.dx, q.dy = own_v[0] + 0.5 * (k * ux_), own_v[1] + 0.5 * (k * uy_), uy_, -ux_
 
 
-def in_obstacle(
-    v: Vec,
-    near: Sequence[tuple[float, float, float, float]],
-    own_xy: Vec,
-    radius: float,
-    horizon: float,
-) -> bool:
+def in_obstacle(v: Vec, near: list[Line], own_xy: Vec, radius: float, horizon: float) -> bool:
     """True if flying ``v`` brings this UAV (at ``own_xy``) within ``radius`` [m] of a peer
-    (x, y, vx, vy) of ``near`` within ``horizon`` [s], every peer at constant velocity:
+    of ``near`` (its x, y, vx, vy) within ``horizon`` [s], every peer at constant velocity:
     ``v`` is inside some peer's velocity obstacle."""
     r_sq = radius * radius
     own_x, own_y = own_xy
     vx, vy = v
-    for qx, qy, qvx, qvy in near:
-        px, py = qx - own_x, qy - own_y
-        wx, wy = vx - qvx, vy - qvy
+    for q in near:
+        px, py = q.x - own_x, q.y - own_y
+        wx, wy = vx - q.vx, vy - q.vy
         ww = wx * wx + wy * wy
         t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
         t = horizon if t > horizon else 0.0 if t < 0.0 else t
@@ -252,57 +298,48 @@ def in_obstacle(
 
 
 def in_static(
-    v: Vec,
-    w: Vec,
-    static: Sequence[tuple[float, float, float]],
-    own_xy: Vec,
-    radius: float,
-    horizon: float,
+    v: Vec, w: Vec, static: list[Line], own_xy: Vec, radius: float, horizon: float
 ) -> bool:
     """True if flying ``v`` or ``w`` [m/s] brings this UAV (at ``own_xy``) within
-    ``radius`` [m] plus an obstacle's own radius of an obstacle (x, y, radius) of
-    ``static``, hovering there, within ``horizon`` [s] (``in_obstacle``, one radius each)."""
-    for qx, qy, rq in static:
-        at = [(qx, qy, 0.0, 0.0)]
-        if in_obstacle(v, at, own_xy, radius + rq, horizon) or in_obstacle(
-            w, at, own_xy, radius + rq, horizon
+    ``radius`` [m] plus an obstacle's own radius r of an obstacle of ``static`` (its x, y,
+    r), hovering there, within ``horizon`` [s] (``in_obstacle``, one radius each)."""
+    for q in static:
+        rq = q.r
+        at = Line(x=q.x, y=q.y)
+        if in_obstacle(v, [at], own_xy, radius + rq, horizon) or in_obstacle(
+            w, [at], own_xy, radius + rq, horizon
         ):
             return True
     return False
 
 
 def static_lines(
-    static: Sequence[tuple[float, float, float]],
-    own_xy: Vec,
-    own_v: Vec,
-    radius: float,
-    horizon: float,
-    dt: float,
+    static: list[Line], own_xy: Vec, own_v: Vec, radius: float, horizon: float, dt: float
 ) -> list[Line]:
-    """The half-planes of obstacles (x, y, radius) of ``static`` hovering there that take
-    no part in the avoidance (silent peers), each kept ``radius`` plus its own away: this
-    UAV takes the whole change u, so a line's point is own_v + u = 2 p - own_v where p =
-    own_v + u / 2 is the point of the reciprocal line (orca_lines)."""
+    """The half-planes, into each record, of the obstacles of ``static`` (x, y, r)
+    hovering there that take no part in the avoidance (silent peers), each kept ``radius``
+    plus its own r away: this UAV takes the whole change u, so a line's point is own_v + u
+    = 2 p - own_v where p = own_v + u / 2 is the point of the reciprocal line (orca_lines).
+    Returns ``static``."""
     vx, vy = own_v
-    lines: list[Line] = []
-    for qx, qy, rq in static:
-        at_rest = [(qx, qy, 0.0, 0.0)]
-        px, py, dx, dy = orca_lines(at_rest, own_xy, own_v, radius + rq, horizon, dt)[0]
-        lines.append((2.0 * px - vx, 2.0 * py - vy, dx, dy))
-    return lines
+    own_x, own_y = own_xy
+    for q in static:
+        _orca_line(q, q.x - own_x, q.y - own_y, own_v, 0.0, 0.0, radius + q.r, horizon, dt)
+        q.px, q.py = 2.0 * q.px - vx, 2.0 * q.py - vy
+    return static
 
 
-def satisfies(lines: Sequence[Line], v: Vec, tol: float = 0.0) -> bool:
+def satisfies(lines: list[Line], v: Vec, tol: float = 0.0) -> bool:
     """True if ``v`` is inside every half-plane (within ``tol`` [m/s])."""
     vx, vy = v
     # a loop, not all(generator): this runs every step; det(d, p - v), NaN fails too
-    for px, py, dx, dy in lines:  # noqa: SIM110
-        if not dx * (py - vy) - dy * (px - vx) <= tol:
+    for ln in lines:  # noqa: SIM110
+        if not ln.dx * (ln.py - vy) - ln.dy * (ln.px - vx) <= tol:
             return False
     return True
 
 
-def solve(lines: Sequence[Line], v_max: float, pref: Vec) -> Vec:
+def solve(lines: list[Line], v_max: float, pref: Vec) -> Vec:
     """The velocity nearest ``pref`` inside every half-plane and |v| <= ``v_max`` (RVO2
     linearProgram2, then linearProgram3 if infeasible)."""
     fail, v = linear_program2(lines, v_max, pref, False)
@@ -317,7 +354,10 @@ def rotate(v: Vec, angle: float) -> Vec:
     return (v[0] * c - v[1] * s, v[0] * s + v[1] * c)
 
 
-def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float) -> float:
+_RAY_SAMPLES = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
+
+
+def ray_speed(lines: list[Line], heading: float, s_pref: float, v_max: float) -> float:
     """The speed [m/s] on ``heading`` nearest ``s_pref`` that satisfies every half-plane.
 
     On the ray s (cos, sin)(heading), s in [0, v_max], half-plane i reads
@@ -326,15 +366,10 @@ def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float
     """
     cx, cy = math.cos(heading), math.sin(heading)
     lo, hi = 0.0, v_max
-    a_s: list[float] = []
-    b_s: list[float] = []
-    append_a, append_b = a_s.append, b_s.append
     feasible = True
-    for px, py, dx, dy in lines:
-        a = dx * cy - dy * cx  # det(d, c): det(d, s c - p) >= 0  <=>  s a >= det(d, p)
-        b = dx * py - dy * px  # det(d, p)
-        append_a(a)
-        append_b(b)
+    for ln in lines:
+        a = ln.dx * cy - ln.dy * cx  # det(d, c): det(d, s c - p) >= 0  <=>  s a >= det(d, p)
+        b = ln.dx * ln.py - ln.dy * ln.px  # det(d, p)
         # lo = max(lo, b / a), hi = min(hi, b / a) without the calls (the same results)
         if a > 1e-12:
             q = b / a
@@ -348,32 +383,35 @@ def ray_speed(lines: Sequence[Line], heading: float, s_pref: float, v_max: float
             feasible = False
     if feasible and lo <= hi:
         return lo if s_pref < lo else hi if s_pref > hi else s_pref
-    # the largest violation b - s a at each sample s = v_max k / n, all at once: numpy does
-    # the same two IEEE operations per element as the scalar expression, so the same values
-    s_k, s_list = _ray_samples(v_max)
-    worst_k = (np.array(b_s) - np.multiply.outer(s_k, a_s)).max(axis=1).tolist()
+    return _least_violating_speed(lines, cx, cy, v_max)
+
+
+def _least_violating_speed(lines: list[Line], cx: float, cy: float, v_max: float) -> float:
+    """ray_speed's infeasible case: of the samples s = v_max k / n (k = 0..n) the first
+    whose largest violation max_i (b_i - s a_i) is smallest (by more than 1e-12)."""
+    n = _RAY_SAMPLES
+    a_s = [ln.dx * cy - ln.dy * cx for ln in lines]
+    b_s = [ln.dx * ln.py - ln.dy * ln.px for ln in lines]
+    m = len(a_s)
     best_s, best_v = 0.0, math.inf
-    for s, worst in zip(s_list, worst_k, strict=True):
-        if worst < best_v - 1e-12:
+    for k in range(n + 1):
+        s = v_max * float(k) / float(n)
+        bar = best_v - 1e-12  # a sample wins only below this
+        worst = b_s[0] - s * a_s[0]
+        # a violation at or above the bar loses: the rest cannot lower the maximum
+        i = 1
+        while i < m and worst < bar:
+            w = b_s[i] - s * a_s[i]
+            if w > worst or w != w:  # max, and NaN as numpy's max takes it (it loses)
+                worst = w
+            i += 1
+        if worst < bar:
             best_s, best_v = s, worst
     return best_s
 
 
-_RAY_SAMPLES = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
-
-
-@functools.lru_cache(maxsize=16)
-def _ray_samples(v_max: float) -> tuple[npt.NDArray[np.float64], tuple[float, ...]]:
-    """ray_speed's sample speeds v_max k / n [m/s], k = 0..n, as an array and as floats:
-    the same for every step of a vehicle, so made once (read only)."""
-    n = _RAY_SAMPLES
-    s_k = v_max * np.arange(n + 1, dtype=np.float64) / n
-    s_k.flags.writeable = False
-    return s_k, tuple(s_k.tolist())
-
-
 def track(
-    lines: Sequence[Line],
+    lines: list[Line],
     v: Vec,
     psi: float,
     v_max: float,

@@ -14,6 +14,18 @@ from sim.unicycle import State, step
 from tests.strategies import angle
 
 speed = st.floats(min_value=0.0, max_value=1.0)
+
+
+def half_plane(px: float, py: float, dx: float, dy: float) -> orca.Line:
+    """A half-plane record (orca.Line) from its point and direction."""
+    return orca.Line(px, py, dx, dy)
+
+
+def peer_at(x: float, y: float, vx: float, vy: float) -> orca.Line:
+    """A peer's record (orca.Line) at (x, y) [m] flying (vx, vy) [m/s]."""
+    return orca.Line(x=x, y=y, vx=vx, vy=vy)
+
+
 small = st.floats(min_value=-3.0, max_value=3.0, allow_nan=False)
 vec = st.tuples(small, small)
 
@@ -26,14 +38,14 @@ def test_no_constraint_gives_the_preferred_velocity_clipped_to_the_speed_disc() 
 
 def test_one_half_plane_projects_the_preferred_velocity_onto_its_boundary() -> None:
     # permitted side: left of the direction (0, 1) through (0.1, 0), i.e. x <= 0.1
-    line = (0.1, 0.0, 0.0, 1.0)
+    line = half_plane(0.1, 0.0, 0.0, 1.0)
     assert orca.solve([line], 1.0, (0.5, 0.2)) == pytest.approx((0.1, 0.2))
     assert orca.solve([line], 1.0, (-0.5, 0.2)) == pytest.approx((-0.5, 0.2))  # inside
 
 
 def test_infeasible_half_planes_minimise_the_largest_violation() -> None:
     # x <= -0.5 and x >= 0.5 cannot both hold: linearProgram3 splits the difference
-    lines = [(-0.5, 0.0, 0.0, 1.0), (0.5, 0.0, 0.0, -1.0)]
+    lines = [half_plane(-0.5, 0.0, 0.0, 1.0), half_plane(0.5, 0.0, 0.0, -1.0)]
     v = orca.solve(lines, 1.0, (0.9, 0.0))
     assert v[0] == pytest.approx(0.0, abs=1e-9)
 
@@ -43,7 +55,7 @@ def test_infeasible_half_planes_minimise_the_largest_violation() -> None:
 def test_solution_is_inside_the_disc_and_every_half_plane_when_feasible(
     raw: list[tuple[tuple[float, float], float]], pref: tuple[float, float]
 ) -> None:
-    lines = [(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
+    lines = [half_plane(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
     fail, v = orca.linear_program2(lines, 1.0, pref, False)
     assert math.hypot(*v) <= 1.0 + 1e-9
     if fail == len(lines):
@@ -56,14 +68,14 @@ def test_solution_is_inside_the_disc_and_every_half_plane_when_feasible(
 def test_head_on_pair_each_takes_half_and_passes_to_its_right() -> None:
     # a at the origin flying north, b 2 m north flying south; radius 0.8 m, horizon 2 s
     va, vb = (0.5, 0.0), (-0.5, 0.0)
-    [la] = orca.orca_lines([(2.0, 0.0, *vb)], (0.0, 0.0), va, 0.8, 2.0, 0.1)
-    [lb] = orca.orca_lines([(0.0, 0.0, *va)], (2.0, 0.0), vb, 0.8, 2.0, 0.1)
+    [la] = orca.orca_lines([peer_at(2.0, 0.0, *vb)], (0.0, 0.0), va, 0.8, 2.0, 0.1)
+    [lb] = orca.orca_lines([peer_at(0.0, 0.0, *va)], (2.0, 0.0), vb, 0.8, 2.0, 0.1)
     a = orca.solve([la], 0.5, orca.rotate(va, math.radians(30.0)))
     b = orca.solve([lb], 0.5, orca.rotate(vb, math.radians(30.0)))
     assert orca.satisfies([la], a, 1e-9) and orca.satisfies([lb], b, 1e-9)
     assert a[1] > 0.0 > b[1]  # a veers east (its right), b west (its right): they pass
     # the pair keeps the radius for the horizon at the chosen velocities
-    assert not orca.in_obstacle(a, [(2.0, 0.0, *b)], (0.0, 0.0), 0.8 - 1e-6, 2.0)
+    assert not orca.in_obstacle(a, [peer_at(2.0, 0.0, *b)], (0.0, 0.0), 0.8 - 1e-6, 2.0)
 
 
 @given(vec, vec, st.floats(min_value=0.85, max_value=3.0), angle)
@@ -71,7 +83,7 @@ def test_ray_speed_satisfies_the_half_planes_when_a_speed_on_the_ray_can(
     peer_v: tuple[float, float], own_v: tuple[float, float], dist: float, bearing: float
 ) -> None:
     peer = (dist * math.cos(bearing), dist * math.sin(bearing), *peer_v)
-    [line] = orca.orca_lines([peer], (0.0, 0.0), own_v, 0.8, 2.0, 0.1)
+    [line] = orca.orca_lines([peer_at(*peer)], (0.0, 0.0), own_v, 0.8, 2.0, 0.1)
     for heading in (0.0, 1.0, 2.5, -2.0):
         s = orca.ray_speed([line], heading, 0.5, 0.5)
         assert 0.0 <= s <= 0.5
@@ -116,20 +128,22 @@ def test_velocities_in_both_half_planes_keep_the_radius_for_the_horizon(
     assume(d > 1e-3)
     scale = (radius + gap) / d  # b placed `gap` beyond the radius
     bx, by, vb = b[0] * scale, b[1] * scale, (b[2], b[3])
-    [la] = orca.orca_lines([(bx, by, *vb)], (0.0, 0.0), va, radius, 2.0, 0.1)
-    [lb] = orca.orca_lines([(0.0, 0.0, *va)], (bx, by), vb, radius, 2.0, 0.1)
+    [la] = orca.orca_lines([peer_at(bx, by, *vb)], (0.0, 0.0), va, radius, 2.0, 0.1)
+    [lb] = orca.orca_lines([peer_at(0.0, 0.0, *va)], (bx, by), vb, radius, 2.0, 0.1)
     for line in (la, lb):
-        assert math.hypot(line[2], line[3]) == pytest.approx(1.0)
+        assert math.hypot(line.dx, line.dy) == pytest.approx(1.0)
     a_new = orca.solve([la], 3.0, pref_a)
     b_new = orca.solve([lb], 3.0, pref_b)
     assume(orca.satisfies([la], a_new, 1e-12) and orca.satisfies([lb], b_new, 1e-12))
-    assert not orca.in_obstacle(a_new, [(bx, by, *b_new)], (0.0, 0.0), radius - 1e-6, 2.0)
+    assert not orca.in_obstacle(a_new, [peer_at(bx, by, *b_new)], (0.0, 0.0), radius - 1e-6, 2.0)
 
 
 def plain_ray_speed(lines: list[orca.Line], heading: float, s_pref: float, v_max: float) -> float:
     """ray_speed as its docstring reads it, one speed and one half-plane at a time."""
     c = (math.cos(heading), math.sin(heading))
-    ab = [(dx * c[1] - dy * c[0], dx * py - dy * px) for px, py, dx, dy in lines]
+    ab = [
+        (dx * c[1] - dy * c[0], dx * py - dy * px) for px, py, dx, dy in map(orca.Line.plane, lines)
+    ]
     lo = max([0.0] + [b / a for a, b in ab if a > 1e-12])
     hi = min([v_max] + [b / a for a, b in ab if a < -1e-12])
     if lo <= hi and not any(b > 0.0 for a, b in ab if -1e-12 <= a <= 1e-12):
@@ -150,7 +164,7 @@ def test_ray_speed_is_the_plain_sampled_minimum_bit_for_bit(
 ) -> None:
     """ray_speed's loop without min/max calls and its numpy samples (the infeasible case)
     give the floats of the plain computation."""
-    lines = [(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
+    lines = [half_plane(p[0], p[1], math.cos(a), math.sin(a)) for p, a in raw]
     for v_max in (0.5, 1.0):
         s = orca.ray_speed(lines, heading, min(s_pref, v_max), v_max)
         assert repr(s) == repr(plain_ray_speed(lines, heading, min(s_pref, v_max), v_max))
@@ -158,7 +172,9 @@ def test_ray_speed_is_the_plain_sampled_minimum_bit_for_bit(
 
 def largest_violation(lines: list[orca.Line], v: tuple[float, float]) -> float:
     """[m/s] How far ``v`` lies outside the half-plane it violates most (<= 0: inside all)."""
-    return max(dx * (py - v[1]) - dy * (px - v[0]) for px, py, dx, dy in lines)
+    return max(
+        dx * (py - v[1]) - dy * (px - v[0]) for px, py, dx, dy in map(orca.Line.plane, lines)
+    )
 
 
 @settings(max_examples=300)
@@ -178,7 +194,7 @@ def test_linear_program3_minimises_the_largest_violation(
     violates the worst of them less than linear_program3's: in crowds (the filter's
     half-planes, mostly infeasible) and with parallel and anti-parallel lines."""
     lines = orca.orca_lines(
-        [(x, y, 0.5 * vx, 0.5 * vy) for x, y, vx, vy in near],
+        [peer_at(x, y, 0.5 * vx, 0.5 * vy) for x, y, vx, vy in near],
         (0.0, 0.0),
         (0.5 * own_v[0], 0.5 * own_v[1]),
         0.8,
@@ -186,10 +202,10 @@ def test_linear_program3_minimises_the_largest_violation(
         0.1,
     )
     for p, a, twin in raw:
-        lines.append((p[0], p[1], math.cos(a), math.sin(a)))
+        lines.append(half_plane(p[0], p[1], math.cos(a), math.sin(a)))
         if twin:  # a parallel line (1: same direction, 2: opposite) elsewhere
             sign = 1.0 if twin == 1 else -1.0
-            lines.append((p[0] + 0.3, p[1] - 0.2, sign * math.cos(a), sign * math.sin(a)))
+            lines.append(half_plane(p[0] + 0.3, p[1] - 0.2, sign * math.cos(a), sign * math.sin(a)))
     v_max = 0.5
     fail, v = orca.linear_program2(lines, v_max, pref, False)
     assume(fail < len(lines))
