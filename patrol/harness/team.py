@@ -178,6 +178,7 @@ def fly(
 # --- patrol batch --team N ------------------------------------------------------
 
 CONFIGS: tuple[str, ...] = ("none", "emergency", "default")  # paper is two-UAV only
+TEAM_MAX = 100  # the largest team ``patrol batch --team N`` flies
 CHUNK = 10  # encounters per task sent to a worker
 
 
@@ -222,6 +223,7 @@ def summarize(results: Sequence[TeamResult], r_s: float, d_collision: float) -> 
     """``patrol batch``'s per-configuration fields, plus the team's: ``deadlock_rate`` (a
     UAV not at its goal within the limit), ``min_sep`` over all pairs and runs, and the
     shares of UAV-periods with the velocity filter acting and in emergency."""
+    from patrol.analysis.stats import wilson_upper
     from patrol.harness.encounters import RunResult
     from patrol.harness.encounters import summarize as pair_summary
 
@@ -231,6 +233,7 @@ def summarize(results: Sequence[TeamResult], r_s: float, d_collision: float) -> 
     doc: dict[str, float] = msgspec.structs.asdict(pair_summary(as_pairs, r_s, d_collision))
     n = len(results)
     doc["deadlock_rate"] = doc["stuck_rate"]
+    doc["deadlock_upper95"] = wilson_upper(doc["stuck"], n)  # Wilson score upper bound
     doc["min_sep"] = doc["min_sep_min"]
     doc["filter_share"] = sum(r.filtered for r in results) / n if n else 0.0
     doc["emergency_share"] = sum(r.emergency_share for r in results) / n if n else 0.0
@@ -289,7 +292,7 @@ def render(doc: dict[str, Any]) -> str:
     ]
     hdr = (
         f"{'config':<10}{'runs':>6}{'coll':>6}{'LOS':>6}{'LOS<=95%':>10}{'min':>7}{'p1':>7}"
-        f"{'p50':>7}{'extra':>8}{'emerg':>7}{'deadlock':>9}{'filter':>8}"
+        f"{'p50':>7}{'extra':>8}{'emerg':>7}{'deadlock':>9}{'<=95%':>9}{'filter':>8}"
     )
     lines += [hdr, "-" * len(hdr)]
     for c in CONFIGS:
@@ -298,7 +301,7 @@ def render(doc: dict[str, Any]) -> str:
             f"{c:<10}{d['runs']:>6}{d['collisions']:>6}{d['los']:>6}"
             f"{d['los_rate_upper95']:>10.2e}{d['min_sep']:>7.3f}{d['min_sep_p1']:>7.3f}"
             f"{d['min_sep_p50']:>7.3f}{100 * d['extra_path_mean']:>7.1f}%"
-            f"{d['emergency_per_run']:>7.2f}{d['deadlock_rate']:>9.3f}"
+            f"{d['emergency_per_run']:>7.2f}{d['deadlock_rate']:>9.3f}{d['deadlock_upper95']:>9.3f}"
             f"{100 * d['filter_share']:>7.0f}%"
         )
     lines += [
@@ -308,7 +311,8 @@ def render(doc: dict[str, Any]) -> str:
         "the LOS rate; min p1 p50: the smallest, 1st and 50th percentile of each run's minimum "
         "separation [m];",
         "extra: mean extra path; emerg: emergencies per run; deadlock: share of runs with a UAV "
-        "not home in time;",
+        "not home in time,",
+        "and <=95%: its Wilson 95 % upper bound;",
         "filter: share of UAV-periods with the velocity filter acting",
     ]
     return "\n".join(lines)
@@ -323,8 +327,8 @@ def cmd_team(args: Any) -> int:
     from patrol.harness.inprocess import Perturb
     from patrol.wire import scenario as scen
 
-    if not 3 <= args.team <= 64:
-        raise UserError(f"--team: {args.team} is not within [3, 64]")
+    if not 3 <= args.team <= TEAM_MAX:
+        raise UserError(f"--team: {args.team} is not within [3, {TEAM_MAX}]")
     if args.encounters < 1:
         raise UserError(f"--encounters: {args.encounters} is not >= 1")
     if args.workers is not None and args.workers < 1:
