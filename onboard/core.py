@@ -438,11 +438,11 @@ class OnboardCore:
         reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
         reach_sq = self._reach_sq  # reach**2, or -1 with the filter off
         r_s_eps = p.r_s + 1e-9
-        hypot, cos, sin = math.hypot, math.cos, math.sin
+        # math.hypot, cos and sin called by name: compiled by mypyc, cos and sin are C calls
         for pid in visit:
             peer = peers[pid]
             px, py = peer.x, peer.y
-            sep = hypot(px - own_x, py - own_y)
+            sep = math.hypot(px - own_x, py - own_y)
             age = now - peer.stamp
             if silent_cap > 0.0 and age > timeout:
                 # silent: hovering at its last position, somewhere within r of it
@@ -461,9 +461,9 @@ class OnboardCore:
                 stale.append(pid)
                 if reaction_time <= 0.0:
                     continue
-                vx, vy = speed * cos(peer.heading), speed * sin(peer.heading)
+                vx, vy = speed * math.cos(peer.heading), speed * math.sin(peer.heading)
             else:
-                vx, vy = speed * cos(peer.heading), speed * sin(peer.heading)
+                vx, vy = speed * math.cos(peer.heading), speed * math.sin(peer.heading)
                 if sep * sep < reach_sq:
                     a = 0.0 if age < 0.0 else age  # max(age, 0.0)
                     q = records.get(pid)
