@@ -233,7 +233,7 @@ def summarize(results: Sequence[TeamResult], r_s: float, d_collision: float) -> 
     doc: dict[str, float] = msgspec.structs.asdict(pair_summary(as_pairs, r_s, d_collision))
     n = len(results)
     doc["deadlock_rate"] = doc["stuck_rate"]
-    doc["deadlock_upper95"] = wilson_upper(doc["stuck"], n)  # Wilson score upper bound
+    doc["deadlock_upper95"] = wilson_upper(sum(r.stuck for r in results), n)  # Wilson bound
     doc["min_sep"] = doc["min_sep_min"]
     doc["filter_share"] = sum(r.filtered for r in results) / n if n else 0.0
     doc["emergency_share"] = sum(r.emergency_share for r in results) / n if n else 0.0
