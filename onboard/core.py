@@ -117,7 +117,15 @@ from onboard.avoidance import (
 )
 from onboard.guard import peer_problem, target_problem
 from onboard.neighbours import TeamView
-from patrol.geometry import QUIET_MARGIN, SILENT_FLIGHT, Vec, first_within, silent_radius
+from patrol.geometry import (
+    QUIET_MARGIN,
+    SILENT_FLIGHT,
+    Vec,
+    first_within,
+    next_heading,
+    silent_radius,
+    wrap,
+)
 from patrol.wire import Command, Mode, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
@@ -611,7 +619,7 @@ class OnboardCore:
         near, silent = scan.near, scan.silent_near
         pref = (speed * math.cos(heading), speed * math.sin(heading))
         # the velocity the nominal command flies next period (heading after the turn limit)
-        psi_next = orca.next_heading(own.heading, heading, p.turn_rate, p.control_period)
+        psi_next = next_heading(own.heading, heading, p.turn_rate, p.control_period)
         flown = (speed * math.cos(psi_next), speed * math.sin(psi_next))
         own_xy = (own.x, own.y)
         r, tau, dt = p.orca_radius, p.orca_horizon, p.control_period
@@ -717,7 +725,7 @@ class OnboardCore:
             if dist <= p.arrive_tolerance:
                 return now
             heading = math.atan2(ty - own.y, tx - own.x)
-            if abs(math.remainder(heading - own.heading, math.tau)) > 1e-9:
+            if abs(wrap(heading - own.heading)) > 1e-9:
                 return now  # still turning (turn-rate limit)
             until = now + (dist - p.arrive_tolerance - QUIET_MARGIN) / own.speed
         else:

@@ -5,11 +5,10 @@ Theory of operation
 Eq 18 starts the emergency (a known peer within r_s). Eqs 19-20 then fly straight
 away from *one* peer; summing the unit vectors away from several peers can point
 into a third, or cancel out. Instead, every candidate command is flown forward
-over a short ``horizon`` [s] with the vehicle's own kinematics (eqs 1-3 with the
-turn-rate limit, as sim.unicycle.step integrates them, one control period
-at a time, the command held), against every known peer moving at its last known
-velocity, and the command whose smallest predicted separation from *all* peers is
-largest is chosen (maximin).
+over a short ``horizon`` [s] with the vehicle's own kinematics (eqs 1-3; the
+heading by the sim's own rule, patrol.geometry.next_heading, the command held),
+against every known peer moving at its last known velocity, and the command whose
+smallest predicted separation from *all* peers is largest is chosen (maximin).
 
 Candidates, in this order (the first of equal scores wins, so the choice is
 deterministic):
@@ -100,7 +99,8 @@ def _samples(turn_rate: float | None, dt: float, steps: int, c: int) -> _Samples
     """The _Samples of (turn rate, dt, K, C), made once (the same every control period)."""
     k = np.arange(1, steps + 1, dtype=np.float64)
     t = k * dt
-    lim = (turn_rate if turn_rate is not None else 0.0) * dt * k
+    # the turn limit at time t: patrol.geometry.next_heading(psi, command, turn_rate, t)
+    lim = (turn_rate if turn_rate is not None else 0.0) * t
     # err < 0 turns at sample k iff lim_k < -err iff below(-lim_k) >= err, below(y) the
     # float next below y; err > 0 iff lim_k < err. So the count of bounds below err is
     # K - (left turns) for err < 0, K + (right turns) for err >= 0, 2K + 1 for NaN
@@ -113,7 +113,7 @@ def _samples(turn_rate: float | None, dt: float, steps: int, c: int) -> _Samples
         np.where(ks < steps - code, left, -1),
         np.where(ks < code - steps, right, -1),
     )
-    pattern[:, -1] = left[:, 0]  # NaN: sign(err) > 0 is false, no sample is done: left
+    pattern[:, -1] = right[:, 0]  # NaN: min(lim, err) is lim, a right turn (next_heading)
     out = _Samples(
         t=t,
         lim=lim[:, None],
@@ -180,35 +180,34 @@ def _trajectories(
     s: _Samples,
 ) -> Arr:
     """Own positions [m] at the ends of periods 1..K per command, x and y on axis 0:
-    (2, K, C) (sim.unicycle.step, eqs 1-3, the command held)."""
+    (2, K, C) (eqs 1-3, the heading by patrol.geometry.next_heading, the command held)."""
     own_x, own_y, own_psi = own
     c, steps = headings.shape[0], s.t.shape[0]
     if turn_rate is None:
         trig = np.empty((2, c))
-        np.cos(headings, out=trig[0])
-        np.sin(headings, out=trig[1])
+        psi = _wrap(headings, np.empty(c))  # next_heading with no limit: the command, wrapped
+        np.cos(psi, out=trig[0])
+        np.sin(psi, out=trig[1])
         trig *= speeds * dt  # the step of each period, speed dt (cos, sin) (eqs 1-2)
         xy = np.broadcast_to(trig[:, None, :], (2, steps, c)).cumsum(axis=1)
     else:
-        # psi[c, k] = own_psi + sign(err_c) min(|err_c|, turn_rate dt k) takes few values:
-        # the final heading of each command once its turn is done, own_psi + err_c
-        # (sign(err) |err| = err: err is never -0.0), else own_psi +- turn_rate dt k. cos
-        # and sin of those C + 2K angles (instead of C K), each the same float as computed
-        # in place: a table [final (C), right (K), left (K)] and an index into it
+        # psi[c, k] = next_heading(own_psi, heading_c, turn_rate, t_k) (patrol.geometry)
+        # = wrap(own_psi + clamp(err_c, +-turn_rate t_k)) takes few values: the final
+        # heading of each command once its turn is done, wrap(own_psi + err_c), else
+        # wrap(own_psi +- turn_rate t_k). cos and sin of those C + 2K angles (instead of
+        # C K), each the same float as next_heading's: a table [final (C), right (K),
+        # left (K)] and an index into it
         turn = np.empty(c + 2 * steps)
         err = turn[:c]
-        # wrapped to (-pi, pi] as patrol.geometry.wrap does (the sign at exactly pi matters)
-        np.subtract(headings, own_psi, out=err)
-        np.subtract(math.pi, err, out=err)
-        np.remainder(err, 2.0 * math.pi, out=err)
-        np.subtract(math.pi, err, out=err)
+        # wrapped to (-pi, pi] (the sign at exactly pi matters)
+        _wrap(np.subtract(headings, own_psi, out=err), err)
         if s.sorted:
             idx = np.maximum(s.pattern.take(s.bounds.searchsorted(err), axis=1), s.final_i)
         else:
             idx = _turn_index_plain(err, s)
         turn[c:] = s.lim_both
-        # final own_psi + err; turning own_psi + lim, own_psi + -1.0 lim
-        np.add(own_psi, turn, out=turn)
+        # final own_psi + err; turning own_psi + lim, own_psi + -1.0 lim; wrapped
+        _wrap(np.add(own_psi, turn, out=turn), turn)
         table = np.empty((2, c + 2 * steps))
         np.cos(turn, out=table[0])
         np.sin(turn, out=table[1])
@@ -221,9 +220,19 @@ def _trajectories(
 
 def _turn_index_plain(err: Arr, s: _Samples) -> IntArr:
     """The turn table's index (K, C) from the comparisons themselves: done where
-    |err| <= lim_k (the final heading), else sign(err) > 0 turns right, else left."""
-    turning = np.where(np.sign(err) > 0.0, s.right_i, s.left_i)
+    |err| <= lim_k (the final heading), else err < 0 turns left, else (NaN too) right."""
+    turning = np.where(err < 0.0, s.left_i, s.right_i)
     return np.where(np.abs(err) <= s.lim, s.final_i, turning)
+
+
+def _wrap(angle: Arr, out: Arr) -> Arr:
+    """patrol.geometry.wrap of every element [rad], into ``out``: the same IEEE
+    operations, so the same floats."""
+    np.add(angle, math.pi, out=out)
+    np.fmod(out, 2.0 * math.pi, out=out)
+    np.add(out, 2.0 * math.pi, out=out, where=out <= 0.0)
+    np.subtract(out, math.pi, out=out)
+    return out
 
 
 # from this many peers on, those that cannot be the nearest are dropped first: with

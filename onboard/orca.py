@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import math
 
-from patrol.geometry import Vec
+from patrol.geometry import Vec, next_heading
 
 EPS = 1e-5  # RVO2's RVO_EPSILON
 
@@ -430,13 +430,3 @@ def track(
     s_pref = v[0] * math.cos(psi_next) + v[1] * math.sin(psi_next)
     s = ray_speed(lines, psi_next, s_pref if s_pref > 0.0 else 0.0, v_max)
     return heading, s
-
-
-def next_heading(psi: float, command: float, turn_rate: float | None, dt: float) -> float:
-    """Heading [rad] after one period dt [s] from ``psi`` under the commanded heading
-    (eq 3): psi + clamp(error, +-turn_rate dt); the command itself with no limit."""
-    if turn_rate is None:
-        return command
-    err = math.remainder(command - psi, 2.0 * math.pi)
-    lim = turn_rate * dt
-    return psi + (lim if err > lim else -lim if err < -lim else err)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from onboard import escape
 from onboard.avoidance import escape_heading
 from onboard.core import OnboardCore, OnboardParams
+from patrol.geometry import next_heading
 from patrol.wire import Pose
 from sim.unicycle import State, step
 from tests.strategies import angle
@@ -107,15 +108,13 @@ def plain_scores(
     radii: np.ndarray | None,
 ) -> np.ndarray:
     """The readable form of escape.predicted_min_separation: every command's heading at
-    every sample, flown (eqs 1-3, wrapped to (-pi, pi], the turn limit), against every
-    peer at every sample, the C x P x K distances and their minimum per command."""
+    every sample by the sim's own rule (patrol.geometry.next_heading over the time to the
+    sample, one scalar at a time), flown (eqs 1-3), against every peer at every sample,
+    the C x P x K distances and their minimum per command."""
     x0, y0, psi = own
-    err = math.pi - np.remainder(math.pi - (heads - psi), 2.0 * math.pi)
     k = np.arange(1, steps + 1, dtype=np.float64)
-    if turn_rate is None:
-        ang = np.repeat(heads[:, None], steps, axis=1)
-    else:
-        ang = psi + np.sign(err)[:, None] * np.minimum(np.abs(err)[:, None], turn_rate * dt * k)
+    t = k * dt
+    ang = np.array([[next_heading(psi, float(h), turn_rate, float(tk)) for tk in t] for h in heads])
     xs = x0 + np.cumsum(speeds[:, None] * dt * np.cos(ang), axis=1)
     ys = y0 + np.cumsum(speeds[:, None] * dt * np.sin(ang), axis=1)
     t = k * dt
@@ -142,7 +141,8 @@ def test_scores_equal_the_plain_c_by_p_by_k_computation(
 ) -> None:
     """The fast form (the turn table and its index, x and y side by side, the peers
     repeated into the commands' layout, from 24 peers those that cannot be the nearest
-    dropped) gives bit for bit the scores of the readable one, silent radii too."""
+    dropped) gives bit for bit the scores of the readable one, silent radii too: its
+    headings are patrol.geometry.next_heading's."""
     arr = np.array(peers, dtype=np.float64).reshape(-1, 4)
     radii = np.abs(arr[:, 0] * 0.3) if silent else None  # some radius per peer [m]
     dt, steps = dt_steps
