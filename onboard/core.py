@@ -142,6 +142,11 @@ ORCA_HORIZON = 2.0  # [s]
 # circle one way, a roundabout, instead of meeting in the middle
 ORCA_BIAS = math.radians(30.0)
 ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
+# The deadlock rule (module docstring, Held): a UAV filtered for HELD_AFTER with no
+# HELD_PROGRESS towards its target is held, and detours HELD_BIAS to the right
+HELD_AFTER = 10.0  # [s]
+HELD_PROGRESS = 0.25  # [m]
+HELD_BIAS = math.radians(90.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +170,11 @@ class OnboardParams:
     orca_radius: float = 0.0
     orca_horizon: float = 2.0  # [s] ORCA time horizon
     orca_bias: float = 0.0  # [rad] preferred velocity turned right when a constraint binds
+    # the deadlock rule (module docstring, Held): filtered this long [s] with no PROGRESS
+    # towards the target, a UAV is held and turns its preferred velocity held_bias [rad]
+    # right instead of orca_bias; held_after = inf: off
+    held_after: float = math.inf
+    held_bias: float = 0.0
     escape_search: bool = False  # emergency heading by onboard.escape instead of eqs 19-20
     escape_horizon: float = 1.5  # [s] look-ahead of the escape search
     # input checks (onboard/guard.py)
@@ -240,6 +250,11 @@ class OnboardCore:
         # the scan's last scan_radius (speed_max, age) -> radius [m]
         self._scan_key: tuple[float, float] = (math.nan, math.nan)
         self._scan_r = math.inf
+        # the deadlock rule (module docstring, Held): the start [s] of the present stretch
+        # of filtered steps and the distance [m] to the target then; None: not filtered
+        self._held_from: float | None = None
+        self._held_dist = math.inf
+        self.held = False  # held by its peers (the status reason says so)
         # peer -> its record for the velocity filter, filled in place by each scan that finds
         # it within reach (orca.Line: the peer, then its half-plane)
         self._records: dict[str, orca.Line] = {}
@@ -381,7 +396,11 @@ class OnboardCore:
         else:
             heading, speed, target_xy = self._nominal_command(now, own, scan.stale)
             if scan.near or scan.silent_near:  # both stay empty with the filter off
+                nominal = (heading, speed)
                 heading, speed = self._filter(own, heading, speed, scan)
+                self._held_rule(now, own, target_xy, (heading, speed) != nominal)
+            else:
+                self._held_rule(now, own, target_xy, False)
         cmd = Command(stamp=now, uav=self.uav, heading=heading, speed=speed)
         return cmd, self._status(now, target_xy)
 
@@ -637,10 +656,26 @@ class OnboardCore:
         if pref_ok and orca.satisfies(lines, flown):
             return heading, speed  # inside every half-plane: the nominal command, unchanged
         if not pref_ok:
-            pref = orca.rotate(pref, p.orca_bias)  # side preference (module docstring)
+            # side preference (module docstring), or the detour of a held UAV (Held)
+            pref = orca.rotate(pref, p.held_bias if self.held else p.orca_bias)
         v = orca.solve(lines, p.speed, pref)
         self.filtered += 1
         return orca.track(lines, v, own.heading, p.speed, p.turn_rate, dt, heading)
+
+    def _held_rule(self, now: float, own: Pose, target_xy: Vec | None, filtered: bool) -> None:
+        """The deadlock rule's test (module docstring, Held): held once the filter has changed
+        every command for ``held_after`` [s] without the UAV getting HELD_PROGRESS [m] nearer
+        its target. Reads only this UAV's own steps: a quiet stretch (unfiltered) ends it."""
+        p = self.p
+        if not filtered or target_xy is None or p.held_after == math.inf:
+            self._held_from, self.held = None, False
+            return
+        dist = math.hypot(target_xy[0] - own.x, target_xy[1] - own.y)
+        if self._held_from is None or dist < self._held_dist - HELD_PROGRESS:
+            self._held_from, self._held_dist = now, dist  # a stretch starts, or progress
+        self.held = now - self._held_from >= p.held_after
+        if self.held:
+            self.reason = f"held by peers {now - self._held_from:.0f} s: detour right"
 
     # phase 5: the status
     def _status(self, now: float, target_xy: Vec | None) -> Status | None:
@@ -783,6 +818,8 @@ def params_from(sc: Scenario, uav: str, mode: str) -> OnboardParams:
         orca_radius=ORCA_RADIUS_FRACTION * (sc.r_s + sc.r_a) if mode == "default" else 0.0,
         orca_horizon=ORCA_HORIZON,
         orca_bias=ORCA_BIAS,
+        held_after=HELD_AFTER if mode == "default" else math.inf,
+        held_bias=HELD_BIAS,
         escape_search=mode in ("default", "emergency"),
         escape_horizon=ESCAPE_HORIZON,
         peer_speed=max(v.speed for v in sc.vehicles),

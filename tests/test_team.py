@@ -110,3 +110,36 @@ def test_batch_team_cli_json_and_bad_option(capsys: pytest.CaptureFixture[str]) 
     assert main(["batch", "--team", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--team" in err[0]
+
+
+def test_a_uav_held_by_its_peers_says_so_and_detours_right() -> None:
+    """The deadlock rule (onboard.core, Held): a UAV whose filter changes every command for
+    HELD_AFTER with no progress towards its target is held, its status says so, and its
+    preferred velocity turns HELD_BIAS right; progress or a free path ends it."""
+    from onboard.core import HELD_AFTER, OnboardCore, params_from
+    from patrol.wire import Pose, Target
+    from sim.unicycle import State, step
+
+    sc = team.team_scenario(PAPER, team.swap(4, PAPER.r_a), "default", seed=1, turn_rate=3.0)
+    core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
+    # the target 4 m north inside a ring of 12 hovering peers, 1.2 m round it: unreachable
+    wall = [
+        Pose(stamp=0.0, uav=f"uav{j}", x=4.0 + 1.2 * math.cos(j * math.pi / 6),
+             y=1.2 * math.sin(j * math.pi / 6), heading=0.0, speed=0.0)
+        for j in range(2, 14)
+    ]  # fmt: skip
+    s = State(0.0, 0.0, 0.0, 0.0)
+    reasons = []
+    for k in range(round((HELD_AFTER + 30.0) / sc.dt)):
+        now = k * sc.dt
+        core.on_target(Target(stamp=now, uav="uav1", target=(4.0, 0.0), sector=0), now)
+        for q in wall:
+            core.on_peer(msgspec.structs.replace(q, stamp=now))
+        cmd, status = core.step(now, Pose(stamp=now, uav="uav1", x=s.x, y=s.y, heading=s.psi,
+                                          speed=s.v))  # fmt: skip
+        if status is not None:
+            reasons.append(status.reason)
+        s = step(s, cmd.heading, cmd.speed, sc.dt, 3.0)
+        assert min(math.hypot(s.x - q.x, s.y - q.y) for q in wall) > PAPER.r_s
+    assert any(r.startswith("held by peers") for r in reasons), reasons
+    assert core.held
