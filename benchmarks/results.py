@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib.util
 import json
 import os
 import platform
@@ -52,7 +53,7 @@ class Entry:
     command: str  # as a user types it from the tree's root (``patrol`` = the venv's)
     read: Callable[[str], Figures]  # the command's stdout -> named figures
     row: str  # the table's figure cell, formatted from the figures: "{collisions} ..."
-    needs: tuple[str, ...] = ()  # "root", "docker"
+    needs: tuple[str, ...] = ()  # "root", "docker", or a Python module ("pyrvo")
 
 
 # --- readers: a command's output -> its figures (strings, as the docs quote them) ---------
@@ -154,6 +155,21 @@ def read_team_bench(out: str) -> Figures:
             m = re.search(r"=\s*(\d+)x real time", text)
             if m:
                 figs[f"{key}.speedup"] = f"{m.group(1)}x"
+    return figs
+
+
+def read_rvo2(out: str) -> Figures:
+    """bench_rvo2.py --json: per build and team size, the medians [us] and the ratios of
+    the project's filter and full step to RVO2's step."""
+    figs: Figures = {}
+    for d in _json(out)["builds"]:
+        for r in d["rows"]:
+            key = f"{d['build']}.n{r['n']}"
+            figs[f"{key}.rvo2"] = f"{r['us']['rvo2']:.0f} us"
+            figs[f"{key}.filter"] = f"{r['us']['filter']:.0f} us"
+            figs[f"{key}.step"] = f"{r['us']['step']:.0f} us"
+            figs[f"{key}.filter_ratio"] = f"{r['filter_ratio']:.1f}x"
+            figs[f"{key}.step_ratio"] = f"{r['step_ratio']:.1f}x"
     return figs
 
 
@@ -325,6 +341,20 @@ ENTRIES: tuple[Entry, ...] = (
         "{team16_log.speedup} real time, no log {team16_nolog.speedup}",
     ),
     Entry(
+        "rvo2",
+        "Speed",
+        "the onboard step and the ORCA filter against RVO2's step (pyrvo) on the same "
+        "antipodal-swap inputs, every agent, per-tick medians of thread CPU time",
+        "python benchmarks/bench_rvo2.py --json",
+        read_rvo2,
+        "pure: full step {pure.n16.step_ratio} RVO2 at N = 16, {pure.n100.step_ratio} at 100 "
+        "(filter {pure.n16.filter_ratio}, {pure.n100.filter_ratio}); compiled: "
+        "{compiled.n16.step_ratio}, {compiled.n100.step_ratio} (filter "
+        "{compiled.n16.filter_ratio}, {compiled.n100.filter_ratio}); RVO2 {pure.n16.rvo2} at 16, "
+        "{pure.n100.rvo2} at 100",
+        needs=("pyrvo",),
+    ),
+    Entry(
         "latency",
         "Speed",
         "reaction path (state in, command out) against a raw Zenoh round trip",
@@ -392,6 +422,9 @@ def missing(e: Entry) -> list[str]:
         lack.append("root")
     if "docker" in e.needs and shutil.which("docker") is None:
         lack.append("docker")
+    for name in e.needs:
+        if name not in ("root", "docker") and importlib.util.find_spec(name) is None:
+            lack.append(name)
     return lack
 
 

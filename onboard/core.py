@@ -51,6 +51,15 @@ again, over and over. Both turning right makes them circle past each other,
 like aircraft that both give way to the right, while the separation still
 opens at 2 V cos(20 deg) = 1.88 V.
 
+Held (the deadlock rule; default mode): a UAV whose velocity filter has changed every
+command for ``held_after`` seconds while it got no HELD_PROGRESS nearer its target is
+held by its peers: the status reason says so, and where a half-plane binds its preferred
+velocity is turned ``held_bias`` right instead of ``orca_bias``, a detour round the right
+of what holds it, until it progresses or the filter lets it be. It reads only the UAV's
+own steps (no planner, no message between UAVs) and makes no UAV wait: a held UAV flies
+on, so two cannot hold each other by waiting for each other. It does not promise that
+every UAV gets home: a target inside a ring of hovering peers is circled.
+
 Priority is top to bottom. Emergency has hysteresis (Fig 5b): it starts at
 separation <= r_s and holds until every known peer is back at >= r_a, and for
 at least ``emergency_dwell`` seconds (0 in ``paper`` mode, the paper's plain
