@@ -14,7 +14,9 @@ clock's stamp and publishes what it returns: ``Target`` on
 on ``patrol/planner/removed``.
 
 A planner that falls behind steps once, at the newest accepted clock tick:
-it never replays missed ticks.
+it never replays missed ticks. The ticks and the operator's queries wake one queue: a
+query that waits ``IDLE_ANSWER`` without a tick (no sim yet, its run over, a stalled
+clock) is answered at the last tick's time, so ``patrol op`` always hears the planner.
 
 With ``--state FILE`` the planner's state (weights, exclusions, sector list,
 plans, conflicts, the Generator) is checkpointed atomically at every change,
@@ -36,6 +38,8 @@ a late link loses for good; the other streams repeat.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import queue
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +53,8 @@ from planner import checkpoint, operator_node
 from planner.core import PlannerCore, params_from
 
 NAME = "planner"
+TICKS = 1024  # clock ticks queued between two steps (more are dropped and counted)
+IDLE_ANSWER = 0.2  # [s] wall an operator query waits for a clock tick before it is answered
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -108,6 +114,8 @@ class Planner:
         self.on_ground: set[str] = set()  # its latest status says it landed
         self.now = 0.0  # [s] sim time of the last tick
         self.steps = 0
+        self.ticks_dropped = 0  # clock ticks that found the queue full
+        self.wake: queue.Queue[Any] = queue.Queue(TICKS)
 
     def _restore(self, state: Path) -> None:
         """Go on from the checkpoint in `state`, if it is this scenario's and run's."""
@@ -147,8 +155,18 @@ class Planner:
 
         n = len(self.ids)
         # a FIFO, not a ring of one: every tick goes through the clock check (a forged tick
-        # cannot hide a real one); the planner steps once, at the newest accepted tick
-        self.ticks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
+        # cannot hide a real one); the planner steps once, at the newest accepted tick. The
+        # operator port's queries wake the same queue (None), so a planner with no clock
+        # still answers (next_tick)
+        wake = self.wake
+
+        def on_tick(s: Any) -> None:  # Zenoh's thread: hand over, never block
+            try:
+                wake.put_nowait(s)
+            except queue.Full:
+                self.ticks_dropped += 1
+
+        self.ticks = session.declare_subscriber(wire.CLOCK_KEY, on_tick)
         self.pose_sub = session.declare_subscriber(
             wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n)
         )
@@ -171,7 +189,7 @@ class Planner:
             self.pubs[wire.target_key(u)] = session.declare_publisher(
                 wire.target_key(u), **zenoh_config.stream_qos()
             )
-        self.port = operator_node.declare(session)  # operator requests, docs/operator.md
+        self.port = operator_node.declare(session, self._woken)  # operator requests
         self.port.commit = self.commit
 
     def join(self, session: Any, wait: list[str], timeout: float) -> None:
@@ -193,13 +211,34 @@ class Planner:
         for m in msgs:
             self.pubs[wire.planner_key(m)].put(wire.encode(m))
 
+    def _woken(self) -> None:
+        """An operator query arrived (Zenoh's thread): wake the main loop."""
+        with contextlib.suppress(queue.Full):  # full: ticks are waiting, the loop wakes anyway
+            self.wake.put_nowait(None)
+
     def next_tick(self) -> float | None:
         """The stamp [s] of the newest accepted clock tick (blocks for one); None if none of
-        the ticks waiting was accepted."""
-        tick = self.inbox.decode(self.ticks.recv())
-        for s in drain(self.ticks):
-            tick = self.inbox.decode(s) or tick
-        return tick.stamp if isinstance(tick, wire.Clock) else None
+        the ticks waiting was accepted, or once operator queries waited ``IDLE_ANSWER`` [s] of
+        wall time for a tick: they are answered then, at the last tick's time."""
+        while True:
+            waited = self.port.waited()
+            timeout = None if waited is None else max(0.0, IDLE_ANSWER - waited)
+            try:
+                item = self.wake.get(timeout=timeout)
+            except queue.Empty:
+                self._operator(self.now)
+                return None
+            ticks, tick = 0, None
+            while True:
+                if item is not None:
+                    ticks += 1
+                    tick = self.inbox.decode(item) or tick
+                try:
+                    item = self.wake.get_nowait()
+                except queue.Empty:
+                    break
+            if ticks:
+                return tick.stamp if isinstance(tick, wire.Clock) else None
 
     def step(self, now: float) -> None:
         """One planner period at the clock's stamp `now` [s]."""
@@ -298,3 +337,11 @@ class Planner:
             f"{self.core.conflicts_started} conflicts; dropped {self.inbox.dropped} bad messages",
         )
         edge.say_drops(NAME, self.inbox)
+        port = getattr(self, "port", None)  # absent if the session never opened
+        refused = port.refused if port is not None else 0
+        if self.ticks_dropped or refused:
+            lifecycle.say(
+                NAME,
+                f"also dropped: {self.ticks_dropped} clock ticks (queue full), "
+                f"{refused} operator requests (busy)",
+            )

@@ -1,8 +1,9 @@
 """The planner's operator port: a Zenoh queryable answered from the planner's main loop.
 
-Queries on ``patrol/operator/request`` wait in a FIFO channel (Zenoh's
-callback only hands them over); ``drain(core, now)``, called once per planner
-step, takes every pending query, decodes it, applies it to the core
+Queries on ``patrol/operator/request`` wait in a queue (Zenoh's callback only
+hands them over and wakes the planner's main loop, ``wake``); ``drain(core, now)``,
+called once per planner step (or when a query waited with no clock tick), takes
+every pending query, decodes it, applies it to the core
 (planner.operator.apply), publishes an ``OperatorEvent`` on
 ``patrol/operator/log``, replies with the ``OperatorReply`` and returns the
 messages the change caused, for the planner to publish like the output of
@@ -11,13 +12,14 @@ carries source info (``patrol op`` attaches it).
 
 In planner/node.py::
 
-    port = operator_node.declare(session)        # after the session is open
+    port = operator_node.declare(session, wake)  # after the session is open
     publish(port.drain(core, now))               # every step, before core.step
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -28,7 +30,7 @@ from patrol.wire.operator import OperatorEvent, OperatorReply, RequestError, dec
 from planner import operator
 from planner.core import PlannerCore
 
-QUEUE = 64  # pending operator queries held between two planner steps
+QUEUE = 1024  # pending operator queries held between two planner steps; more are refused
 
 
 def querier_zid(query: Any) -> str | None:
@@ -45,26 +47,45 @@ def querier_zid(query: Any) -> str | None:
 class OperatorPort:
     """The queryable and the log publisher of the operator link, on one open session."""
 
-    def __init__(self, session: Any, queue: int = QUEUE) -> None:
+    def __init__(
+        self, session: Any, wake: Callable[[], None] = lambda: None, queue: int = QUEUE
+    ) -> None:
         """``commit`` (set by the planner) runs after a request changed the core and before
-        the operator hears the answer: an accepted change is on disk when it is confirmed."""
-        import zenoh
+        the operator hears the answer: an accepted change is on disk when it is confirmed.
+        ``wake`` is called on Zenoh's thread when a query arrives."""
+        # (arrival [s, monotonic], query); appended on Zenoh's thread, popped by drain
+        self._pending: deque[tuple[float, Any]] = deque()
+        self.refused = 0  # queries that found QUEUE pending: answered "busy" at once
+        pending, monotonic = self._pending, time.monotonic
+
+        def on_query(query: Any) -> None:  # Zenoh's thread: hand over, never block
+            if len(pending) >= queue:
+                self.refused += 1
+                _busy(query)
+                return
+            pending.append((monotonic(), query))
+            wake()
 
         self.commit: Callable[[float], None] = lambda _now: None
-        self._queryable = session.declare_queryable(
-            wire.OPERATOR_REQUEST_KEY, zenoh.handlers.FifoChannel(queue)
-        )
+        self._queryable = session.declare_queryable(wire.OPERATOR_REQUEST_KEY, on_query)
         self._log = session.declare_publisher(wire.OPERATOR_LOG_KEY)
+
+    def waited(self) -> float | None:
+        """[s] of wall time the oldest pending query has waited; None when none waits."""
+        try:
+            since = self._pending[0][0]
+        except IndexError:
+            return None
+        return time.monotonic() - since
 
     def drain(self, core: PlannerCore, now: float) -> list[msgspec.Struct]:
         """Answer every pending query at sim time `now` [s]; the messages to publish."""
         out: list[msgspec.Struct] = []
-        while True:
-            query = self._queryable.try_recv()
-            if query is None:
-                return out
+        while self._pending:
+            _since, query = self._pending.popleft()
             with query:
                 out.extend(self._answer(core, query, now))
+        return out
 
     def _answer(self, core: PlannerCore, query: Any, now: float) -> list[msgspec.Struct]:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -98,6 +119,16 @@ class OperatorPort:
         return out
 
 
-def declare(session: Any) -> OperatorPort:
-    """Declare the operator queryable on `session` (see the module docstring)."""
-    return OperatorPort(session)
+def _busy(query: Any) -> None:
+    """The answer to a query that found the queue full: rejected, nothing changed."""
+    rep = OperatorReply(
+        stamp=0.0, op="?", accepted=False, reason=f"busy: {QUEUE} requests are waiting"
+    )
+    with query:
+        query.reply(wire.OPERATOR_REQUEST_KEY, wire.encode(rep))
+
+
+def declare(session: Any, wake: Callable[[], None] = lambda: None) -> OperatorPort:
+    """Declare the operator queryable on `session`; `wake` is called (on Zenoh's thread)
+    when a query arrives (see the module docstring)."""
+    return OperatorPort(session, wake)

@@ -107,8 +107,11 @@ def test_planner_sigkill_and_restart_keeps_weights_and_operator_changes(tmp_path
     state = tmp_path / "planner.json"
     waits = ["--wait", "onboard/uav1", "--wait", "onboard/uav2", "--wait", "planner/planner"]
     run = ["--run", "r1"]
+    # a run that outlasts the test on a loaded machine: the scenario's 120 s are 24 s of wall
+    # at 5x, and once the clock stopped no planner stepped (nor, then, answered: planner/node.py)
+    sim_extra = ["--speedup", "5", "--duration", "100000", *run, *waits]
     procs = [
-        Proc(tmp_path, "sim", "sim", *sim_args(port, scenario, "--speedup", "5", *run, *waits)),
+        Proc(tmp_path, "sim", "sim", *sim_args(port, scenario, *sim_extra)),
         Proc(tmp_path, "uav1", "onboard", *node_args(port, scenario, "--uav", "uav1", *run)),
         Proc(tmp_path, "uav2", "onboard", *node_args(port, scenario, "--uav", "uav2", *run)),
     ]

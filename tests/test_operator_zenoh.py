@@ -317,6 +317,24 @@ def test_no_planner_exits_nonzero_within_the_timeout() -> None:
     assert wall < 2.0 + 15.0  # the timeout plus interpreter start on a loaded machine
 
 
+def test_a_planner_without_a_clock_still_answers(tmp_path: Path) -> None:
+    """The planner answered only on a clock tick: with no sim (not started yet, or its run
+    over, as in tests/test_checkpoint.py on a loaded machine) `patrol op` heard nothing.
+    It answers a query that waited a moment without a tick, at the last tick's time."""
+    from tests.procs import Proc, node_args
+
+    port = free_port()
+    planner = Proc(tmp_path, "planner", "planner", *node_args(port, "paper", "--listen", hub(port)))
+    try:
+        rc, out, err = run_op(port, "status", timeout=20.0)
+        assert rc == 0, (out, err, planner.stderr())
+        assert json.loads(out.splitlines()[-1])["state"]["stamp"] == 0.0
+        rc, out, err = run_op(port, "exclude", "3", timeout=20.0)
+        assert rc == 0 and json.loads(out.splitlines()[-1])["state"]["excluded"] == [3], err
+    finally:
+        assert planner.stop() == 0, planner.stderr()
+
+
 # --- the log ------------------------------------------------------------------------
 
 
