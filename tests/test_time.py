@@ -191,3 +191,85 @@ def test_planner_heartbeats_go_on_after_a_forged_clock_tick() -> None:
     ]
     assert len(sent) >= 6 and max(b - a for a, b in itertools.pairwise(sent)) <= 0.61
     assert not math.isinf(core.last_now)
+
+
+def test_a_ratchet_of_forged_ticks_inside_the_tolerance_cannot_drag_time() -> None:
+    """The issue's probe: forged ticks of the run, each just inside the skew tolerance
+    of the last one, took every follower from t = 15 to 1080 s in 6 s and real states were
+    dropped meanwhile. A jump ahead of the clock's reference spends credit (half the
+    tolerance) that only the real clock earns back: time stays with the real clock."""
+    wall = Wall()
+    speedup = 5.0
+    c = ClockFollower(2.0, run="r", wall=wall)
+    tol = c.tolerance(speedup)
+    t = 0.0
+    for _ in range(150):  # 15 s of the real clock
+        assert c.on_tick(_tick(t, speedup)) is None
+        wall.t += 0.1 / speedup
+        t = round(t + 0.1, 6)
+    forged = c.latest
+    worst = 0.0
+    for _ in range(300):  # 6 s of wall: a forged tick every 10 ms, each a tolerance on
+        for _ in range(2):
+            forged = max(forged, c.latest) + 0.99 * tol
+            c.on_tick(_tick(forged, speedup))
+            wall.t += 0.1 / speedup / 2
+        assert c.on_tick(_tick(t, speedup)) is None or c.latest > t
+        state = wire.Pose(stamp=t, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+        assert c.check(state.stamp) is None, (t, c.latest)  # the real states pass
+        worst = max(worst, c.latest - t)
+        t = round(t + 0.1, 6)
+    assert worst <= 0.5 * tol + 0.1, worst
+    assert c.latest < t + tol
+
+
+def test_after_a_stall_the_backlog_and_the_present_clock_are_both_taken() -> None:
+    """A recorder frozen for 14 s (SIGSTOP) past Zenoh's lease: when it runs again it first
+    reads what its socket held (ticks and states from before the stall), then the run's
+    present clock, 70 s of sim time later. Both are the clock: the old ticks must not pin
+    the timeline to the moment they were read, or the present would be 'ahead' of it (and
+    the recorder would drop a second of the run until the clock 'resynced')."""
+    wall = Wall()
+    speedup = 5.0
+    said: list[str] = []
+    c = ClockFollower(2.0, run="r", wall=wall, say=said.append)
+    k = 0
+    for k in range(100):  # 0 .. 9.9 s, read as they come
+        assert c.on_tick(_tick(0.1 * k, speedup)) is None
+        wall.t += 0.02
+    wall.t += 14.0  # frozen; the sim went on at 5x
+    backlog = [round(0.1 * j, 6) for j in range(95, 111)]  # 9.5 .. 11.0 s, sent before
+    present = [round(80.1 + 0.1 * j, 6) for j in range(50)]
+    rejected = []
+    for stamp in backlog:  # all at once
+        rejected += [stamp] if c.on_tick(_tick(stamp, speedup), wall.t) is not None else []
+        st = wire.Pose(stamp=stamp, uav="uav1", x=1.0, y=1.0, heading=0.0, speed=0.5)
+        rejected += [stamp] if c.check(st.stamp, wall.t) is not None else []
+        wall.t += 1e-5
+    for stamp in present:  # then at the clock's pace
+        rejected += [stamp] if c.on_tick(_tick(stamp, speedup), wall.t) is not None else []
+        rejected += [stamp] if c.check(stamp, wall.t) is not None else []
+        wall.t += 0.02
+    assert rejected == [] and said == [] and c.latest == present[-1]
+
+
+def test_a_burst_of_forged_ticks_between_two_real_ones_is_not_a_restarted_sim() -> None:
+    """RESYNC_TICKS agreeing ticks of another timeline make it the clock (a restarted
+    sim). A flood of that many forged ticks between two real ticks took the clock over;
+    the candidate must now also span about as much wall time as the real clock needs for
+    that many ticks."""
+    wall = Wall()
+    c = ClockFollower(2.0, run="r", wall=wall)
+    t = 0.0
+    for _ in range(50):
+        assert c.on_tick(_tick(t, 5.0)) is None
+        wall.t += 0.02
+        t = round(t + 0.1, 6)
+    for _ in range(20):
+        for j in range(3 * RESYNC_TICKS):  # a forged timeline at 1000 s, ticking densely
+            c.on_tick(_tick(1000.0 + 0.001 * j, 5.0))
+            wall.t += 0.0005
+        c.on_tick(_tick(t, 5.0))
+        wall.t += 0.005
+        t = round(t + 0.1, 6)
+    assert c.latest < 100.0 and c.resyncs == 0
