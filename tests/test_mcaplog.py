@@ -4,8 +4,9 @@ metadata added mid-chunk, raw payloads and the scene channels."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import msgspec
 import pytest
@@ -30,9 +31,30 @@ class _Collect:
         self.calls.extend(zip(keys, msgs, strict=True))
 
 
-def _mcap_writer(stream: IO[bytes], chunk_size: int) -> Writer:
-    """mcap's own Writer in place of patrol.log.mcapfile.McapFile."""
-    return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+class _McapWriter:
+    """mcap's own Writer in place of patrol.log.mcapfile.McapFile (with the data-section CRC,
+    which every patrol log carries). The log's file is unbuffered, and mcap's Writer wraps
+    such a file in a buffer of its own that its finish does not flush: flushed here."""
+
+    def __init__(self, stream: IO[bytes], chunk_size: int) -> None:
+        self._buffer = io.BufferedWriter(stream)  # type: ignore[arg-type]
+        self._writer = Writer(
+            self._buffer,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            enable_data_crcs=True,
+        )
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._writer, name)
+
+    def finish(self) -> None:
+        self._writer.finish()
+        self._buffer.flush()
+
+
+def _mcap_writer(stream: IO[bytes], chunk_size: int) -> _McapWriter:
+    return _McapWriter(stream, chunk_size)
 
 
 def _write(

@@ -185,3 +185,96 @@ def test_sigkilled_writer(tmp_path: Path) -> None:
     for j, p in enumerate(poses):
         assert p.uav == ("uav1", "uav2")[j % 2]  # type: ignore[attr-defined]
         assert p.stamp == (j // 2) / 10  # type: ignore[attr-defined]
+
+
+def _chunk_spans(path: Path) -> list[tuple[int, int, int]]:
+    """(offset, length, messages) of every chunk of an indexed log."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        out = []
+        for ci in summary.chunk_indexes:
+            f.seek(ci.chunk_start_offset)
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(ci.chunk_length)[9:])))
+            n = sum(1 for r in breakup_chunk(chunk) if isinstance(r, Message))
+            out.append((ci.chunk_start_offset, ci.chunk_length, n))
+    return out
+
+
+def test_a_flipped_bit_in_a_chunk_is_reported_not_absorbed(original: Path, tmp_path: Path) -> None:
+    """The issue's probe: one flipped bit inside a chunk, and `patrol report` reported a
+    different flight (fewer assignments, a larger minimum separation) with no error, and
+    `patrol log recover` said "complete file" while hundreds of messages were missing."""
+    offset, length, n = _chunk_spans(original)[len(_chunk_spans(original)) // 2]
+    data = bytearray(original.read_bytes())
+    data[offset + length - 100] ^= 0x10  # in the compressed records
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    for cmd in (["report", str(bad)], ["replay", str(bad), "--wait", "1"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "patrol.cli", *cmd], capture_output=True, text=True, timeout=60
+        )
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, (cmd, proc.stderr, proc.stdout)
+        assert f"byte {offset}: damaged chunk" in lines[0] and f"({n} messages, t=" in lines[0]
+        assert "patrol log recover" in lines[0] and proc.stdout == ""
+    out = tmp_path / "saved.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "patrol.cli", "log", "recover", str(bad), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "complete" not in proc.stdout and f"({n} messages, t=" in proc.stdout, proc.stdout
+    full = _messages_in_file_order(original)
+    assert len(_messages_in_file_order(out)) == len(full) - n  # all but the damaged chunk
+    rep = subprocess.run(
+        [sys.executable, "-m", "patrol.cli", "report", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert rep.returncode == 0 and f"({n} messages, t=" in rep.stdout, rep.stdout + rep.stderr
+
+
+def test_recover_never_claims_completeness_it_lacks(tmp_path: Path) -> None:
+    """A log cut at 100 offsets and with a byte damaged at 100 others: recover says
+    "complete" only when every message came back as it was, never invents one, and when
+    it lost messages says so (and the report of what it wrote says it too)."""
+    path = tmp_path / "small.mcap"
+    sc = scen.paper()
+    with LogWriter(path, scen.to_json(sc), chunk_size=2 * 1024) as log:
+        simulate(sc, duration=8.0, log=log)
+    data = path.read_bytes()
+    full = _messages_in_file_order(path)
+    size = len(data)
+    step = max(1, size // 100)
+    cases = [("cut", k, data[:k]) for k in range(step // 2, size, step)]
+    for k in range(step // 3, size, step):
+        damaged = bytearray(data)
+        damaged[k] ^= 0xFF
+        cases.append(("byte", k, bytes(damaged)))
+    assert len(cases) >= 200
+    claims = 0
+    for kind, k, content in cases:
+        src = tmp_path / "in.mcap"
+        src.write_bytes(content)
+        out = tmp_path / "out.mcap"
+        try:
+            s = recover.recover(src, out)
+        except recover.RecoverError:
+            assert k < 64, (kind, k)  # only a damaged or cut header is hopeless
+            continue
+        got = _messages_in_file_order(out)
+        kept = set(got)
+        assert kept <= set(full), (kind, k, "invented a message")
+        if s.complete:
+            claims += 1
+            assert got == full, (kind, k, "claimed complete, lost messages")
+        elif got != full:
+            assert s.problems(), (kind, k)
+            with open(out, "rb") as f:
+                names = {md.name for md in make_reader(f).iter_metadata()}
+            assert recover.MISSING_METADATA in names, (kind, k)
+    assert claims >= 1  # the damage that touches no message (the summary's) is complete

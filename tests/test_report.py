@@ -245,3 +245,74 @@ def test_plots_without_matplotlib_is_one_line(
     assert cli.main(["report", str(handmade), "--plots", str(tmp_path / "p")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "patrol[plots]" in err[0]
+
+
+def test_a_channel_carrying_another_uav_s_poses_is_flagged(tmp_path: Path) -> None:
+    """The issue's probe: a log whose `patrol/uav/uav1/pose` carries uav2's poses reported
+    "1 UAVs, min separation n/a" (a 0.05 m pass hidden) and the contract check passed it."""
+    from patrol.log import contract
+
+    path = tmp_path / "swapped.mcap"
+    with LogWriter(path, scen.to_json(scen.paper())) as log:
+        for k in range(20):
+            t = 0.1 * k
+            # uav1's channel carries uav2's poses, 0.05 m from where uav1 would be
+            log.write_raw(
+                wire.pose_key("uav1"), wire.encode(_pose(t, "uav2", 1.05, 1.0)), int(t * 1e9)
+            )
+            for u in ("uav1", "uav2"):
+                log.write(wire.status_key(u), _status(t, u, "transit"))
+                log.write(wire.target_key(u), _target(t, u, (3.0, 3.0), 0))
+        after = [0.0] + [1 / 7] * 7
+        draw = wire.Assignment(
+            stamp=0.0,
+            uav="uav1",
+            sector=0,
+            waypoint=(3.0, 3.0),
+            draw=0.1,
+            weights_before=[0.125] * 8,
+            weights_after=after,
+        )
+        log.write(wire.ASSIGNMENT_KEY, draw)
+    problems = contract.check(path)
+    assert any(
+        p.startswith("patrol/uav/uav1/pose: 20 messages of another UAV (uav2 20)") for p in problems
+    ), problems
+    proc = subprocess.run(
+        [sys.executable, "-m", "patrol.cli", "report", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert "CONTRACT BROKEN    patrol/uav/uav1/pose: 20 messages of another UAV" in proc.stdout
+    doc = json.loads(
+        subprocess.run(
+            [sys.executable, "-m", "patrol.cli", "report", str(path), "--json"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        ).stdout
+    )
+    assert doc["contract"] and "another UAV" in doc["contract"][0]
+
+
+def test_contract_check_of_a_log_with_a_schema_that_is_not_json_is_a_problem(
+    tmp_path: Path,
+) -> None:
+    """The issue's probe: a corrupt schema made contract.check raise JSONDecodeError."""
+    from mcap.writer import Writer
+
+    from patrol.log import contract
+    from patrol.log.writer import SCENARIO_METADATA
+
+    path = tmp_path / "badschema.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata(SCENARIO_METADATA, {"json": scen.to_json(scen.paper()).decode()})
+        sid = w.register_schema("Pose", "jsonschema", b"{not json")
+        ch = w.register_channel(wire.pose_key("uav1"), "json", sid)
+        w.add_message(ch, log_time=0, publish_time=0, data=wire.encode(_pose(0.0, "uav1", 1, 1)))
+        w.finish()
+    problems = contract.check(path)
+    assert any("schema 'Pose' is not JSON" in p for p in problems), problems

@@ -46,7 +46,7 @@ from patrol.analysis import defense
 from patrol.analysis.series import Series, Vec, series
 from patrol.analysis.stats import percentile
 from patrol.errors import UserError
-from patrol.log import reader
+from patrol.log import contract, reader
 from patrol.log.reader import Log, LogError
 from patrol.wire.operator import OperatorEvent
 from patrol.wire.scenario import LogScenario
@@ -120,6 +120,11 @@ class Report(msgspec.Struct, kw_only=True):
     warmup: float = defense.WARMUP  # [s] the patrol figures start here
     taus: list[float] = []  # [s] the capture figures' attack durations
     patrol: dict[str, float | None] = {}  # patrol.analysis.defense.figures
+    # what the log says it lacks (a recorder's stall, chunks recover left out)
+    missing: list[reader.Missing] = []
+    # how the log breaks the contract so that the figures are not the flight's (a UAV's
+    # channel carrying another UAV's messages: patrol.log.contract)
+    contract: list[str] = []
 
 
 def require_contract(log: Log, path: str | Path = "log") -> None:
@@ -388,6 +393,8 @@ def analyse(
         warmup=warmup,
         taus=list(taus),
         patrol=patrol_figures(log, s, sc, warmup, taus),
+        missing=list(log.missing),
+        contract=contract.mismatched_uavs(log),
     )
 
 
@@ -405,10 +412,19 @@ def _f(x: float | None, unit: str = "", digits: int = 3) -> str:
     return "n/a" if x is None else f"{x:.{digits}f}{unit}"
 
 
+def _span(m: reader.Missing) -> str:
+    """One stretch the log lacks: when, how many messages, why."""
+    when = f"t={_f(m.start, '', 2)}..{_f(m.end, '', 2)} s"
+    n = "" if m.messages is None else f", {m.messages} messages"
+    return f"{when}{n}: {m.why}"
+
+
 def format_report(rep: Report) -> str:
     lines = [
         f"log {rep.log}: scenario {rep.scenario!r}, mode {rep.mode}, seed {rep.seed}, "
         f"{len(rep.uavs)} UAVs, t = {rep.start:.1f} .. {rep.end:.1f} s",
+        *[f"CONTRACT BROKEN    {p}: the figures below are not the flight's" for p in rep.contract],
+        *[f"missing            {_span(m)}" for m in rep.missing],
         f"min separation     {_f(rep.min_separation, ' m')} "
         f"at t={_f(rep.min_separation_time, ' s', 1)}"
         + (f" ({' / '.join(rep.min_separation_pair)})" if rep.min_separation_pair else ""),

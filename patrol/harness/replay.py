@@ -60,9 +60,8 @@ def load_items(
 ) -> list[Item]:
     """The messages to publish, in log-time order (with synthesised clocks if needed)."""
     import zenoh
-    from mcap.reader import make_reader
 
-    log = reader.read(path)  # LogError: missing, not MCAP, not a patrol log
+    log = reader.read(path)  # LogError: missing, damaged, not MCAP, not a patrol log
     if not any(isinstance(r.msg, wire.Pose) for r in log.records):
         raise reader.LogError(f"{path}: no channels of the log contract; nothing to replay")
     exprs = []
@@ -85,13 +84,11 @@ def load_items(
 
     items: list[Item] = []
     has_clock = False
-    with open(path, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            topic = channel.topic
-            if topic == wire.CLOCK_KEY:
-                has_clock = True
-            if wanted(topic):
-                items.append(Item(message.log_time, topic, bytes(message.data)))
+    for topic, log_time, data in reader.verified(path).messages:  # every CRC checked
+        if topic == wire.CLOCK_KEY:
+            has_clock = True
+        if wanted(topic):
+            items.append(Item(log_time, topic, bytes(data)))
     if clock and not has_clock and wanted(wire.CLOCK_KEY):
         withclock: list[Item] = []
         last: int | None = None

@@ -1,9 +1,11 @@
 """An MCAP file written chunk by chunk, from mcap's public record types.
 
 ``McapFile`` has the calls of ``mcap.writer.Writer`` that the log uses and writes the
-bytes that Writer writes with its default options: chunked, zstd, every index, the
-statistics, summary offsets and the summary CRC, no data-section CRC
-(tests/test_mcaplog.py compares the two files byte for byte). The difference is the cost
+bytes that Writer writes with its default options and the data-section CRC
+(``enable_data_crcs=True``): chunked, zstd, every index, the statistics, summary offsets,
+the summary CRC and the CRC of the data section in the DataEnd record, so that a reader
+can tell a damaged metadata or index record too (patrol.log.scan; tests/test_mcaplog.py
+compares the two files byte for byte). The difference is the cost
 of a message: the Writer builds a record object and packs each of its fields apart,
 while here a message is one ``struct.pack`` and two list appends into the open chunk,
 and the chunk's message index is packed in one call when the chunk is written.
@@ -14,6 +16,12 @@ outside chunks; Schema, Channel and Message records inside Chunks, each Chunk fo
 by one MessageIndex per channel it holds. Then DataEnd, the summary (Schemas and
 Channels repeated, Statistics, ChunkIndexes, MetadataIndexes, one SummaryOffset per
 group), the Footer and the magic again.
+
+A write that fails (a full disk) leaves the file as it was at the last whole record group
+(``safe``: after the header and metadata, after each chunk with its message indexes);
+``end_at_safe`` is the short end a file truncated there gets (a DataEnd with the CRC of
+what precedes it, a footer without summary, the magic): a valid MCAP file that any reader
+reads linearly.
 """
 
 from __future__ import annotations
@@ -92,6 +100,33 @@ class McapFile:
         self._records: list[bytes] = []
         self._size = 0
         self._index: dict[int, list[int]] = {}
+        # the data section's CRC so far, and where the file was last whole (module docstring)
+        self._crc = 0
+        self.safe = 0  # [bytes]
+        self._safe_crc = 0
+
+    def _out(self, data: bytes) -> None:
+        """Bytes of the data section: into its CRC, then to the stream."""
+        self._crc = zlib.crc32(data, self._crc)
+        self._put(data)
+
+    def _put(self, data: bytes) -> None:
+        """Every byte of `data` to the stream (a raw file may take fewer than it is given)."""
+        view = memoryview(data)
+        while view:
+            n = self._stream.write(view)
+            view = view[len(view) if n is None else n :]
+
+    def _whole(self) -> None:
+        """The file is whole up to here (a reader can stop here and lose nothing written)."""
+        self.safe = self._stream.tell()
+        self._safe_crc = self._crc
+
+    def end_at_safe(self) -> bytes:
+        """The end of a file cut back to ``safe``: DataEnd with the CRC of what precedes it,
+        a footer that points to no summary, the magic."""
+        footer = Footer(summary_start=0, summary_offset_start=0, summary_crc=0)
+        return record_bytes(DataEnd(data_section_crc=self._safe_crc)) + record_bytes(footer) + MAGIC
 
     @property
     def pending(self) -> int:
@@ -99,15 +134,17 @@ class McapFile:
         return self._size
 
     def start(self, profile: str, library: str) -> None:
-        self._stream.write(MAGIC)
-        self._stream.write(record_bytes(Header(profile=profile, library=library)))
+        self._out(MAGIC)
+        self._out(record_bytes(Header(profile=profile, library=library)))
+        self._whole()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A Metadata record, written at once (outside the open chunk)."""
         offset = self._stream.tell()
         record = record_bytes(Metadata(name=name, metadata=data))
-        self._stream.write(record)
+        self._out(record)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
+        self._whole()
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
@@ -151,7 +188,7 @@ class McapFile:
     def finish(self) -> None:
         """Write the open chunk, the data end, the summary and the footer."""
         self._write_chunk()
-        self._stream.write(record_bytes(DataEnd(data_section_crc=0)))
+        self._put(record_bytes(DataEnd(data_section_crc=self._crc)))
         self._write_summary()
 
     def _add_record(self, record: bytes) -> None:
@@ -178,7 +215,7 @@ class McapFile:
         )
         chunk_offset = self._stream.tell()
         chunk_record = record_bytes(chunk)
-        self._stream.write(chunk_record)
+        self._out(chunk_record)
         indexes_offset = position = chunk_offset + len(chunk_record)
         offsets: dict[int, int] = {}  # channel id -> offset of its MessageIndex in the file
         indexes: list[bytes] = []
@@ -186,7 +223,7 @@ class McapFile:
             offsets[channel_id] = position
             indexes.append(message_index_bytes(channel_id, entries))
             position += len(indexes[-1])
-        self._stream.write(b"".join(indexes))
+        self._out(b"".join(indexes))
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=start,
@@ -202,6 +239,7 @@ class McapFile:
         )
         self._count_messages(start, end)
         self._records, self._size, self._index = [], 0, {}
+        self._whole()
 
     def _count_messages(self, start: int, end: int) -> None:
         """The open chunk's messages, log times [start, end] [ns], into the statistics."""
@@ -260,9 +298,7 @@ class McapFile:
             summary_start=summary_start, summary_offset_start=offsets_start, summary_crc=0
         )
         footer.summary_crc = zlib.crc32(record_bytes(footer)[:-4], zlib.crc32(summary))
-        self._stream.write(summary)
-        self._stream.write(record_bytes(footer))
-        self._stream.write(MAGIC)
+        self._put(bytes(summary) + record_bytes(footer) + MAGIC)
 
 
 __all__ = ["COMPRESSION", "MAGIC", "McapFile", "message_index_bytes", "record_bytes"]

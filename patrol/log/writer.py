@@ -15,6 +15,7 @@ it writes (patrol.log.scene); patrol.log.reader skips those channels.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 from collections.abc import Sequence
@@ -29,6 +30,9 @@ from patrol.log.scene import REGION_TOPIC, SCENE_SCHEMA, SCENE_TOPIC, SceneBuild
 from patrol.log.scene import schema_bytes as scene_schema_bytes
 
 SCENARIO_METADATA = "patrol.scenario"
+# what a log lacks (a recorder's stall, a damaged chunk recover left out): key "json", a
+# JSON list of {"start": s, "end": s, "messages": n, "why": text}, unknowns null
+MISSING_METADATA = "patrol.missing"
 PROFILE = ""
 LIBRARY = "patrol"
 NS = 1_000_000_000
@@ -46,6 +50,10 @@ class LogWriter:
 
     ``chunk_size`` [bytes] is small by default so that a killed writer loses little: a
     chunk is written out as soon as it exceeds this many bytes (patrol.log.mcapfile).
+
+    The file is written without a buffer of Python's (each chunk is one write): a write
+    that fails (OSError: a full disk) raises at once, and ``abandon`` then closes the file
+    as a valid log of everything written before.
     """
 
     def __init__(
@@ -54,11 +62,14 @@ class LogWriter:
         scenario_json: bytes,
         chunk_size: int = 64 * 1024,
         scene: bool = True,
+        exclusive: bool = False,
     ) -> None:
-        """``scene``: also write a Foxglove 3D scene (patrol.log.scene, 2 Hz of sim time)."""
+        """``scene``: also write a Foxglove 3D scene (patrol.log.scene, 2 Hz of sim time);
+        ``exclusive``: FileExistsError rather than overwrite a file that exists."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        mode = "xb" if exclusive else "wb"
+        self._file: IO[bytes] = open(self.path, mode, buffering=0)  # noqa: SIM115 - close()
         self._mcap = McapFile(self._file, chunk_size)
         self._mcap.start(profile=PROFILE, library=LIBRARY)
         self._mcap.add_metadata(SCENARIO_METADATA, {"json": scenario_json.decode()})
@@ -167,8 +178,35 @@ class LogWriter:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._mcap.finish()
+            try:
+                self._mcap.finish()
+            except OSError:
+                self._closed = False
+                self.abandon()
+                raise
             self._file.close()
+
+    def abandon(self) -> bool:
+        """After a write failed: cut the file back to where it was whole, end it there (a
+        valid log of what was written before) and close it; False if even that short end
+        could not be written (the file then ends at a whole record: patrol log recover
+        reads it)."""
+        if self._closed:
+            return True
+        self._closed = True
+        safe = self._mcap.safe
+        ended = True
+        try:
+            self._file.truncate(safe)
+            self._file.seek(safe)
+            self._file.write(self._mcap.end_at_safe())
+        except OSError:
+            ended = False
+            with contextlib.suppress(OSError):
+                self._file.truncate(safe)
+        with contextlib.suppress(OSError):
+            self._file.close()
+        return ended
 
     def __enter__(self) -> LogWriter:
         return self
