@@ -182,7 +182,7 @@ class Planner:
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
         self.pubs: dict[str, Any] = {
-            key: session.declare_publisher(key, **zenoh_config.event_qos())
+            key: session.declare_publisher(key, **zenoh_config.record_qos())
             for key in (wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY, wire.REMOVED_KEY)
         }
         for u in self.ids:

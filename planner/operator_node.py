@@ -26,6 +26,7 @@ from typing import Any
 import msgspec
 
 from patrol import wire
+from patrol.runtime import zenoh_config
 from patrol.wire.operator import OperatorEvent, OperatorReply, RequestError, decode_request
 from planner import operator
 from planner.core import PlannerCore
@@ -68,7 +69,7 @@ class OperatorPort:
 
         self.commit: Callable[[float], None] = lambda _now: None
         self._queryable = session.declare_queryable(wire.OPERATOR_REQUEST_KEY, on_query)
-        self._log = session.declare_publisher(wire.OPERATOR_LOG_KEY)
+        self._log = session.declare_publisher(wire.OPERATOR_LOG_KEY, **zenoh_config.record_qos())
 
     def waited(self) -> float | None:
         """[s] of wall time the oldest pending query has waited; None when none waits."""

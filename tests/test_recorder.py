@@ -35,12 +35,38 @@ def test_intake_keeps_a_flooded_key_from_crowding_out_the_others() -> None:
         intake.offer(wire.status_key("uav1"), b"junk")
     intake.offer(wire.CLOCK_KEY, b"tick")
     intake.offer("patrol/not/a/key", b"?")
-    assert intake.dropped == {wire.status_key("uav1"): 990}
-    assert intake.untyped == {"patrol/not/a/key": 1}
+    assert intake.drops.by_reason["queue full"] == {wire.status_key("uav1"): 990}
+    assert intake.drops.by_reason["no message type"] == {"patrol/not/a/key": 1}
     first_round = list(intake.take(batch=3))
-    assert (wire.CLOCK_KEY, b"tick", None) in first_round  # in the first round, not after junk
+    assert first_round[0] == (wire.CLOCK_KEY, b"tick", None)  # first, not after junk
     assert len(first_round) == 4
-    assert "queue full: dropped 990" in intake.summary()
+    assert "dropped 990 (queue full): patrol/uav/uav1/status 990" in intake.drops.lines()
+
+
+def test_junk_keys_cannot_crowd_out_the_scenario_s_keys() -> None:
+    """The issue's probe: 4200 distinct junk keys filled the recorder's key table (4096),
+    and the typed events that followed (the operator log) were dropped as "other keys".
+    The scenario's keys have their queues from the start; other keys are bounded per
+    message type, and the drop counts per key are bounded too."""
+    from recorder.node import known_keys
+
+    sc = scen.load("paper")
+    intake = Intake(known_keys(sc))
+    for k in range(4200):
+        intake.offer(f"patrol/junk/{k}", b"{}")  # no message type
+        intake.offer(wire.pose_key(f"ghost{k}"), b"{}")  # a type, a vehicle not in the run
+    assert intake.offer(wire.OPERATOR_LOG_KEY, b"{}")
+    assert intake.offer(wire.ASSIGNMENT_KEY, b"{}")
+    assert intake.offer(wire.pose_key("uav2"), b"{}")
+    taken = {key for key, _p, _w in intake.take()}
+    assert {wire.OPERATOR_LOG_KEY, wire.ASSIGNMENT_KEY, wire.pose_key("uav2")} <= taken
+    assert len(taken) <= 3 + 64
+    drops = intake.drops
+    assert drops.total() == 4200 + 4200 - 64
+    assert all(len(keys) <= 257 for keys in drops.by_reason.values())  # bounded tables
+    # a payload larger than its type allows is dropped before it is queued
+    assert not intake.offer(wire.status_key("uav1"), b"x" * 10_000_000)
+    assert drops.total("larger than its type allows") == 1
 
 
 def test_a_backlog_behind_a_flood_is_judged_by_the_clock_at_arrival() -> None:

@@ -22,6 +22,12 @@ everything), each with SIGTERM, then waits, then kills what is left. Exit
 status: 0 after a complete run, 1 if any process died or had to be killed
 (or the run could not start), 130 after Ctrl-C.
 
+The log: ``--log`` is checked before anything starts (a directory, a folder that cannot
+be made or written: one line, exit 2), and a log that exists is never overwritten: the
+run writes the next free part beside it (patrol.log.rotate), named in the first line.
+The recorder does not fly: if it exits, ``patrol up`` says so and the flight goes on
+unrecorded (exit status 1 at the end).
+
 ``--secure DIR`` (a profile of ``patrol secure init DIR``) runs the secure
 profile instead: a Zenoh router process (patrol.runtime.router, with the
 profile's TLS listener, mTLS and access control) on the hub endpoint (a free
@@ -157,8 +163,16 @@ def cmd_up(args: argparse.Namespace) -> int:
     run = secrets.token_hex(4)  # every process of this run shares it (patrol.runtime.clock)
     if args.log is None:
         args.log = f"logs/up-{run}.mcap"  # two runs in one folder never share a log
+    given = args.log
+    args.log = _log_path(Path(args.log))
     profile = f"secure profile {args.secure}" if args.secure else INSECURE_NOTE
     print(f"patrol up: run {run} on hub {hub}; {profile}", file=sys.stderr, flush=True)
+    if args.log != given:
+        print(
+            f"patrol up: {given} exists (a log is never overwritten): this run's log is {args.log}",
+            file=sys.stderr,
+            flush=True,
+        )
     router_cfg = _profile(args, hub, sc.vehicle_ids())
     specs = _specs(args, sc, hub, router_cfg, run)
     entry = runs.Run(
@@ -193,6 +207,15 @@ def _check(args: argparse.Namespace) -> tuple[Any, str]:
         raise UserError(f"scenario {sc.name!r}: {too_many}")
     _check_hub_free(hub)
     return sc, hub
+
+
+def _log_path(path: Path) -> str:
+    """The log this run writes: `path`, or its next free part if a log is there; UserError
+    (before anything starts) if none can be written there (patrol.log.rotate)."""
+    from patrol.log import rotate
+
+    rotate.check_writable(path)
+    return str(rotate.fresh_path(path))
 
 
 def _free_hub(proto: str) -> str:
@@ -424,6 +447,7 @@ def _watch(
         for k in (wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY)
     ]
     last_print = time.monotonic()
+    unrecorded: list[str] = []
     while True:
         for s in drain(states):
             msg = inbox.decode(s)
@@ -443,13 +467,22 @@ def _watch(
             console.status(watch.line())
             last_print = time.monotonic()
         dead = [name for name, p in procs.items() if p.poll() is not None]
+        if "recorder" in dead and not unrecorded:
+            # the recorder does not fly: the flight goes on (its exit is a failure at the end)
+            unrecorded.append(f"recorder (exited at t={watch.t:.1f} s)")
+            rc = procs["recorder"].returncode
+            console.line(
+                f"patrol up: the recorder exited (status {rc}) at t={watch.t:.1f} s: "
+                "the flight goes on unrecorded"
+            )
+        dead = [d for d in dead if d != "recorder"]
         if "router" in dead:
-            return dead
+            return dead + unrecorded
         if "sim" in dead:
             others = [d for d in dead if d != "sim"]
-            return others + (["sim"] if procs["sim"].returncode != 0 else [])
+            return others + unrecorded + (["sim"] if procs["sim"].returncode != 0 else [])
         if dead:
-            return dead
+            return dead + unrecorded
         time.sleep(0.05)
 
 

@@ -133,6 +133,11 @@ class McapFile:
         """Bytes in the open chunk, uncompressed."""
         return self._size
 
+    @property
+    def written(self) -> int:
+        """Messages in the chunks written so far."""
+        return self._message_count
+
     def start(self, profile: str, library: str) -> None:
         self._out(MAGIC)
         self._out(record_bytes(Header(profile=profile, library=library)))

@@ -71,8 +71,13 @@ class LogWriter:
         mode = "xb" if exclusive else "wb"
         self._file: IO[bytes] = open(self.path, mode, buffering=0)  # noqa: SIM115 - close()
         self._mcap = McapFile(self._file, chunk_size)
-        self._mcap.start(profile=PROFILE, library=LIBRARY)
-        self._mcap.add_metadata(SCENARIO_METADATA, {"json": scenario_json.decode()})
+        try:
+            self._mcap.start(profile=PROFILE, library=LIBRARY)
+            self._mcap.add_metadata(SCENARIO_METADATA, {"json": scenario_json.decode()})
+        except OSError:  # a file that cannot take its header (a full disk) is not left behind
+            self._file.close()
+            self.path.unlink(missing_ok=True)
+            raise
         self._schemas: dict[type[Any], int] = {}
         # key -> (channel id, whether the scene keeps its latest message)
         self._channels: dict[str, tuple[int, bool]] = {}
@@ -194,6 +199,7 @@ class LogWriter:
         if self._closed:
             return True
         self._closed = True
+        self.count = self._mcap.written  # those of the open chunk are lost
         safe = self._mcap.safe
         ended = True
         try:

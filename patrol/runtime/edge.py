@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 # A process prints the first MAX_REPORTS rejections one per line, then the 200th, 500th,
 # 1000th, 2000th, ... (a flood of a million is a few dozen lines, not thousands).
 MAX_REPORTS = 100
+# Rejections are counted for at most KEYS_COUNTED keys, the rest under OTHER_KEYS: a flood
+# of distinct junk keys cannot grow the table without end.
+KEYS_COUNTED = 256
+OTHER_KEYS = "(other keys)"
 
 
 def _milestone(n: int) -> bool:
@@ -72,7 +76,8 @@ class Inbox:
 
     def reject(self, key: str, reason: str) -> None:
         self.dropped += 1
-        self.by_key[key] += 1
+        counted = key if key in self.by_key or len(self.by_key) < KEYS_COUNTED else OTHER_KEYS
+        self.by_key[counted] += 1
         if self.dropped <= MAX_REPORTS or _milestone(self.dropped):
             tail = "" if self.dropped <= MAX_REPORTS else f" ({self.dropped} dropped so far)"
             self.report(f"dropped {key}: {reason}{tail}")
@@ -117,8 +122,11 @@ class Inbox:
             return lambda payload: self.decode_payload(key, payload)
         dec = wire.decoder(kind)
         errors = (msgspec.ValidationError, msgspec.DecodeError)
+        limit = wire.max_payload(kind)
 
         def decode(payload: bytes) -> msgspec.Struct | None:
+            if len(payload) > limit:
+                return self.decode_payload(key, payload)  # rejected, counted
             try:
                 msg = dec.decode(payload)
             except errors:

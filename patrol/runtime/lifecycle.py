@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
@@ -67,6 +68,21 @@ def install_stop() -> None:
 
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)
+
+
+def stop_flag() -> threading.Event:
+    """From now on SIGTERM and SIGINT set the returned flag instead of raising Stopped: for
+    a loop that polls and must never be interrupted half way through a write (the
+    recorder's: an exception between two updates of a file's index and its records leaves
+    them out of step)."""
+    flag = threading.Event()
+
+    def _handler(_signum: int, _frame: object) -> None:
+        flag.set()
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+    return flag
 
 
 def quiet_stop() -> None:

@@ -242,3 +242,14 @@ def event_qos() -> dict[str, Any]:
     import zenoh
 
     return {"priority": zenoh.Priority.DATA_HIGH}
+
+
+def record_qos() -> dict[str, Any]:
+    """Publisher options of the one-shot events the record must hold (the planner's
+    assignments, conflicts and removals, the operator log): those of ``event_qos``, and
+    they wait for room rather than drop (BLOCK; Zenoh's default drops a sample its queue
+    has no room for, so a burst of operator requests lost events). They are few and small,
+    and published from the planner's main loop, never from a control loop's callback."""
+    import zenoh
+
+    return {**event_qos(), "congestion_control": zenoh.CongestionControl.BLOCK}

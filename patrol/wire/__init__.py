@@ -6,7 +6,7 @@ link's requests and replies) and ``scenario`` (the scenario a run is given).
 ``from patrol import wire`` gives the names of the first three.
 """
 
-from patrol.wire.codec import DecodeError, decode, decoder, encode, json_schema
+from patrol.wire.codec import DecodeError, decode, decoder, encode, json_schema, max_payload
 from patrol.wire.keys import (
     ALL_ALIVE,
     ALL_KEYS,
@@ -102,6 +102,7 @@ __all__ = [
     "decoder",
     "encode",
     "json_schema",
+    "max_payload",
     "planner_key",
     "pose_key",
     "state_key",

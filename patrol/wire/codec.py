@@ -3,6 +3,11 @@
 ``decode`` checks the payload against the type its key carries (patrol.wire.keys)
 and that a message's uav field matches its key; every failure is a one-line
 DecodeError naming the key.
+
+Every type has a largest payload (``max_payload``): a few times the largest message a
+process sends, with its lists at their bounds. A peer cannot make anyone decode, queue or
+record more (a status with a 10 MB reason is refused before it is decoded), which bounds
+every string field of the wire without a bound in each schema.
 """
 
 from __future__ import annotations
@@ -12,9 +17,21 @@ from typing import Any
 import msgspec
 
 from patrol.wire.keys import type_of_key, uav_of_key
+from patrol.wire.messages import Assignment
+from patrol.wire.operator import OperatorEvent
 
 _ENCODER = msgspec.json.Encoder()
 _DECODERS: dict[type[Any], msgspec.json.Decoder[Any]] = {}
+# [bytes] the largest payload of a type (module docstring): an assignment's three weight
+# lists of SECTORS_MAX weights, an operator event's region and state of as many sectors;
+# every other message a few hundred bytes
+PAYLOAD_MAX: dict[type[Any], int] = {Assignment: 1 << 20, OperatorEvent: 4 << 20}
+PAYLOAD_SMALL = 4096
+
+
+def max_payload(kind: type[Any]) -> int:
+    """[bytes] the largest payload a message of `kind` may have."""
+    return PAYLOAD_MAX.get(kind, PAYLOAD_SMALL)
 
 
 def encode(msg: msgspec.Struct) -> bytes:
@@ -41,6 +58,11 @@ def decode(key: str, payload: bytes) -> msgspec.Struct:
     kind = type_of_key(key)
     if kind is None:
         raise DecodeError(f"{key}: no message type for this key")
+    if len(payload) > max_payload(kind):
+        raise DecodeError(
+            f"{key}: a payload of {len(payload)} bytes, more than a {kind.__name__} may have "
+            f"({max_payload(kind)})"
+        )
     try:
         msg = decoder(kind).decode(payload)
     except msgspec.ValidationError as exc:

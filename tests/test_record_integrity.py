@@ -1,0 +1,231 @@
+"""The record of a flight (recorder/node.py's promises, docs/reliability.md), with real
+processes: a recorder frozen past Zenoh's lease hears the run again and says what it
+missed; a restart never truncates the log; a full disk is one line and the flight goes
+on; an unwritable --log is refused before anything flies; what is in flight when the
+recorder is stopped is recorded."""
+
+from __future__ import annotations
+
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from patrol import wire
+from patrol.log import reader, recover
+from patrol.log.recover import read_complete
+from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
+
+LEASE = 10.0  # [s] wall: Zenoh's default lease, after which a silent peer's link is closed
+
+
+def _clocks(path: Path) -> list[float]:
+    return sorted(round(t, 1) for k, t, _ in read_complete(path) if k == wire.CLOCK_KEY)
+
+
+def test_a_recorder_frozen_past_the_lease_hears_the_run_again_and_says_what_it_missed(
+    tmp_path: Path,
+) -> None:
+    """The issue's probe: a recorder SIGSTOPped past Zenoh's 10 s lease never heard the run
+    again (or, rejoining, dropped the present clock as 'ahead'), and said "dropped 0"."""
+    port = free_port()
+    log = tmp_path / "frozen.mcap"
+    run = ["--run", "r1", "--speedup", "5", "--duration", "100000"]
+    sim = Proc(
+        tmp_path, "sim", "sim", *sim_args(port, "paper", *run, "--wait", "recorder/recorder")
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    try:
+        with bus(port) as b:
+            b.until(lambda: b.t >= 5.0, "5 s of sim time")
+            rec.p.send_signal(signal.SIGSTOP)
+            frozen = time.monotonic()
+            b.until(lambda: time.monotonic() - frozen > LEASE + 2.0, "the lease to expire")
+            rec.p.send_signal(signal.SIGCONT)
+            t_cont = b.t
+            b.until(lambda: b.t >= t_cont + 10.0, "10 s of sim time after the stall")
+            wait_for(lambda: _clocks(log)[-1] >= t_cont + 5.0, "the recorder to hear the run")
+    finally:
+        assert rec.stop() == 0
+        sim.stop()
+    err = rec.stderr()
+    assert "stalled for" in err, err
+    got = reader.read(log)
+    assert len(got.missing) == 1, (got.missing, err)
+    gap = got.missing[0]
+    assert gap.start is not None and gap.end is not None and 4.0 < gap.start < gap.end
+    assert f"missed {gap.end - gap.start:.2f} s of the run: t={gap.start:.2f} s" in err
+    # every tick outside the window is in the log, and none inside it
+    clocks = sorted(round(r.log_time, 1) for r in got.records if r.topic == wire.CLOCK_KEY)
+    last = clocks[-1]
+    expected = [round(0.1 * k, 1) for k in range(round(last * 10) + 1)]
+    outside = [t for t in expected if t <= round(gap.start, 1) or t >= round(gap.end, 1)]
+    assert clocks == outside, err
+    for u in ("uav1", "uav2"):
+        states = {round(r.log_time, 1) for r in got.records if r.topic == wire.state_key(u)}
+        assert states == set(outside)
+    proc = subprocess.run(
+        [sys.executable, "-m", "patrol.cli", "report", str(log)],
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE,
+    )
+    assert f"missing            t={gap.start:.2f}..{gap.end:.2f} s" in proc.stdout, proc.stdout
+
+
+def test_a_restarted_recorder_never_truncates_its_log(tmp_path: Path) -> None:
+    """The issue's probe: a recorder restarted with the same --log (after a crash, by
+    systemd) truncated the file it was writing, which patrol log recover could have saved."""
+    port = free_port()
+    log = tmp_path / "run.mcap"
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, "paper", "--speedup", "10", "--duration", "100000"),
+        "--wait",
+        "recorder/recorder",
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    rec2 = None
+    try:
+        wait_for(lambda: log.exists() and len(_clocks(log)) >= 30, "3 s of clock in the log")
+        rec.kill()  # a crash: no close, no summary
+        crashed = log.read_bytes()
+        rec2 = Proc(tmp_path, "recorder2", "recorder", *node_args(port, "paper", "--log", str(log)))
+        part = tmp_path / "run.0001.mcap"
+        wait_for(lambda: part.exists() and len(_clocks(part)) >= 30, "the restart's clock")
+    finally:
+        assert rec2 is not None and rec2.stop() == 0
+        rec.stop()
+        sim.stop()
+    assert log.read_bytes() == crashed  # untouched
+    assert f"{log} exists (a log is never overwritten): writing {part}" in rec2.stderr()
+    saved = recover.recover(log, tmp_path / "saved.mcap")
+    assert len(saved.messages) > 0
+    later = reader.read(part)
+    assert min(r.log_time for r in later.records if r.topic == wire.CLOCK_KEY) > 3.0
+    # a third start writes the part after those there are
+    rec3 = Proc(tmp_path, "recorder3", "recorder", *node_args(port, "paper", "--log", str(log)))
+    wait_for(lambda: "run.0002.mcap" in rec3.stderr(), "the third recorder's part")
+    assert rec3.stop() == 0
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[tuple[Path, dict[str, object]]]:
+    """A folder on a 200 KB file system (a tmpfs, as root), or, without root, a file size
+    limit of 200 KB on the processes (the same failed writes: a log that cannot grow)."""
+    folder = tmp_path / "small"
+    folder.mkdir()
+    if os.geteuid() == 0 and shutil.which("mount"):
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(folder)], check=True
+        )
+        try:
+            yield folder, {}
+        finally:
+            subprocess.run(["umount", str(folder)], check=False)
+        return
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    yield folder, {"preexec_fn": limit}
+
+
+def test_a_full_disk_is_one_line_and_the_flight_goes_on(
+    tmp_path: Path, small_disk: tuple[Path, dict[str, object]]
+) -> None:
+    """The issue's probe: a 200 KB tmpfs under the recorder: an ENOSPC traceback, `patrol
+    up` aborted the flight, and `patrol report` could not read the log."""
+    folder, extra = small_disk
+    log = folder / "run.mcap"
+    cmd = [sys.executable, "-m", "patrol.cli", "up", "--scenario", "paper", "--duration", "100"]
+    cmd += ["--speedup", "20", "--log", str(log), "--hub", hub(free_port()), "--no-status"]
+    proc = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE * 3,
+        **extra,  # type: ignore[call-overload]
+    )
+    err, out = proc.stderr, proc.stdout
+    assert "Traceback" not in err, err
+    assert proc.returncode == 0, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("recorder: cannot write")]
+    assert len(lines) == 1 and "the flight goes on" in lines[0], err
+    assert "reached t=99.9 s of 100.0 s" in out, out  # the flight went on to its end
+    assert "min separation" in out, out  # patrol up's report read the log
+    assert "not written: the log could not be written" in err
+    got = reader.read(log)  # closed as a valid log of what it holds
+    assert got.records and max(r.log_time for r in got.records) < 99.0
+
+
+def test_patrol_up_refuses_an_unwritable_log_before_anything_flies(tmp_path: Path) -> None:
+    """The issue's probe: `patrol up --log logs` (a directory) was a 29-line traceback,
+    after the team had started."""
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where a folder should be\n")
+    for bad, why in ((folder, "is a directory"), (blocked / "run.mcap", "cannot make")):
+        proc = subprocess.run(
+            [sys.executable, "-m", "patrol.cli", "up", "--duration", "5", "--log", str(bad)],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE,
+        )
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+        assert lines[0].startswith("patrol: error: --log ") and why in lines[0], lines
+    rec = subprocess.run(
+        [sys.executable, "-m", "recorder", "--log", str(folder), "--connect", hub(free_port())],
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE,
+    )
+    assert rec.returncode == 2 and len(rec.stderr.strip().splitlines()) == 1, rec.stderr
+
+
+def test_what_is_in_flight_when_the_recorder_stops_is_recorded(tmp_path: Path) -> None:
+    """tests/test_startup.py's flake (the log without the first draws the bus had heard):
+    stopped, the recorder undeclared its subscriber at once, and what was still on its way
+    to it was lost. It listens on until the bus is quiet (at most a second)."""
+    port = free_port()
+    log = tmp_path / "stop.mcap"
+    rec = Proc(
+        tmp_path,
+        "recorder",
+        "recorder",
+        *node_args(port, "paper", "--log", str(log), "--listen", hub(port)),
+    )
+    n = 2000
+    with bus(port) as b:
+        b.until(lambda: "recorder/recorder" in b.alive, "the recorder")
+        block = zenoh.CongestionControl.BLOCK  # the planner's (record_qos): none dropped
+        pub = b.session.declare_publisher(wire.ASSIGNMENT_KEY, congestion_control=block)
+        wait_for(lambda: pub.matching_status.matching, "the recorder's subscription")
+        for k in range(n):
+            a = wire.Assignment(
+                stamp=0.001 * k,
+                uav="uav1",
+                sector=k % 8,
+                waypoint=(1.0, 1.0),
+                draw=0.5,
+                weights_before=[0.125] * 8,
+                weights_after=[0.125] * 8,
+            )
+            pub.put(wire.encode(a))
+        rec.p.send_signal(signal.SIGTERM)  # at once, with the last ones on their way
+        assert rec.wait() == 0
+    rec.stop()
+    got = [r for r in reader.read(log).records if r.topic == wire.ASSIGNMENT_KEY]
+    assert len(got) == n, rec.stderr()
