@@ -21,17 +21,30 @@ anything that follows from the change (planner.node).
 A checkpoint names its scenario (a hash of the resolved scenario) and run:
 one of another scenario is an error, one of another run is ignored (a new
 run starts afresh).
+
+``load`` checks the file as it decodes it (sizes within the wire's bounds, every number
+finite), and ``validate`` checks it against the scenario before anything is restored:
+one weight per sector, weights >= 0 summing to 1 over the visitable sectors (0 on the
+excluded ones, eq 8), at least as many visitable sectors as UAVs, plans, conflicts,
+speeds and silences of the scenario's UAVs only, sectors that exist, points within the
+wire's bounds, the Generator's state one a Generator takes. A checkpoint that fails is
+one line and exit status 2 at start: never a planner that draws nothing or crashes
+mid-flight.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import msgspec
+from numpy.random import PCG64, Generator
 
+from patrol import wire
 from patrol.errors import UserError
 from patrol.geometry import Vec
 from planner.core import PlannerCore
@@ -39,6 +52,8 @@ from planner.state import SavedConflict, SavedPlan, Snapshot
 from planner.strategies import StrategyMemory
 
 VERSION = 1
+WEIGHT_SUM = 1e-6  # |sum of the visitable weights - 1| a checkpoint may have (eq 8)
+OPERATOR_MODES = ("", "pause", "home")  # planner.state.Plan.operator
 
 
 class CheckpointError(UserError):
@@ -250,3 +265,85 @@ def load(path: Path) -> Checkpoint | None:
     if cp.version != VERSION:
         raise CheckpointError(f"{path}: checkpoint version {cp.version}, expected {VERSION}")
     return cp
+
+
+def validate(cp: Checkpoint, uavs: Iterable[str]) -> None:
+    """CheckpointError (one line, no file name: the caller's) unless `cp` can be the state
+    of a planner of a scenario with the UAVs `uavs` (module docstring)."""
+    ids = set(uavs)
+    n = len(cp.sectors)
+    if not 1 <= n <= wire.SECTORS_MAX:
+        raise CheckpointError(f"{n} sectors (1 to {wire.SECTORS_MAX} are possible)")
+    _finite("stamp", [cp.stamp], 0.0, wire.STAMP_MAX)
+    _finite("sectors", [c for p in cp.sectors for c in p], -wire.COORD_MAX, wire.COORD_MAX)
+    excluded = set(cp.excluded)
+    if len(excluded) != len(cp.excluded) or not excluded <= set(range(n)):
+        raise CheckpointError(f"excluded {cp.excluded}: not distinct sectors of the {n}")
+    if n - len(excluded) < len(ids):
+        raise CheckpointError(f"{n - len(excluded)} visitable sectors for {len(ids)} UAVs")
+    _weights("initial_weights", cp.initial_weights, n, set())
+    _weights("weights", cp.weights, n, excluded)
+    if cp.share is not None:
+        _weights("share", cp.share, n, set())
+    _plans(cp, ids, n)
+    _others(cp, ids, n)
+    try:
+        Generator(PCG64()).bit_generator.state = json.loads(cp.rng)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise CheckpointError(f"rng: not a Generator's state ({type(exc).__name__})") from None
+
+
+def _finite(what: str, xs: Iterable[float], lo: float, hi: float) -> None:
+    for x in xs:
+        if not (math.isfinite(x) and lo <= x <= hi):
+            raise CheckpointError(f"{what}: {x!r} is not a finite number in [{lo:g}, {hi:g}]")
+
+
+def _weights(what: str, ws: Sequence[float], n: int, excluded: set[int]) -> None:
+    """One weight per sector, each in [0, 1], 0 on the excluded, the rest summing to 1."""
+    if len(ws) != n:
+        raise CheckpointError(f"{what}: {len(ws)} weights for {n} sectors")
+    _finite(what, ws, 0.0, 1.0)
+    if any(ws[i] != 0.0 for i in excluded):
+        raise CheckpointError(f"{what}: an excluded sector has a weight")
+    total = math.fsum(w for i, w in enumerate(ws) if i not in excluded)
+    if abs(total - 1.0) > WEIGHT_SUM:
+        raise CheckpointError(f"{what}: the visitable weights sum to {total!r}, not 1 (eq 8)")
+
+
+def _plans(cp: Checkpoint, ids: set[str], n: int) -> None:
+    seen: set[str] = set()
+    for p in cp.plans:
+        if p.uav not in ids or p.uav in seen:
+            raise CheckpointError(f"a plan of {p.uav!r}: not a UAV of the scenario, or twice")
+        seen.add(p.uav)
+        if p.sector is not None and not 0 <= p.sector < n:
+            raise CheckpointError(f"{p.uav}: sector {p.sector} is not one of the {n}")
+        pts = [c for q in [*([p.waypoint] if p.waypoint else []), *p.script] for c in q]
+        _finite(f"{p.uav}: waypoints", pts, -wire.COORD_MAX, wire.COORD_MAX)
+        if p.visits < 0 or p.operator not in OPERATOR_MODES:
+            raise CheckpointError(f"{p.uav}: visits {p.visits}, operator {p.operator!r}")
+
+
+def _others(cp: Checkpoint, ids: set[str], n: int) -> None:
+    """Conflicts, releases, speeds, silences and the strategy's memory."""
+    for c in cp.conflicts:
+        if c.leader not in ids or c.follower not in ids or c.leader == c.follower:
+            raise CheckpointError(f"a conflict of {c.leader!r} and {c.follower!r}")
+        pts = [x for q in (c.r_int, c.r_l0, c.r_f0, c.wp_l) for x in q]
+        _finite("conflict points", pts, -wire.COORD_MAX, wire.COORD_MAX)
+        _finite("conflict start", [c.started], 0.0, wire.STAMP_MAX)
+    for a, b, t in cp.released_at:
+        if a not in ids or b not in ids:
+            raise CheckpointError(f"a release of {a!r} and {b!r}")
+        _finite("release time", [t], 0.0, wire.STAMP_MAX)
+    if not set(cp.speeds) <= ids or not set(cp.silent) <= ids:
+        raise CheckpointError("speeds or silences of a UAV that is not the scenario's")
+    _finite("speeds", cp.speeds.values(), 0.0, wire.SPEED_MAX)
+    _finite("silences", cp.silent.values(), 0.0, wire.STAMP_MAX)
+    m = cp.strategy
+    if m is not None:
+        lists = (m.last_visit, m.last_seen, m.visits, m.share_key)
+        if any(len(xs) != n for xs in lists[:3]) or len(m.share_key) not in (0, n):
+            raise CheckpointError(f"strategy {m.name!r}: its memory is not of {n} sectors")
+        _finite("strategy memory", [x for xs in lists for x in xs], -wire.STAMP_MAX, wire.STAMP_MAX)

@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from patrol import wire
+from patrol.errors import UserError
 from patrol.runtime import cli_args, edge, lifecycle, zenoh_config
 from patrol.runtime.clock import WALL_JITTER
 from patrol.runtime.lifecycle import Shell, drain, liveliness_events
@@ -105,8 +106,10 @@ class Planner:
         self.core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
         self.state = state
         self.sc_hash = checkpoint.scenario_hash(scen.to_json(sc))
+        self.restored_at = 0.0  # [s] sim time of the checkpoint restored
         if state is not None:
-            self._restore(state)
+            self._restore(state, sc.vehicle_ids())
+            self._writable(state)
         self.saved = checkpoint.fingerprint(self.core)
         self.live: set[str] = set()  # onboards whose token is there
         self.poses: dict[str, Pose] = {}
@@ -115,10 +118,12 @@ class Planner:
         self.now = 0.0  # [s] sim time of the last tick
         self.steps = 0
         self.ticks_dropped = 0  # clock ticks that found the queue full
+        self.unsaved: str | None = None  # why the last checkpoint save failed
         self.wake: queue.Queue[Any] = queue.Queue(TICKS)
 
-    def _restore(self, state: Path) -> None:
-        """Go on from the checkpoint in `state`, if it is this scenario's and run's."""
+    def _restore(self, state: Path, uavs: list[str]) -> None:
+        """Go on from the checkpoint in `state`, if it is this scenario's and run's and it
+        is one this scenario's planner can have (checkpoint.validate)."""
         cp = checkpoint.load(state)  # CheckpointError: a UserError, one line
         if cp is None:
             return
@@ -127,8 +132,15 @@ class Planner:
         if cp.run != self.run:
             lifecycle.say(NAME, f"{state}: checkpoint of run {cp.run!r}, not {self.run!r}: ignored")
             return
+        try:
+            checkpoint.validate(cp, uavs)
+        except checkpoint.CheckpointError as exc:
+            raise checkpoint.CheckpointError(
+                f"{state}: not a checkpoint this scenario's planner can have: {exc}"
+            ) from None
         core = self.core
         checkpoint.restore(core, cp)
+        self.restored_at = cp.stamp
         # every planned UAV counts as heard at the checkpoint: one whose onboard died
         # while the planner was down (no token left to lose) falls silent (planner.core)
         # once its onboard's poses stay away
@@ -139,15 +151,45 @@ class Planner:
             f"excluded {cp.excluded}, {len(cp.plans)} plans, {len(cp.conflicts)} conflicts",
         )
 
-    def commit(self, at: float) -> None:
-        """Checkpoint the core if it changed (before what follows from it goes out)."""
+    def _writable(self, state: Path) -> None:
+        """Save the state at start: a --state that cannot be written (a missing or read-only
+        folder, a full disk) is one line now, before the planner joins the run."""
+        cp = checkpoint.snapshot(self.core, self.restored_at, self.sc_hash, self.run)
+        try:
+            checkpoint.save(state, cp)
+        except OSError as exc:
+            why = exc.strerror or exc
+            raise UserError(f"--state {state}: cannot write the checkpoint: {why}") from None
+
+    def commit(self, at: float) -> str | None:
+        """Checkpoint the core if it changed (before what follows from it goes out); None
+        when it is on disk, else why not. A save that fails (a full disk) is one line, said
+        once until a save succeeds again: the patrol goes on (what the core decided is
+        published all the same), and the operator's changes are refused meanwhile
+        (operator_node.answer)."""
         if self.state is None:
-            return
+            return None
         now_fp = checkpoint.fingerprint(self.core)
-        if now_fp != self.saved:
-            cp = checkpoint.snapshot(self.core, at, self.sc_hash, self.run)
+        if now_fp == self.saved:
+            return None
+        cp = checkpoint.snapshot(self.core, at, self.sc_hash, self.run)
+        try:
             checkpoint.save(self.state, cp)
-            self.saved = now_fp
+        except OSError as exc:
+            why = f"{self.state}: {exc.strerror or exc}"
+            if self.unsaved is None:
+                lifecycle.say(
+                    NAME,
+                    f"cannot save the checkpoint {why} at t={at:.2f} s: the patrol goes on, "
+                    "not durable; the operator's changes are refused until a save succeeds",
+                )
+            self.unsaved = why
+            return why
+        if self.unsaved is not None:
+            lifecycle.say(NAME, f"saved the checkpoint {self.state} again at t={at:.2f} s")
+            self.unsaved = None
+        self.saved = now_fp
+        return None
 
     def declare(self, session: Any) -> None:
         """The subscribers, publishers and operator port on `session`."""
@@ -191,6 +233,7 @@ class Planner:
             )
         self.port = operator_node.declare(session, self._woken)  # operator requests
         self.port.commit = self.commit
+        self.port.stamp = self.clock.now
 
     def join(self, session: Any, wait: list[str], timeout: float) -> None:
         """Wait for the `wait` tokens and, for a recorder, a subscriber of the events

@@ -164,3 +164,165 @@ def test_checkpoint_of_another_scenario_is_refused(tmp_path: Path) -> None:
     assert r.stderr.strip().splitlines() == [
         f"planner: error: {state}: checkpoint of another scenario; remove it"
     ]
+
+
+def _state_file(tmp_path: Path, run: str = "r") -> tuple[Path, dict[str, Any]]:
+    """A valid checkpoint of the paper scenario's planner for run `run`, and its JSON."""
+    sc = scen.load("paper")
+    core = PlannerCore(["uav1", "uav2"], params_from(sc, sc.mode), sc.seed)
+    for u in ("uav1", "uav2"):
+        v = next(x for x in sc.vehicles if x.id == u)
+        core.step(
+            0.0,
+            {u: wire.Pose(stamp=0.0, uav=u, x=v.start[0], y=v.start[1], heading=0.0, speed=0.0)},
+        )
+    h = checkpoint.scenario_hash(scen.to_json(sc))
+    path = tmp_path / "planner.json"
+    checkpoint.save(path, checkpoint.snapshot(core, 1.0, h, run))
+    return path, json.loads(path.read_bytes())
+
+
+BAD_CHECKPOINTS: dict[str, tuple[Any, str]] = {
+    # the issue's probes: each restored, then crashed the planner mid-flight or drew nothing
+    "weights 1e308": (lambda d: d.update(weights=[1e308] * 8), "weights"),
+    "every sector excluded": (lambda d: d.update(excluded=list(range(8))), "visitable"),
+    "no sectors": (lambda d: d.update(sectors=[], weights=[], initial_weights=[]), "0 sectors"),
+    "2 weights for 8 sectors": (lambda d: d.update(weights=[0.5, 0.5]), "2 weights for 8"),
+    "negative weights": (lambda d: d.update(weights=[-0.25, 0.5, 0.75, 0, 0, 0, 0, 0]), "weights"),
+    "a sector that does not exist": (lambda d: d["plans"][0].update(sector=99), "sector 99"),
+    "an unknown UAV": (lambda d: d["plans"][0].update(uav="ghost"), "'ghost'"),
+    "rng x": (lambda d: d.update(rng='"x"'), "rng"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CHECKPOINTS))
+def test_a_checkpoint_the_scenario_cannot_have_is_refused_at_start(
+    tmp_path: Path, case: str
+) -> None:
+    from planner.node import Planner
+
+    path, doc = _state_file(tmp_path)
+    change, why = BAD_CHECKPOINTS[case]
+    change(doc)
+    path.write_text(json.dumps(doc))
+    with pytest.raises(checkpoint.CheckpointError) as info:
+        Planner(scen.load("paper"), "r", path)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: not a checkpoint") and why in msg, msg
+
+
+def test_a_bad_checkpoint_or_an_unwritable_state_is_one_line_at_start(tmp_path: Path) -> None:
+    """As processes: exit status 2 and one line, before the planner joins (a traceback at
+    start for "rng": "x"; a traceback at the first save for a folder that is not there)."""
+    path, doc = _state_file(tmp_path)
+    doc["rng"] = '"x"'
+    path.write_text(json.dumps(doc))
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    cases = [
+        (path, "rng: not a Generator's state"),
+        (tmp_path / "missing" / "p.json", "cannot write the checkpoint: No such file"),
+        (blocked / "p.json", "Not a directory"),
+    ]
+    connect = ["--connect", hub(free_port())]
+    for state, why in cases:
+        r = subprocess.run(
+            [sys.executable, "-m", "planner", "--state", str(state), "--run", "r", *connect],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE,
+        )
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert lines[0].startswith("planner: error: ") and why in lines[0], lines
+
+
+def test_a_save_that_fails_mid_flight_refuses_changes_and_the_patrol_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A full disk at a save mid-flight was a traceback, and the UAVs held for the rest of
+    the run. Now it is one line; the patrol goes on; an operator change is refused (not
+    durable, so not done: the core is as before) until a save succeeds again."""
+    from patrol.wire.operator import Exclude, GetStatus
+    from planner import operator_node
+    from planner.node import Planner
+
+    path, _doc = _state_file(tmp_path)
+    path.unlink()
+    planner = Planner(scen.load("paper"), "r", path)
+    core = planner.core
+    full = [True]
+    real_save = checkpoint.save
+
+    def save(p: Path, cp: checkpoint.Checkpoint) -> None:
+        if full[0]:
+            raise OSError(28, "No space left on device")
+        real_save(p, cp)
+
+    monkeypatch.setattr(checkpoint, "save", save)
+    asked = [
+        (wire.encode(Exclude(sector=3, operator="t", stamp=1.0)), None),
+        (wire.encode(GetStatus(operator="t", stamp=1.0)), None),
+    ]
+    events, out = operator_node.answer(core, asked, 5.0, planner.commit, lambda: 5.5)
+    assert [e.reply.accepted for e in events] == [False, True]
+    assert "not saved, so not done" in events[0].reply.reason
+    assert core.excluded_sectors() == [] and out == []
+    assert all(e.stamp == 5.5 for e in events)  # stamped when published
+    full[0] = False
+    events, _out = operator_node.answer(core, asked[:1], 6.0, planner.commit, lambda: 6.0)
+    assert events[0].reply.accepted and core.excluded_sectors() == [3]
+    assert checkpoint.load(path) is not None and checkpoint.load(path).excluded == [3]  # type: ignore[union-attr]
+
+
+def test_a_full_disk_under_the_state_mid_flight_is_one_line_and_the_patrol_goes_on(
+    tmp_path: Path,
+) -> None:
+    """The same with real processes and a real full disk (a 64 KB tmpfs, filled mid-run)."""
+    import os
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("needs root and mount for a small tmpfs (tests/test_record_integrity.py)")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], check=True)
+    port = free_port()
+    waits = ["--wait", "onboard/uav1", "--wait", "onboard/uav2", "--wait", "planner/planner"]
+    run = ["--run", "r1"]
+    sim_extra = ["--speedup", "5", "--duration", "100000", *run, *waits]
+    procs = [
+        Proc(tmp_path, "sim", "sim", *sim_args(port, "paper", *sim_extra)),
+        Proc(tmp_path, "uav1", "onboard", *node_args(port, "paper", "--uav", "uav1", *run)),
+        Proc(tmp_path, "uav2", "onboard", *node_args(port, "paper", "--uav", "uav2", *run)),
+    ]
+    state = disk / "planner.json"
+    planner = Proc(
+        tmp_path, "planner", "planner", *node_args(port, "paper", "--state", str(state), *run)
+    )
+    try:
+        with bus(port) as b:
+            b.until(lambda: len(b.assignments()) >= 2, "the first draws")
+            with open(disk / "filler", "wb", buffering=0) as f:  # fill the disk
+                try:
+                    while True:
+                        f.write(b"x" * 1024)
+                except OSError:
+                    pass
+            cmd = [sys.executable, "-m", "patrol.cli", "op", "exclude", "3", "--connect", hub(port)]
+            cmd += ["--timeout", "30", "--json", "--operator", "tester"]
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=DEADLINE)
+            doc = json.loads(r.stdout.splitlines()[-1])
+            assert not doc["accepted"] and "not saved, so not done" in doc["reason"], doc
+            assert doc["state"]["excluded"] == []
+            n = len(b.assignments())
+            b.until(lambda: len(b.assignments()) > n + 2, "draws after the save failed")
+            (disk / "filler").unlink()
+            doc = _op(port, "exclude", "3")
+            assert doc["state"]["excluded"] == [3]
+    finally:
+        codes = {p.name: p.stop() for p in [*procs, planner]}
+        subprocess.run(["umount", str(disk)], check=False)
+    err = planner.stderr()
+    assert codes["planner"] == 0 and "Traceback" not in err, err
+    assert "cannot save the checkpoint" in err and "saved the checkpoint" in err, err

@@ -26,7 +26,7 @@ from patrol import wire
 from patrol.log import contract, reader
 from patrol.runtime import lifecycle
 from patrol.wire import scenario as scen
-from patrol.wire.operator import OperatorEvent
+from patrol.wire.operator import OperatorEvent, SetWeights, decode_reply
 from tests.procs import DEADLINE, Bus, free_port, hub, wait_for
 
 SPEEDUP = "10"
@@ -359,3 +359,60 @@ def test_every_request_and_reply_is_on_the_bus_and_in_the_log(system: System) ->
     assert sorted(logged, key=order) == sorted(system.events, key=order)
     assert contract.check(system.log) == []
     assert log.bad == 0
+
+
+def test_every_accepted_request_of_a_burst_is_in_the_log(tmp_path: Path) -> None:
+    """The issue's probe: a burst of 1000 weight changes with --state: 543 accepted, 74 of
+    those absent from the log (the recorder dropped their events as "behind the clock":
+    the planner stamped them with the step's time after a second of fsyncs). Accepted
+    means recorded: one save for the burst, events stamped when published."""
+    from tests.procs import Proc, node_args, sim_args
+
+    port = free_port()
+    log = tmp_path / "burst.mcap"
+    run = ["--run", "r1"]
+    waits = ["--wait", "onboard/uav1", "--wait", "onboard/uav2", "--wait", "planner/planner"]
+    waits += ["--wait", "recorder/recorder"]
+    sim_extra = ["--speedup", "5", "--duration", "100000", *run, *waits]
+    procs = [
+        Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log), *run)),
+        Proc(tmp_path, "sim", "sim", *sim_args(port, "paper", *sim_extra)),
+        Proc(tmp_path, "uav1", "onboard", *node_args(port, "paper", "--uav", "uav1", *run)),
+        Proc(tmp_path, "uav2", "onboard", *node_args(port, "paper", "--uav", "uav2", *run)),
+    ]
+    state = ["--state", str(tmp_path / "planner.json"), "--wait", "recorder/recorder"]
+    procs.append(Proc(tmp_path, "planner", "planner", *node_args(port, "paper", *state, *run)))
+    n = 1000
+    accepted: set[float] = set()
+    try:
+        b = Bus(port)
+        try:
+            b.until(lambda: len(b.assignments()) >= 2, "the first draws")
+            querier = b.session.declare_querier(wire.OPERATOR_REQUEST_KEY, timeout=60.0)
+            wait_for(lambda: querier.matching_status.matching, "the planner's queryable")
+            pending = []
+            for k in range(n):
+                w = [1.0 / 8] * 8
+                w[k % 8], w[(k + 1) % 8] = 0.0, 0.25  # sums to 1, one weight per sector
+                req = SetWeights(weights=w, operator="burst", stamp=1.0 + k)
+                pending.append(b.session.get(wire.OPERATOR_REQUEST_KEY, payload=wire.encode(req)))
+            for k, replies in enumerate(pending):
+                for r in replies:
+                    if r.ok is not None and decode_reply(r.ok.payload.to_bytes()).accepted:
+                        accepted.add(1.0 + k)
+            querier.undeclare()
+            t = b.t
+            b.until(lambda: b.t > t + 5.0, "5 s of sim time after the burst")
+        finally:
+            b.close()
+    finally:
+        for p in reversed(procs):
+            p.stop()
+    assert len(accepted) >= n // 2, len(accepted)
+    logged = {
+        r.msg.request.stamp
+        for r in reader.read(log).records
+        if isinstance(r.msg, OperatorEvent) and r.msg.request and r.msg.reply.accepted
+    }
+    missing = sorted(accepted - logged)
+    assert missing == [], (len(missing), procs[0].stderr()[-2000:])
