@@ -190,3 +190,32 @@ def test_the_sim_clamps_commands_to_the_vehicles_limits_and_counts_them() -> Non
     assert core.clamps == {"uav1": 1, "uav2": 0}
     core.step(sc.dt, {"uav1": wire.Command(stamp=0.1, uav="uav1", heading=0.0, speed=0.5)})
     assert core.clamps["uav1"] == 1  # a command within the limits is not
+
+
+OVERSIZED = {
+    # the issue's probes: a ValueError and a RecursionError traceback
+    "a 5000-digit integer (TOML)": ("x.toml", "seed = " + "9" * 5000 + "\n", "5000 digits"),
+    "10,000 nested brackets (TOML)": ("x.toml", "x = " + "[" * 10_000 + "]" * 10_000, "deeper"),
+    "a 5000-digit integer (JSON)": ("x.json", '{"seed": ' + "9" * 5000 + "}", "5000 digits"),
+    "10,000 nested brackets (JSON)": (
+        "x.json",
+        '{"x": ' + "[" * 10_000 + "]" * 10_000 + "}",
+        "deep",
+    ),
+    "a file of 5 MB": ("x.toml", "# " + "x" * (5 << 20) + "\n", "bytes"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OVERSIZED))
+def test_input_files_are_parsed_within_limits(tmp_path: Path, case: str) -> None:
+    """Size, nesting and integers are bounded before parsing: one line and exit 2, for a
+    scenario and for `patrol op region` (which reads the file before it asks anyone)."""
+    name, text, what = OVERSIZED[case]
+    path = tmp_path / name
+    path.write_text(text)
+    for args in (("simulate", "--scenario", str(path)), ("op", "region", str(path))):
+        rc, err, wall = (
+            _patrol(*args, "--connect", "tcp/127.0.0.1:9") if args[0] == "op" else _patrol(*args)
+        )
+        assert rc == 2 and len(err) == 1 and what in err[0] and str(path) in err[0], (args, err)
+        assert wall < 30.0

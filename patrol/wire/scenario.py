@@ -18,6 +18,7 @@ from typing import Annotated, Literal, TypeVar
 import msgspec
 
 from patrol.errors import UserError
+from patrol.wire import limits
 from patrol.wire.messages import (
     CONTROL_RATE_MAX,
     CONTROL_RATE_MIN,
@@ -268,9 +269,13 @@ _T = TypeVar("_T")
 
 
 def read_file(path: Path, kind: type[_T]) -> _T:
-    """A TOML (or, by suffix, JSON) file decoded into ``kind``; ScenarioError naming the file."""
+    """A TOML (or, by suffix, JSON) file decoded into ``kind``; ScenarioError naming the file.
+    Its size, nesting and numbers are bounded before it is parsed (patrol.wire.limits)."""
     try:
+        if path.stat().st_size > limits.MAX_BYTES:
+            raise limits.LimitError(f"more than the {limits.MAX_BYTES} bytes a file may have")
         data = path.read_bytes()
+        limits.check(data)
         if path.suffix == ".json":
             return msgspec.json.decode(data, type=kind)
         return msgspec.convert(tomllib.loads(data.decode()), type=kind)
@@ -280,6 +285,8 @@ def read_file(path: Path, kind: type[_T]) -> _T:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # LimitError, and what a parser may raise
+        raise ScenarioError(f"{path}: {exc}") from None
 
 
 # The example scenarios shipped with the package (patrol/scenarios/NAME.toml), by name.
@@ -372,8 +379,9 @@ class LogScenario(Scenario, forbid_unknown_fields=True, kw_only=True):
 def from_json(data: bytes | str) -> LogScenario:
     """Inverse of to_json; ScenarioError (one line) if it is not a valid scenario."""
     try:
+        limits.check(data.encode() if isinstance(data, str) else data)
         sc = msgspec.json.decode(data, type=LogScenario)
-    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+    except (msgspec.ValidationError, msgspec.DecodeError, limits.LimitError) as exc:
         raise ScenarioError(f"patrol.scenario metadata: {exc}") from None
     validate(sc)
     return sc
