@@ -229,3 +229,96 @@ def test_what_is_in_flight_when_the_recorder_stops_is_recorded(tmp_path: Path) -
     rec.stop()
     got = [r for r in reader.read(log).records if r.topic == wire.ASSIGNMENT_KEY]
     assert len(got) == n, rec.stderr()
+
+
+def test_junk_keys_and_huge_statuses_neither_crowd_out_nor_fill_the_record(
+    tmp_path: Path,
+) -> None:
+    """The issue's probes, insecure profile: 4200 distinct junk keys filled the recorder's
+    key table and the operator log that followed was dropped as "other keys"; five
+    statuses with a 10 MB reason each were recorded (a way to fill the disk)."""
+    from patrol.wire.operator import GetStatus, OperatorEvent, OperatorReply
+
+    port = free_port()
+    log = tmp_path / "junk.mcap"
+    rec = Proc(
+        tmp_path,
+        "recorder",
+        "recorder",
+        *node_args(port, "paper", "--log", str(log), "--listen", hub(port)),
+    )
+    block = zenoh.CongestionControl.BLOCK
+    with bus(port) as b:
+        b.until(lambda: "recorder/recorder" in b.alive, "the recorder")
+        for k in range(4200):
+            b.session.put(f"patrol/junk/{k}", b"{}", congestion_control=block)
+            b.session.put(wire.pose_key(f"ghost{k}"), b"{}", congestion_control=block)
+        huge = wire.Status(stamp=1.0, uav="uav1", mode="transit", reason="x" * 10_000_000)
+        for _ in range(5):
+            b.session.put(wire.status_key("uav1"), wire.encode(huge), congestion_control=block)
+        reply = OperatorReply(stamp=1.0, op="status", accepted=True, reason="ok")
+        ev = OperatorEvent(
+            stamp=1.0, operator="t", request=GetStatus(operator="t", stamp=1.0), reply=reply
+        )
+        b.put_matched(wire.OPERATOR_LOG_KEY, wire.encode(ev))
+        ok = wire.Status(stamp=1.0, uav="uav1", mode="transit", reason="a reason")
+        b.put_matched(wire.status_key("uav1"), wire.encode(ok))
+        wait_for(
+            lambda: any(k == wire.OPERATOR_LOG_KEY for k, _t, _d in read_complete(log)),
+            "the operator event in the log",
+        )
+    assert rec.stop() == 0
+    err = rec.stderr()
+    got = reader.read(log).records
+    assert [r.topic for r in got if isinstance(r.msg, OperatorEvent)] == [wire.OPERATOR_LOG_KEY]
+    statuses = [r.msg for r in got if isinstance(r.msg, wire.Status)]
+    assert statuses == [ok], err[-2000:]
+    assert log.stat().st_size < 1_000_000
+    assert "dropped 5 (larger than its type allows): patrol/uav/uav1/status 5" in err, err
+    assert "(no message type)" in err and "(more than 64 keys of Pose)" in err, err
+
+
+def test_a_ratchet_of_forged_clock_ticks_cannot_drag_a_recorder_s_time(tmp_path: Path) -> None:
+    """The issue's probe: forged ticks carrying the run's id, each just inside the skew
+    tolerance, took every follower from t = 15 to 1080 s in 6 s, and real states were
+    dropped meanwhile."""
+    port = free_port()
+    log = tmp_path / "ratchet.mcap"
+    run = ["--run", "r1"]
+    sim = Proc(
+        tmp_path,
+        "sim",
+        "sim",
+        *sim_args(port, "paper", "--speedup", "5", "--duration", "100000", *run),
+        "--wait",
+        "recorder/recorder",
+    )
+    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log), *run))
+    tol = 2.0 + 0.5 * 5.0  # max_skew + WALL_JITTER x speed-up [s]
+    try:
+        with bus(port) as b:
+            b.until(lambda: b.t >= 15.0, "15 s of sim time")
+            pub = b.session.declare_publisher(wire.CLOCK_KEY)
+            forged, start = b.t, time.monotonic()
+            while time.monotonic() - start < 6.0:
+                b.poll()
+                forged = max(forged, b.t) + 0.99 * tol
+                pub.put(wire.encode(wire.Clock(stamp=forged, speedup=5.0, run="r1")))
+                time.sleep(0.01)
+            t_end = b.t
+            b.until(lambda: b.t >= t_end + 2.0, "2 s more")
+    finally:
+        sim.stop()
+        assert rec.stop() == 0
+    got = reader.read(log).records
+    ticks = sorted(r.log_time for r in got if r.topic == wire.CLOCK_KEY)
+    real = [t for t in ticks if abs(t * 10 - round(t * 10)) < 1e-6]  # the sim's: k x 0.1 s
+    taken = [t for t in ticks if t not in real]
+    for t in taken:  # a forged tick taken is never more than the credit ahead of the clock
+        before = max(r for r in real if r <= t)
+        assert t - before <= 0.5 * tol + 0.2, (t, before)
+    assert [round(t, 1) for t in real] == [round(0.1 * k, 1) for k in range(len(real))]
+    for u in ("uav1", "uav2"):
+        states = {round(r.log_time, 1) for r in got if r.topic == wire.state_key(u)}
+        expected = {round(0.1 * k, 1) for k in range(150, round(t_end * 10))}
+        assert expected <= states, sorted(expected - states)[:10]
