@@ -208,6 +208,16 @@ def test_what_is_in_flight_when_the_recorder_stops_is_recorded(tmp_path: Path) -
         *node_args(port, "paper", "--log", str(log), "--listen", hub(port)),
     )
     n = 2000
+    try:
+        _burst_then_stop(port, rec, n)
+    finally:
+        rec.stop()
+    got = [r for r in reader.read(log).records if r.topic == wire.ASSIGNMENT_KEY]
+    assert len(got) == n, rec.stderr()
+
+
+def _burst_then_stop(port: int, rec: Proc, n: int) -> None:
+    """`n` assignments as fast as they go, then SIGTERM to the recorder at once."""
     with bus(port) as b:
         b.until(lambda: "recorder/recorder" in b.alive, "the recorder")
         block = zenoh.CongestionControl.BLOCK  # the planner's (record_qos): none dropped
@@ -226,9 +236,6 @@ def test_what_is_in_flight_when_the_recorder_stops_is_recorded(tmp_path: Path) -
             pub.put(wire.encode(a))
         rec.p.send_signal(signal.SIGTERM)  # at once, with the last ones on their way
         assert rec.wait() == 0
-    rec.stop()
-    got = [r for r in reader.read(log).records if r.topic == wire.ASSIGNMENT_KEY]
-    assert len(got) == n, rec.stderr()
 
 
 def test_junk_keys_and_huge_statuses_neither_crowd_out_nor_fill_the_record(
@@ -237,7 +244,7 @@ def test_junk_keys_and_huge_statuses_neither_crowd_out_nor_fill_the_record(
     """The issue's probes, insecure profile: 4200 distinct junk keys filled the recorder's
     key table and the operator log that followed was dropped as "other keys"; five
     statuses with a 10 MB reason each were recorded (a way to fill the disk)."""
-    from patrol.wire.operator import GetStatus, OperatorEvent, OperatorReply
+    from patrol.wire.operator import OperatorEvent
 
     port = free_port()
     log = tmp_path / "junk.mcap"
@@ -247,7 +254,25 @@ def test_junk_keys_and_huge_statuses_neither_crowd_out_nor_fill_the_record(
         "recorder",
         *node_args(port, "paper", "--log", str(log), "--listen", hub(port)),
     )
-    block = zenoh.CongestionControl.BLOCK
+    try:
+        _junk_and_huge(port, log, zenoh.CongestionControl.BLOCK)
+    finally:
+        assert rec.stop() == 0
+    err = rec.stderr()
+    got = reader.read(log).records
+    assert [r.topic for r in got if isinstance(r.msg, OperatorEvent)] == [wire.OPERATOR_LOG_KEY]
+    statuses = [r.msg for r in got if isinstance(r.msg, wire.Status)]
+    assert statuses == [_OK_STATUS], err[-2000:]
+    assert log.stat().st_size < 1_000_000
+    assert "dropped 5 (larger than its type allows): patrol/uav/uav1/status 5" in err, err
+    assert "(no message type)" in err and "(more than 64 keys of Pose)" in err, err
+
+
+def _junk_and_huge(port: int, log: Path, block: zenoh.CongestionControl) -> None:
+    """4200 junk keys, 4200 keys of vehicles the run does not have, five 10 MB statuses,
+    then an operator event and a status of the run, until the event is in the log."""
+    from patrol.wire.operator import GetStatus, OperatorEvent, OperatorReply
+
     with bus(port) as b:
         b.until(lambda: "recorder/recorder" in b.alive, "the recorder")
         for k in range(4200):
@@ -261,21 +286,14 @@ def test_junk_keys_and_huge_statuses_neither_crowd_out_nor_fill_the_record(
             stamp=1.0, operator="t", request=GetStatus(operator="t", stamp=1.0), reply=reply
         )
         b.put_matched(wire.OPERATOR_LOG_KEY, wire.encode(ev))
-        ok = wire.Status(stamp=1.0, uav="uav1", mode="transit", reason="a reason")
-        b.put_matched(wire.status_key("uav1"), wire.encode(ok))
+        b.put_matched(wire.status_key("uav1"), wire.encode(_OK_STATUS))
         wait_for(
             lambda: any(k == wire.OPERATOR_LOG_KEY for k, _t, _d in read_complete(log)),
             "the operator event in the log",
         )
-    assert rec.stop() == 0
-    err = rec.stderr()
-    got = reader.read(log).records
-    assert [r.topic for r in got if isinstance(r.msg, OperatorEvent)] == [wire.OPERATOR_LOG_KEY]
-    statuses = [r.msg for r in got if isinstance(r.msg, wire.Status)]
-    assert statuses == [ok], err[-2000:]
-    assert log.stat().st_size < 1_000_000
-    assert "dropped 5 (larger than its type allows): patrol/uav/uav1/status 5" in err, err
-    assert "(no message type)" in err and "(more than 64 keys of Pose)" in err, err
+
+
+_OK_STATUS = wire.Status(stamp=1.0, uav="uav1", mode="transit", reason="a reason")
 
 
 def test_a_ratchet_of_forged_clock_ticks_cannot_drag_a_recorder_s_time(tmp_path: Path) -> None:
