@@ -14,7 +14,9 @@ clock's stamp and publishes what it returns: ``Target`` on
 on ``patrol/planner/removed``.
 
 A planner that falls behind steps once, at the newest accepted clock tick:
-it never replays missed ticks.
+it never replays missed ticks. The ticks and the operator's queries wake one queue: a
+query that waits ``IDLE_ANSWER`` without a tick (no sim yet, its run over, a stalled
+clock) is answered at the last tick's time, so ``patrol op`` always hears the planner.
 
 With ``--state FILE`` the planner's state (weights, exclusions, sector list,
 plans, conflicts, the Generator) is checkpointed atomically at every change,
@@ -36,10 +38,13 @@ a late link loses for good; the other streams repeat.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import queue
 from pathlib import Path
 from typing import Any
 
 from patrol import wire
+from patrol.errors import UserError
 from patrol.runtime import cli_args, edge, lifecycle, zenoh_config
 from patrol.runtime.clock import WALL_JITTER
 from patrol.runtime.lifecycle import Shell, drain, liveliness_events
@@ -49,6 +54,8 @@ from planner import checkpoint, operator_node
 from planner.core import PlannerCore, params_from
 
 NAME = "planner"
+TICKS = 1024  # clock ticks queued between two steps (more are dropped and counted)
+IDLE_ANSWER = 0.2  # [s] wall an operator query waits for a clock tick before it is answered
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,8 +106,10 @@ class Planner:
         self.core = PlannerCore([], params_from(sc, sc.mode), sc.seed)
         self.state = state
         self.sc_hash = checkpoint.scenario_hash(scen.to_json(sc))
+        self.restored_at = 0.0  # [s] sim time of the checkpoint restored
         if state is not None:
-            self._restore(state)
+            self._restore(state, sc.vehicle_ids())
+            self._writable(state)
         self.saved = checkpoint.fingerprint(self.core)
         self.live: set[str] = set()  # onboards whose token is there
         self.poses: dict[str, Pose] = {}
@@ -108,9 +117,13 @@ class Planner:
         self.on_ground: set[str] = set()  # its latest status says it landed
         self.now = 0.0  # [s] sim time of the last tick
         self.steps = 0
+        self.ticks_dropped = 0  # clock ticks that found the queue full
+        self.unsaved: str | None = None  # why the last checkpoint save failed
+        self.wake: queue.Queue[Any] = queue.Queue(TICKS)
 
-    def _restore(self, state: Path) -> None:
-        """Go on from the checkpoint in `state`, if it is this scenario's and run's."""
+    def _restore(self, state: Path, uavs: list[str]) -> None:
+        """Go on from the checkpoint in `state`, if it is this scenario's and run's and it
+        is one this scenario's planner can have (checkpoint.validate)."""
         cp = checkpoint.load(state)  # CheckpointError: a UserError, one line
         if cp is None:
             return
@@ -119,8 +132,15 @@ class Planner:
         if cp.run != self.run:
             lifecycle.say(NAME, f"{state}: checkpoint of run {cp.run!r}, not {self.run!r}: ignored")
             return
+        try:
+            checkpoint.validate(cp, uavs)
+        except checkpoint.CheckpointError as exc:
+            raise checkpoint.CheckpointError(
+                f"{state}: not a checkpoint this scenario's planner can have: {exc}"
+            ) from None
         core = self.core
         checkpoint.restore(core, cp)
+        self.restored_at = cp.stamp
         # every planned UAV counts as heard at the checkpoint: one whose onboard died
         # while the planner was down (no token left to lose) falls silent (planner.core)
         # once its onboard's poses stay away
@@ -131,15 +151,45 @@ class Planner:
             f"excluded {cp.excluded}, {len(cp.plans)} plans, {len(cp.conflicts)} conflicts",
         )
 
-    def commit(self, at: float) -> None:
-        """Checkpoint the core if it changed (before what follows from it goes out)."""
+    def _writable(self, state: Path) -> None:
+        """Save the state at start: a --state that cannot be written (a missing or read-only
+        folder, a full disk) is one line now, before the planner joins the run."""
+        cp = checkpoint.snapshot(self.core, self.restored_at, self.sc_hash, self.run)
+        try:
+            checkpoint.save(state, cp)
+        except OSError as exc:
+            why = exc.strerror or exc
+            raise UserError(f"--state {state}: cannot write the checkpoint: {why}") from None
+
+    def commit(self, at: float) -> str | None:
+        """Checkpoint the core if it changed (before what follows from it goes out); None
+        when it is on disk, else why not. A save that fails (a full disk) is one line, said
+        once until a save succeeds again: the patrol goes on (what the core decided is
+        published all the same), and the operator's changes are refused meanwhile
+        (operator_node.answer)."""
         if self.state is None:
-            return
+            return None
         now_fp = checkpoint.fingerprint(self.core)
-        if now_fp != self.saved:
-            cp = checkpoint.snapshot(self.core, at, self.sc_hash, self.run)
+        if now_fp == self.saved:
+            return None
+        cp = checkpoint.snapshot(self.core, at, self.sc_hash, self.run)
+        try:
             checkpoint.save(self.state, cp)
-            self.saved = now_fp
+        except OSError as exc:
+            why = f"{self.state}: {exc.strerror or exc}"
+            if self.unsaved is None:
+                lifecycle.say(
+                    NAME,
+                    f"cannot save the checkpoint {why} at t={at:.2f} s: the patrol goes on, "
+                    "not durable; the operator's changes are refused until a save succeeds",
+                )
+            self.unsaved = why
+            return why
+        if self.unsaved is not None:
+            lifecycle.say(NAME, f"saved the checkpoint {self.state} again at t={at:.2f} s")
+            self.unsaved = None
+        self.saved = now_fp
+        return None
 
     def declare(self, session: Any) -> None:
         """The subscribers, publishers and operator port on `session`."""
@@ -147,8 +197,18 @@ class Planner:
 
         n = len(self.ids)
         # a FIFO, not a ring of one: every tick goes through the clock check (a forged tick
-        # cannot hide a real one); the planner steps once, at the newest accepted tick
-        self.ticks = session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.FifoChannel(1024))
+        # cannot hide a real one); the planner steps once, at the newest accepted tick. The
+        # operator port's queries wake the same queue (None), so a planner with no clock
+        # still answers (next_tick)
+        wake = self.wake
+
+        def on_tick(s: Any) -> None:  # Zenoh's thread: hand over, never block
+            try:
+                wake.put_nowait(s)
+            except queue.Full:
+                self.ticks_dropped += 1
+
+        self.ticks = session.declare_subscriber(wire.CLOCK_KEY, on_tick)
         self.pose_sub = session.declare_subscriber(
             wire.ALL_POSES, zenoh.handlers.RingChannel(8 * n)
         )
@@ -164,15 +224,16 @@ class Planner:
             wire.alive_key("onboard", "*"), zenoh.handlers.FifoChannel(1024), history=True
         )
         self.pubs: dict[str, Any] = {
-            key: session.declare_publisher(key, **zenoh_config.event_qos())
+            key: session.declare_publisher(key, **zenoh_config.record_qos())
             for key in (wire.ASSIGNMENT_KEY, wire.CONFLICT_KEY, wire.REMOVED_KEY)
         }
         for u in self.ids:
             self.pubs[wire.target_key(u)] = session.declare_publisher(
                 wire.target_key(u), **zenoh_config.stream_qos()
             )
-        self.port = operator_node.declare(session)  # operator requests, docs/operator.md
+        self.port = operator_node.declare(session, self._woken)  # operator requests
         self.port.commit = self.commit
+        self.port.stamp = self.clock.now
 
     def join(self, session: Any, wait: list[str], timeout: float) -> None:
         """Wait for the `wait` tokens and, for a recorder, a subscriber of the events
@@ -193,13 +254,34 @@ class Planner:
         for m in msgs:
             self.pubs[wire.planner_key(m)].put(wire.encode(m))
 
+    def _woken(self) -> None:
+        """An operator query arrived (Zenoh's thread): wake the main loop."""
+        with contextlib.suppress(queue.Full):  # full: ticks are waiting, the loop wakes anyway
+            self.wake.put_nowait(None)
+
     def next_tick(self) -> float | None:
         """The stamp [s] of the newest accepted clock tick (blocks for one); None if none of
-        the ticks waiting was accepted."""
-        tick = self.inbox.decode(self.ticks.recv())
-        for s in drain(self.ticks):
-            tick = self.inbox.decode(s) or tick
-        return tick.stamp if isinstance(tick, wire.Clock) else None
+        the ticks waiting was accepted, or once operator queries waited ``IDLE_ANSWER`` [s] of
+        wall time for a tick: they are answered then, at the last tick's time."""
+        while True:
+            waited = self.port.waited()
+            timeout = None if waited is None else max(0.0, IDLE_ANSWER - waited)
+            try:
+                item = self.wake.get(timeout=timeout)
+            except queue.Empty:
+                self._operator(self.now)
+                return None
+            ticks, tick = 0, None
+            while True:
+                if item is not None:
+                    ticks += 1
+                    tick = self.inbox.decode(item) or tick
+                try:
+                    item = self.wake.get_nowait()
+                except queue.Empty:
+                    break
+            if ticks:
+                return tick.stamp if isinstance(tick, wire.Clock) else None
 
     def step(self, now: float) -> None:
         """One planner period at the clock's stamp `now` [s]."""
@@ -298,3 +380,11 @@ class Planner:
             f"{self.core.conflicts_started} conflicts; dropped {self.inbox.dropped} bad messages",
         )
         edge.say_drops(NAME, self.inbox)
+        port = getattr(self, "port", None)  # absent if the session never opened
+        refused = port.refused if port is not None else 0
+        if self.ticks_dropped or refused:
+            lifecycle.say(
+                NAME,
+                f"also dropped: {self.ticks_dropped} clock ticks (queue full), "
+                f"{refused} operator requests (busy)",
+            )
