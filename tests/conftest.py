@@ -15,6 +15,7 @@ the same machine is not "the only run" a test's `patrol op` would find.
 """
 
 import os
+import shutil
 import tempfile
 
 import pytest
@@ -31,6 +32,10 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "patches_cores: replaces a method of a core class (pure build only)"
     )
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(os.environ.pop("PATROL_RUNS_DIR", ""), ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
