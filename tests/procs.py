@@ -98,6 +98,20 @@ def sim_args(port: int, scenario: str, *extra: str) -> list[str]:
     return ["--scenario", scenario, "--listen", hub(port), *extra]
 
 
+def recorded_sim(
+    tmp: Path, port: int, log: Path, *sim_extra: str, rec_extra: Sequence[str] = ()
+) -> tuple[Proc, Proc]:
+    """The paper scenario's sim, its clock held until the recorder is up, and that
+    recorder writing ``log``."""
+    sim = Proc(
+        tmp, "sim", "sim", *sim_args(port, "paper", *sim_extra, "--wait", "recorder/recorder")
+    )
+    rec = Proc(
+        tmp, "recorder", "recorder", *node_args(port, "paper", "--log", str(log), *rec_extra)
+    )
+    return sim, rec
+
+
 class Bus:
     """The test's own Zenoh session on the hub: watches liveliness, states, statuses, events."""
 

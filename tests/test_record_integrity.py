@@ -22,7 +22,16 @@ import zenoh
 from patrol import wire
 from patrol.log import reader, recover
 from patrol.log.recover import read_complete
-from tests.procs import DEADLINE, Proc, bus, free_port, hub, node_args, sim_args, wait_for
+from tests.procs import (
+    DEADLINE,
+    Proc,
+    bus,
+    free_port,
+    hub,
+    node_args,
+    recorded_sim,
+    wait_for,
+)
 
 LEASE = 10.0  # [s] wall: Zenoh's default lease, after which a silent peer's link is closed
 
@@ -39,10 +48,7 @@ def test_a_recorder_frozen_past_the_lease_hears_the_run_again_and_says_what_it_m
     port = free_port()
     log = tmp_path / "frozen.mcap"
     run = ["--run", "r1", "--speedup", "5", "--duration", "100000"]
-    sim = Proc(
-        tmp_path, "sim", "sim", *sim_args(port, "paper", *run, "--wait", "recorder/recorder")
-    )
-    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    sim, rec = recorded_sim(tmp_path, port, log, *run)
     try:
         with bus(port) as b:
             b.until(lambda: b.t >= 5.0, "5 s of sim time")
@@ -86,15 +92,7 @@ def test_a_restarted_recorder_never_truncates_its_log(tmp_path: Path) -> None:
     systemd) truncated the file it was writing, which patrol log recover could have saved."""
     port = free_port()
     log = tmp_path / "run.mcap"
-    sim = Proc(
-        tmp_path,
-        "sim",
-        "sim",
-        *sim_args(port, "paper", "--speedup", "10", "--duration", "100000"),
-        "--wait",
-        "recorder/recorder",
-    )
-    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    sim, rec = recorded_sim(tmp_path, port, log, "--speedup", "10", "--duration", "100000")
     rec2 = None
     try:
         wait_for(lambda: log.exists() and len(_clocks(log)) >= 30, "3 s of clock in the log")
@@ -303,15 +301,9 @@ def test_a_ratchet_of_forged_clock_ticks_cannot_drag_a_recorder_s_time(tmp_path:
     port = free_port()
     log = tmp_path / "ratchet.mcap"
     run = ["--run", "r1"]
-    sim = Proc(
-        tmp_path,
-        "sim",
-        "sim",
-        *sim_args(port, "paper", "--speedup", "5", "--duration", "100000", *run),
-        "--wait",
-        "recorder/recorder",
+    sim, rec = recorded_sim(
+        tmp_path, port, log, "--speedup", "5", "--duration", "100000", *run, rec_extra=run
     )
-    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log), *run))
     tol = 2.0 + 0.5 * 5.0  # max_skew + WALL_JITTER x speed-up [s]
     try:
         with bus(port) as b:

@@ -16,7 +16,7 @@ from patrol.runtime.clock import ClockFollower
 from patrol.runtime.edge import Inbox
 from patrol.wire import scenario as scen
 from recorder.intake import Intake
-from tests.procs import DEADLINE, Proc, bus, free_port, node_args, sim_args
+from tests.procs import DEADLINE, bus, free_port, recorded_sim
 
 
 class Wall:
@@ -110,19 +110,15 @@ def test_a_backlog_behind_a_flood_is_judged_by_the_clock_at_arrival() -> None:
 def test_rotated_parts_are_each_a_complete_log(tmp_path: Path) -> None:
     port = free_port()
     log = tmp_path / "rot.mcap"
-    sim = Proc(
+    sim, rec = recorded_sim(
         tmp_path,
-        "sim",
-        "sim",
-        *sim_args(port, "paper", "--speedup", "20", "--duration", "30"),
-        "--wait",
-        "recorder/recorder",
-    )
-    rec = Proc(
-        tmp_path,
-        "recorder",
-        "recorder",
-        *node_args(port, "paper", "--log", str(log), "--rotate-time", "10"),
+        port,
+        log,
+        "--speedup",
+        "20",
+        "--duration",
+        "30",
+        rec_extra=["--rotate-time", "10"],
     )
     try:
         assert sim.wait(DEADLINE * 2) == 0, sim.stderr()
@@ -158,15 +154,7 @@ def test_sigkill_loses_at_most_a_second_of_sim_time_at_speedup_20(tmp_path: Path
     sim time too, so a SIGKILL costs at most about one second of the run."""
     port = free_port()
     log = tmp_path / "killed.mcap"
-    sim = Proc(
-        tmp_path,
-        "sim",
-        "sim",
-        *sim_args(port, "paper", "--speedup", "20", "--duration", "600"),
-        "--wait",
-        "recorder/recorder",
-    )
-    rec = Proc(tmp_path, "recorder", "recorder", *node_args(port, "paper", "--log", str(log)))
+    sim, rec = recorded_sim(tmp_path, port, log, "--speedup", "20", "--duration", "600")
     try:
         with bus(port) as b:
             clock = b.session.declare_subscriber(wire.CLOCK_KEY, zenoh.handlers.RingChannel(1))
