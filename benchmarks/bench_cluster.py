@@ -28,9 +28,9 @@ from patrol.wire import scenario as scen
 
 
 def timed_work(task: Any) -> tuple[list[Any], float, float, int]:
-    """batch._work with the worker's CPU and wall time [s] around it, and its pid."""
+    """batch.run_task with the worker's CPU and wall time [s] around it, and its pid."""
     c0, w0 = time.process_time(), time.perf_counter()
-    out = batch._work(task)
+    out = batch.run_task(task)
     return out, time.process_time() - c0, time.perf_counter() - w0, os.getpid()
 
 
@@ -48,7 +48,7 @@ def _args() -> argparse.Namespace:
 def _tasks(sc: scen.Scenario, items: list[Any], perturb: Perturb) -> list[Any]:
     """The tasks run_all sends: batch.CHUNK encounters in one configuration each."""
     return [
-        batch._Task(
+        batch.Task(
             sc,
             c,
             [(i, items[i]) for i in range(s, min(len(items), s + batch.CHUNK))],

@@ -140,7 +140,7 @@ def fly(sc: Scenario, enc: Encounter, config: str, perturb: Perturb, seed: int) 
     )
 
 
-class _Task(NamedTuple):
+class Task(NamedTuple):
     """A chunk of encounters for one worker: (index, encounter) pairs in one configuration."""
 
     sc: Scenario
@@ -150,7 +150,9 @@ class _Task(NamedTuple):
     seed: int
 
 
-def _work(task: _Task) -> list[tuple[str, int, RunResult]]:
+def run_task(task: Task) -> list[tuple[str, int, RunResult]]:
+    """Fly a task's encounters; public for a worker of another process (a pool, dask) and
+    for benchmarks/bench_cluster.py."""
     sc, config, items, perturb, seed = task
     return [(config, i, fly(sc, e, config, perturb, seed * 1_000_003 + i)) for i, e in items]
 
@@ -177,13 +179,13 @@ def run_all(
     for start in range(0, len(items), CHUNK):
         chunk = [(i, items[i]) for i in range(start, min(len(items), start + CHUNK))]
         for config in configs:
-            tasks.append(_Task(sc, config, chunk, perturb, seed))
+            tasks.append(Task(sc, config, chunk, perturb, seed))
     out: dict[str, dict[int, RunResult]] = {c: {} for c in configs}
     results: Iterable[list[tuple[str, int, RunResult]]]
     if cluster is not None:
         results = _on_cluster(cluster, tasks, cluster_timeout)
     elif workers <= 1 or len(tasks) <= 1:
-        results = map(_work, tasks)
+        results = map(run_task, tasks)
     else:
         results = _on_pool(min(workers, len(tasks)), tasks)
     for batch in results:
@@ -194,19 +196,19 @@ def run_all(
     return {c: [out[c][i] for i in range(len(items))] for c in configs}
 
 
-def _on_pool(workers: int, tasks: list[_Task]) -> Iterator[list[tuple[str, int, RunResult]]]:
+def _on_pool(workers: int, tasks: list[Task]) -> Iterator[list[tuple[str, int, RunResult]]]:
     """Each task's results as it finishes, from local worker processes ('spawn')."""
     with spawn_pool(workers) as pool:
-        yield from pool.imap_unordered(_work, tasks)
+        yield from pool.imap_unordered(run_task, tasks)
 
 
 def _on_cluster(
-    address: str, tasks: list[_Task], timeout: float
+    address: str, tasks: list[Task], timeout: float
 ) -> Iterator[list[tuple[str, int, RunResult]]]:
     """Each task's results as it finishes, from the workers of a Dask distributed cluster.
 
     The workers need this package installed at the same version (they import
-    patrol.harness.batch to run ``_work``). Raises UserError (one line) when the
+    patrol.harness.batch to run ``run_task``). Raises UserError (one line) when the
     extra is missing or the scheduler cannot be reached within `timeout` [s].
     """
     try:
@@ -224,7 +226,7 @@ def _on_cluster(
         raise UserError(f"--cluster {address}: cannot reach the scheduler: {exc}") from None
     with client:
         # pure=False: identical tasks (a repeated encounters file) still run
-        futures = client.map(_work, tasks, pure=False)
+        futures = client.map(run_task, tasks, pure=False)
         for fut in as_completed(futures, loop=client.loop):
             yield fut.result()
 
