@@ -2,6 +2,7 @@
 
     sudo .venv/bin/python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2
     sudo .venv/bin/python benchmarks/netfaults.py --scenario FILE ...   # e.g. other timeouts
+    sudo .venv/bin/python benchmarks/netfaults.py --secure ...   # the secure profile
 
 Root (network namespaces). The same set-up as tests/test_netfaults.py (tests/netns.py:
 the ground's router, planner, recorder and sim; a namespace per UAV with its router and
@@ -20,6 +21,7 @@ import signal
 import sys
 import tempfile
 import time
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -27,7 +29,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from patrol import wire
 from patrol.analysis import report
 from tests import netns
-from tests.test_netfaults import SCENARIO, UAVS, separation, team, until
+from tests.test_netfaults import (
+    SCENARIO,
+    SECURE_LINKS,
+    UAVS,
+    Team,
+    secure_team,
+    separation,
+    team,
+    until,
+)
 
 
 def main() -> int:
@@ -43,6 +54,18 @@ def main() -> int:
         action="store_true",
         help="the radios without their UDP link (the set-up of before, for comparison)",
     )
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="the secure profile (mTLS, the router's ACL; every process a client of the "
+        "ground's router, the onboards over their radios) instead of the insecure one",
+    )
+    p.add_argument(
+        "--link",
+        choices=sorted(SECURE_LINKS),
+        default="tls",
+        help="with --secure: the profile's link (tls: as patrol secure init writes it)",
+    )
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
     args = p.parse_args()
     # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces are deleted
@@ -50,12 +73,7 @@ def main() -> int:
     tmp = Path(args.keep or tempfile.mkdtemp(prefix="netfaults-"))
     tmp.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    faults = (args.loss, args.delay)
-    udp = not args.tcp_only
-    with (
-        netns.net(UAVS) as net,
-        team(tmp, net, args.duration, args.scenario, udp=udp, faults=faults) as t,
-    ):
+    with netns.net(UAVS) as net, run(args, tmp, net) as t:
         until(
             t,
             lambda: t.procs["sim"].p.poll() is not None,
@@ -71,7 +89,8 @@ def main() -> int:
         "duration": args.duration,
         "loss": args.loss,
         "delay": args.delay,
-        "radio": "tcp" if args.tcp_only else "tcp+udp",
+        "profile": f"secure ({args.link})" if args.secure else "insecure",
+        "radio": radio(args),
         "wall": round(time.monotonic() - t0, 1),
         "min_separation": rep.min_separation,
         "min_separation_pair": rep.min_separation_pair,
@@ -86,6 +105,21 @@ def main() -> int:
     }
     print(json.dumps(out, indent=1))
     return 0
+
+
+def run(args: argparse.Namespace, tmp: Path, net: netns.Net) -> AbstractContextManager[Team]:
+    """The team of the flags, on the namespaces `net`, its files in `tmp`."""
+    faults = (args.loss, args.delay)
+    if args.secure:
+        return secure_team(tmp, net, args.duration, args.scenario, args.link, faults)
+    return team(tmp, net, args.duration, args.scenario, udp=not args.tcp_only, faults=faults)
+
+
+def radio(args: argparse.Namespace) -> str:
+    """What crosses each radio: the links of the profile."""
+    if args.secure:
+        return SECURE_LINKS[args.link][0]
+    return "tcp" if args.tcp_only else "tcp+udp"
 
 
 if __name__ == "__main__":

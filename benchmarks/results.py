@@ -408,6 +408,17 @@ ENTRIES: tuple[Entry, ...] = (
         "in hold {hold}",
         needs=("root",),
     ),
+    Entry(
+        "lossy_radio_secure",
+        "Network faults",
+        "the same radios in the secure profile (TLS, mTLS and the ACL; the onboards clients "
+        "of the ground's router over their radios)",
+        "python benchmarks/netfaults.py --duration 60 --loss 0.3 --delay 0.2 --secure",
+        read_netfaults,
+        "{duration}: min sep {min_sep}, {below_r_s} below r_s, assignments {assignments}, "
+        "in hold {hold}",
+        needs=("root",),
+    ),
 )
 BY_NAME = {e.name: e for e in ENTRIES}
 

@@ -127,6 +127,124 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
     return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
 
 
+# The secure profile's link to the router, per radio (``secure_profile``): "tls" is the
+# profile as ``patrol secure init`` writes it; the others are Zenoh's QUIC links in its
+# place, same certificates, for comparison (benchmarks/netfaults.py --secure --link).
+SECURE_LINKS = {
+    "tls": ("tls", ""),
+    "quic": ("quic", ""),
+    "quic-mixed": ("quic", "?mixed_rel=1"),  # reliable on a stream, best effort in datagrams
+    "quic-multistream": ("quic", "?multistream=1;mixed_rel=1"),  # a stream per priority
+}
+WATCHER = "watch"  # an identity of the test's own: it may watch liveliness tokens
+
+
+def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
+    """A secure profile for the namespaces (patrol.runtime.secure.profile): the ground's
+    router listens on every address of the ground namespace (its loopback and each
+    radio); each UAV's identity connects to it over that UAV's radio; the ground's
+    processes over the ground's loopback. `link`: one of ``SECURE_LINKS``."""
+    from patrol.runtime.secure.acl import Grants
+    from patrol.runtime.secure.profile import CONFIG, init
+
+    hosts = ["localhost", "127.0.0.1", *(f"10.0.{k}.1" for k in net.index.values())]
+    extra = {WATCHER: Grants(alive=(wire.ALL_ALIVE,))}
+    init(root, net.uavs, router_hosts=hosts, extra=extra)
+    proto, meta = SECURE_LINKS[link]
+    port = netns.ROUTER_PORT
+    for d in root.iterdir():
+        path = d / CONFIG
+        if not path.is_file():
+            continue
+        text = path.read_text()
+        header, body = text.split("\n", 1)
+        cfg = json.loads(body)
+        cfg["transport"]["link"]["protocols"] = [proto]
+        if d.name == "router":
+            cfg["listen"]["endpoints"] = [f"{proto}/0.0.0.0:{port}{meta}"]
+        elif d.name in net.index:
+            cfg["connect"]["endpoints"] = [f"{proto}/10.0.{net.index[d.name]}.1:{port}{meta}"]
+        else:
+            cfg["connect"]["endpoints"] = [f"{proto}/localhost:{port}{meta}"]
+        path.write_text(header + "\n" + json.dumps(cfg, indent=2) + "\n")
+    return root
+
+
+# ALIVE in the secure profile: a session of the watcher's identity (argv[1]: its config)
+ALIVE_SECURE = ALIVE.replace(
+    """cfg = zenoh.Config()
+cfg.insert_json5("mode", '"client"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))""",
+    "cfg = zenoh.Config.from_file(sys.argv[1])",
+)
+
+
+@contextmanager
+def secure_team(
+    tmp: Path,
+    net: netns.Net,
+    duration: float,
+    scenario: str = SCENARIO,
+    link: str = "tls",
+    faults: tuple[float, float] = (0.0, 0.0),
+) -> Iterator[Team]:
+    """The team of ``team`` in the secure profile (docs/how-to/secure.md): the ground's
+    router with mTLS and the ACL, and every process a client of it with its own
+    identity, the onboards over their radios. The profile has no router per UAV, so a
+    UAV's vehicle traffic (the clock, its state, its commands: the sim stands in for
+    the vehicle) crosses its radio too; the vehicle buses are not used. `link`: the
+    profile's link (``SECURE_LINKS``); `faults` as in ``team``."""
+    g = net.exec_prefix(None)
+    root = secure_profile(tmp / "secure", net, link)
+    t = Team(net, tmp, tmp / "run.mcap")
+    sc = ["--scenario", scenario]
+    try:
+        router_cfg = str(root / "router" / "zenoh.json5")
+        t.procs["router"] = Proc(
+            tmp, "router", "patrol.cli", "router", "--zenoh-config", router_cfg, prefix=g
+        )
+        wait_for(lambda: "listening on" in t.procs["router"].stderr(), "the router")
+        sec = ["--secure", str(root)]
+        t.procs["planner"] = Proc(tmp, "planner", "planner", *sc, *sec, prefix=g)
+        t.procs["recorder"] = Proc(
+            tmp, "recorder", "recorder", *sc, *sec, "--log", str(t.log_path), prefix=g
+        )
+        for u in UAVS:
+            t.procs[f"onboard {u}"] = Proc(
+                tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *sec, prefix=net.exec_prefix(u)
+            )
+        tokens = [wire.alive_key("onboard", u) for u in UAVS]
+        watch = str(root / WATCHER / "zenoh.json5")
+        heard = subprocess.run(
+            [*g, sys.executable, "-c", ALIVE_SECURE, watch, str(DEADLINE), *tokens],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE * 2,
+        )
+        assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
+        for u in UAVS:
+            net.set_radio(u, *faults)
+        waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
+        waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
+        t.procs["sim"] = Proc(
+            tmp,
+            "sim",
+            "sim",
+            *sc,
+            *sec,
+            *("--speedup", "1", "--duration", str(duration)),
+            *waits,
+            prefix=g,
+        )
+        yield t
+    finally:
+        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder", "router"]
+        for name in order:
+            if name in t.procs:
+                t.procs[name].stop()
+
+
 @contextmanager
 def team(
     tmp: Path,
