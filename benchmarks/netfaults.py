@@ -118,7 +118,7 @@ def run(args: argparse.Namespace, tmp: Path, net: netns.Net) -> AbstractContextM
 def radio(args: argparse.Namespace) -> str:
     """What crosses each radio: the links of the profile."""
     if args.secure:
-        return SECURE_LINKS[args.link][0]
+        return "+".join(proto for proto, _ in SECURE_LINKS[args.link])
     return "tcp" if args.tcp_only else "tcp+udp"
 
 

@@ -127,14 +127,18 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
     return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
 
 
-# The secure profile's link to the router, per radio (``secure_profile``): "tls" is the
-# profile as ``patrol secure init`` writes it; the others are Zenoh's QUIC links in its
-# place, same certificates, for comparison (benchmarks/netfaults.py --secure --link).
-SECURE_LINKS = {
-    "tls": ("tls", ""),
-    "quic": ("quic", ""),
-    "quic-mixed": ("quic", "?mixed_rel=1"),  # reliable on a stream, best effort in datagrams
-    "quic-multistream": ("quic", "?multistream=1;mixed_rel=1"),  # a stream per priority
+# The secure profile's links to the router (``secure_profile``): "tls" is the profile as
+# ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same certificates,
+# in its place or beside it, for comparison (benchmarks/netfaults.py --secure --link).
+# Each is the links' endpoint suffixes ``PROTO/...:PORT`` + metadata; two links make one
+# Zenoh transport of two links (multilink), picked per message by its reliability.
+SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
+    "tls": (("tls", ""),),
+    "quic": (("quic", ""),),  # one stream
+    "quic-mixed": (("quic", "?mixed_rel=1"),),  # reliable on a stream, best effort datagrams
+    "quic-multistream": (("quic", "?multistream=1;mixed_rel=1"),),  # a stream per priority
+    # reliable over TLS, best effort in QUIC datagrams (the insecure radio's TCP + UDP)
+    "tls+quic-datagram": (("tls", "?rel=1"), ("quic", "?rel=0")),
 }
 WATCHER = "watch"  # an identity of the test's own: it may watch liveliness tokens
 
@@ -142,30 +146,38 @@ WATCHER = "watch"  # an identity of the test's own: it may watch liveliness toke
 def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
     """A secure profile for the namespaces (patrol.runtime.secure.profile): the ground's
     router listens on every address of the ground namespace (its loopback and each
-    radio); each UAV's identity connects to it over that UAV's radio; the ground's
-    processes over the ground's loopback. `link`: one of ``SECURE_LINKS``."""
+    radio); each UAV's identity connects to it over that UAV's radio, with the links of
+    `link` (``SECURE_LINKS``); the ground's processes over the ground's loopback, with the
+    first of them."""
     from patrol.runtime.secure.acl import Grants
     from patrol.runtime.secure.profile import CONFIG, init
 
     hosts = ["localhost", "127.0.0.1", *(f"10.0.{k}.1" for k in net.index.values())]
     extra = {WATCHER: Grants(alive=(wire.ALL_ALIVE,))}
     init(root, net.uavs, router_hosts=hosts, extra=extra)
-    proto, meta = SECURE_LINKS[link]
+    links = SECURE_LINKS[link]
     port = netns.ROUTER_PORT
+
+    def endpoints(host: str, which: tuple[tuple[str, str], ...]) -> list[str]:
+        return [f"{proto}/{host}:{port}{meta}" for proto, meta in which]
+
     for d in root.iterdir():
         path = d / CONFIG
         if not path.is_file():
             continue
-        text = path.read_text()
-        header, body = text.split("\n", 1)
+        header, body = path.read_text().split("\n", 1)
         cfg = json.loads(body)
-        cfg["transport"]["link"]["protocols"] = [proto]
+        cfg["transport"]["link"]["protocols"] = sorted({proto for proto, _ in links})
+        cfg["transport"].setdefault("unicast", {})["max_links"] = len(links)
         if d.name == "router":
-            cfg["listen"]["endpoints"] = [f"{proto}/0.0.0.0:{port}{meta}"]
+            cfg["listen"]["endpoints"] = endpoints("0.0.0.0", links)
         elif d.name in net.index:
-            cfg["connect"]["endpoints"] = [f"{proto}/10.0.{net.index[d.name]}.1:{port}{meta}"]
+            # a client connects to one endpoint, or to every locator of an allOf group
+            radio = endpoints(f"10.0.{net.index[d.name]}.1", links)
+            group = {"strategy": "allOf", "locators": radio}
+            cfg["connect"]["endpoints"] = [group] if len(radio) > 1 else radio
         else:
-            cfg["connect"]["endpoints"] = [f"{proto}/localhost:{port}{meta}"]
+            cfg["connect"]["endpoints"] = endpoints("localhost", links[:1])
         path.write_text(header + "\n" + json.dumps(cfg, indent=2) + "\n")
     return root
 
@@ -532,16 +544,25 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
     """30 % loss and 200 ms delay each way on every UAV's radio for a short patrol
     (benchmarks/netfaults.py runs the issue's 600 s)."""
     tmp = tmp_path_factory.mktemp("lossy")
-    duration = LOSSY_DURATION
-    with netns.net(UAVS) as net, team(tmp, net, duration=duration, faults=(0.3, 0.2)) as t:
-        until(
-            t,
-            lambda: t.procs["sim"].p.poll() is not None,
-            "the sim to run its duration",
-            timeout=duration * 3 + DEADLINE,
-            may_end="sim",
-        )
-        counters = {u: net.radio_counters(u) for u in UAVS}
+    with netns.net(UAVS) as net, team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        counters = fly(t, LOSSY_DURATION)
+    return lossy_figures(t, counters)
+
+
+def fly(t: Team, duration: float) -> dict[str, Any]:
+    """Wait for the sim to run its `duration`; the radios' counters then."""
+    until(
+        t,
+        lambda: t.procs["sim"].p.poll() is not None,
+        "the sim to run its duration",
+        timeout=duration * 3 + DEADLINE,
+        may_end="sim",
+    )
+    return {u: t.net.radio_counters(u) for u in UAVS}
+
+
+def lossy_figures(t: Team, counters: dict[str, Any]) -> LossyRun:
+    """The figures of a finished lossy run, from its log."""
     rep = separation(t.log_path)
     recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
     per_uav = {u: len([a for a in recs if a.uav == u]) for u in UAVS}
@@ -602,3 +623,27 @@ def test_namespaces_and_radios_go_on_close() -> None:
         assert links and all(p.poll() is None for p in links)
     assert netns.leftover(prefix) == []
     assert all(p.poll() is not None for p in links)
+
+
+@pytest.fixture(scope="module")
+def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+    """The lossy run in the secure profile (``secure_team``): 30 % loss and 200 ms delay
+    each way on every radio, TLS links, mTLS and the router's ACL."""
+    tmp = tmp_path_factory.mktemp("secure-lossy")
+    with netns.net(UAVS) as net, secure_team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        counters = fly(t, LOSSY_DURATION)
+    return lossy_figures(t, counters)
+
+
+def test_secure_profile_over_lossy_radios_keeps_separation(secure_lossy_run: LossyRun) -> None:
+    """The secure profile over 30 % loss and 200 ms: the onboards join over their radios
+    with their own certificates, and no sample is below r_s. The patrol itself does not go
+    on (TLS over TCP only: docs/limitations.md), so only safety is asserted here."""
+    rep, figures = secure_lossy_run.rep, secure_lossy_run.figures
+    assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
+    assert rep.time_below_r_s == 0.0, figures
+    assert all(n >= 1 for n in secure_lossy_run.per_uav.values()), figures
+    for u, c in secure_lossy_run.counters.items():
+        for way in ("a->b", "b->a"):
+            got = c[way]["dropped"] / max(1, c[way]["received"])
+            assert 0.2 < got < 0.4, (u, way, figures)

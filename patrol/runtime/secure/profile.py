@@ -23,12 +23,15 @@ router: peers would link to each other directly and bypass the router's ACL.
 
 A lossy radio in this profile: the real-time streams are best effort
 (patrol.runtime.zenoh_config.stream_qos), but TLS over TCP is the only link, so they
-wait behind every lost segment. The insecure radio set-up's second link, plain UDP
-(README "Reliability", "Network faults"), would carry poses and targets
-unauthenticated around TLS, so this profile opens none; Zenoh offers no DTLS, and its
-QUIC datagrams (``quic/...?mixed_rel=1``, TLS 1.3) are congestion controlled and
-queued for seconds at 30 % loss. Under 30 % loss the secure profile's patrol therefore
-holds, safely, as in README "Known limitations".
+wait behind every lost segment, and the onboards, clients of the router over their
+radios, hold. The insecure radio set-up's second link, plain UDP (README
+"Reliability", "Network faults"), would carry poses and targets unauthenticated
+around TLS, so this profile opens none. Zenoh offers no DTLS, and its QUIC links (one
+stream, a stream per priority, datagrams beside a stream or beside TLS) are congestion
+controlled by QUIC with no setting in Zenoh: random loss on a radio reads as congestion,
+the window collapses and samples queue behind it, later than over TLS
+(``benchmarks/netfaults.py --secure --link``, ``benchmarks/radio_links.py``). Under
+heavy loss the secure profile's patrol therefore holds, safely (docs/limitations.md).
 """
 
 from __future__ import annotations
