@@ -207,7 +207,10 @@ def secure_team(
     UAV's vehicle traffic (the clock, its state, its commands: the sim stands in for
     the vehicle) crosses its radio too; the vehicle buses are not used. `link`: the
     profile's link (``SECURE_LINKS``); `faults` as in ``team``."""
-    g = net.exec_prefix(None)
+    # a runs folder of the team's own: a secure process given no --connect joins the only
+    # ``patrol up`` on this machine (patrol.runtime.runs), and other runs may be flying
+    private = ["env", f"PATROL_RUNS_DIR={tmp / 'runs'}"]
+    g = [*net.exec_prefix(None), *private]
     root = secure_profile(tmp / "secure", net, link)
     t = Team(net, tmp, tmp / "run.mcap")
     sc = ["--scenario", scenario]
@@ -224,7 +227,14 @@ def secure_team(
         )
         for u in UAVS:
             t.procs[f"onboard {u}"] = Proc(
-                tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *sec, prefix=net.exec_prefix(u)
+                tmp,
+                f"onboard {u}",
+                "onboard",
+                *sc,
+                "--uav",
+                u,
+                *sec,
+                prefix=[*net.exec_prefix(u), *private],
             )
         tokens = [wire.alive_key("onboard", u) for u in UAVS]
         watch = str(root / WATCHER / "zenoh.json5")
