@@ -127,6 +127,146 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
     return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
 
 
+# The secure profile's links to the router (``secure_profile``): "tls" is the profile as
+# ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same certificates,
+# in its place or beside it, for comparison (benchmarks/netfaults.py --secure --link).
+# Each is the links' endpoint suffixes ``PROTO/...:PORT`` + metadata; two links make one
+# Zenoh transport of two links (multilink), picked per message by its reliability.
+SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
+    "tls": (("tls", ""),),
+    "quic": (("quic", ""),),  # one stream
+    "quic-mixed": (("quic", "?mixed_rel=1"),),  # reliable on a stream, best effort datagrams
+    "quic-multistream": (("quic", "?multistream=1;mixed_rel=1"),),  # a stream per priority
+    # reliable over TLS, best effort in QUIC datagrams (the insecure radio's TCP + UDP)
+    "tls+quic-datagram": (("tls", "?rel=1"), ("quic", "?rel=0")),
+}
+WATCHER = "watch"  # an identity of the test's own: it may watch liveliness tokens
+
+
+def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
+    """A secure profile for the namespaces (patrol.runtime.secure.profile): the ground's
+    router listens on every address of the ground namespace (its loopback and each
+    radio); each UAV's identity connects to it over that UAV's radio, with the links of
+    `link` (``SECURE_LINKS``); the ground's processes over the ground's loopback, with the
+    first of them."""
+    from patrol.runtime.secure.acl import Grants
+    from patrol.runtime.secure.profile import CONFIG, init
+
+    hosts = ["localhost", "127.0.0.1", *(f"10.0.{k}.1" for k in net.index.values())]
+    extra = {WATCHER: Grants(alive=(wire.ALL_ALIVE,))}
+    init(root, net.uavs, router_hosts=hosts, extra=extra)
+    links = SECURE_LINKS[link]
+    port = netns.ROUTER_PORT
+
+    def endpoints(host: str, which: tuple[tuple[str, str], ...]) -> list[str]:
+        return [f"{proto}/{host}:{port}{meta}" for proto, meta in which]
+
+    for d in root.iterdir():
+        path = d / CONFIG
+        if not path.is_file():
+            continue
+        header, body = path.read_text().split("\n", 1)
+        cfg = json.loads(body)
+        cfg["transport"]["link"]["protocols"] = sorted({proto for proto, _ in links})
+        cfg["transport"].setdefault("unicast", {})["max_links"] = len(links)
+        if d.name == "router":
+            cfg["listen"]["endpoints"] = endpoints("0.0.0.0", links)
+        elif d.name in net.index:
+            # a client connects to one endpoint, or to every locator of an allOf group
+            radio = endpoints(f"10.0.{net.index[d.name]}.1", links)
+            group = {"strategy": "allOf", "locators": radio}
+            cfg["connect"]["endpoints"] = [group] if len(radio) > 1 else radio
+        else:
+            cfg["connect"]["endpoints"] = endpoints("localhost", links[:1])
+        path.write_text(header + "\n" + json.dumps(cfg, indent=2) + "\n")
+    return root
+
+
+# ALIVE in the secure profile: a session of the watcher's identity (argv[1]: its config)
+ALIVE_SECURE = ALIVE.replace(
+    """cfg = zenoh.Config()
+cfg.insert_json5("mode", '"client"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))""",
+    "cfg = zenoh.Config.from_file(sys.argv[1])",
+)
+
+
+@contextmanager
+def secure_team(
+    tmp: Path,
+    net: netns.Net,
+    duration: float,
+    scenario: str = SCENARIO,
+    link: str = "tls",
+    faults: tuple[float, float] = (0.0, 0.0),
+) -> Iterator[Team]:
+    """The team of ``team`` in the secure profile (docs/how-to/secure.md): the ground's
+    router with mTLS and the ACL, and every process a client of it with its own
+    identity, the onboards over their radios. The profile has no router per UAV, so a
+    UAV's vehicle traffic (the clock, its state, its commands: the sim stands in for
+    the vehicle) crosses its radio too; the vehicle buses are not used. `link`: the
+    profile's link (``SECURE_LINKS``); `faults` as in ``team``."""
+    # a runs folder of the team's own: a secure process given no --connect joins the only
+    # ``patrol up`` on this machine (patrol.runtime.runs), and other runs may be flying
+    private = ["env", f"PATROL_RUNS_DIR={tmp / 'runs'}"]
+    g = [*net.exec_prefix(None), *private]
+    root = secure_profile(tmp / "secure", net, link)
+    t = Team(net, tmp, tmp / "run.mcap")
+    sc = ["--scenario", scenario]
+    try:
+        router_cfg = str(root / "router" / "zenoh.json5")
+        t.procs["router"] = Proc(
+            tmp, "router", "patrol.cli", "router", "--zenoh-config", router_cfg, prefix=g
+        )
+        wait_for(lambda: "listening on" in t.procs["router"].stderr(), "the router")
+        sec = ["--secure", str(root)]
+        t.procs["planner"] = Proc(tmp, "planner", "planner", *sc, *sec, prefix=g)
+        t.procs["recorder"] = Proc(
+            tmp, "recorder", "recorder", *sc, *sec, "--log", str(t.log_path), prefix=g
+        )
+        for u in UAVS:
+            t.procs[f"onboard {u}"] = Proc(
+                tmp,
+                f"onboard {u}",
+                "onboard",
+                *sc,
+                "--uav",
+                u,
+                *sec,
+                prefix=[*net.exec_prefix(u), *private],
+            )
+        tokens = [wire.alive_key("onboard", u) for u in UAVS]
+        watch = str(root / WATCHER / "zenoh.json5")
+        heard = subprocess.run(
+            [*g, sys.executable, "-c", ALIVE_SECURE, watch, str(DEADLINE), *tokens],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE * 2,
+        )
+        assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
+        for u in UAVS:
+            net.set_radio(u, *faults)
+        waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
+        waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
+        t.procs["sim"] = Proc(
+            tmp,
+            "sim",
+            "sim",
+            *sc,
+            *sec,
+            *("--speedup", "1", "--duration", str(duration)),
+            *waits,
+            prefix=g,
+        )
+        yield t
+    finally:
+        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder", "router"]
+        for name in order:
+            if name in t.procs:
+                t.procs[name].stop()
+
+
 @contextmanager
 def team(
     tmp: Path,
@@ -414,16 +554,25 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
     """30 % loss and 200 ms delay each way on every UAV's radio for a short patrol
     (benchmarks/netfaults.py runs the issue's 600 s)."""
     tmp = tmp_path_factory.mktemp("lossy")
-    duration = LOSSY_DURATION
-    with netns.net(UAVS) as net, team(tmp, net, duration=duration, faults=(0.3, 0.2)) as t:
-        until(
-            t,
-            lambda: t.procs["sim"].p.poll() is not None,
-            "the sim to run its duration",
-            timeout=duration * 3 + DEADLINE,
-            may_end="sim",
-        )
-        counters = {u: net.radio_counters(u) for u in UAVS}
+    with netns.net(UAVS) as net, team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        counters = fly(t, LOSSY_DURATION)
+    return lossy_figures(t, counters)
+
+
+def fly(t: Team, duration: float) -> dict[str, Any]:
+    """Wait for the sim to run its `duration`; the radios' counters then."""
+    until(
+        t,
+        lambda: t.procs["sim"].p.poll() is not None,
+        "the sim to run its duration",
+        timeout=duration * 3 + DEADLINE,
+        may_end="sim",
+    )
+    return {u: t.net.radio_counters(u) for u in UAVS}
+
+
+def lossy_figures(t: Team, counters: dict[str, Any]) -> LossyRun:
+    """The figures of a finished lossy run, from its log."""
     rep = separation(t.log_path)
     recs = [x.msg for x in report.load(t.log_path).records if isinstance(x.msg, wire.Assignment)]
     per_uav = {u: len([a for a in recs if a.uav == u]) for u in UAVS}
@@ -484,3 +633,27 @@ def test_namespaces_and_radios_go_on_close() -> None:
         assert links and all(p.poll() is None for p in links)
     assert netns.leftover(prefix) == []
     assert all(p.poll() is not None for p in links)
+
+
+@pytest.fixture(scope="module")
+def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+    """The lossy run in the secure profile (``secure_team``): 30 % loss and 200 ms delay
+    each way on every radio, TLS links, mTLS and the router's ACL."""
+    tmp = tmp_path_factory.mktemp("secure-lossy")
+    with netns.net(UAVS) as net, secure_team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        counters = fly(t, LOSSY_DURATION)
+    return lossy_figures(t, counters)
+
+
+def test_secure_profile_over_lossy_radios_keeps_separation(secure_lossy_run: LossyRun) -> None:
+    """The secure profile over 30 % loss and 200 ms: the onboards join over their radios
+    with their own certificates, and no sample is below r_s. The patrol itself does not go
+    on (TLS over TCP only: docs/limitations.md), so only safety is asserted here."""
+    rep, figures = secure_lossy_run.rep, secure_lossy_run.figures
+    assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
+    assert rep.time_below_r_s == 0.0, figures
+    assert all(n >= 1 for n in secure_lossy_run.per_uav.values()), figures
+    for u, c in secure_lossy_run.counters.items():
+        for way in ("a->b", "b->a"):
+            got = c[way]["dropped"] / max(1, c[way]["received"])
+            assert 0.2 < got < 0.4, (u, way, figures)
