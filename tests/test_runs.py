@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from patrol.runtime import runs
+from patrol.runtime import runs, zenoh_config
 
 
 @pytest.fixture(autouse=True)
@@ -64,3 +64,14 @@ def test_a_half_written_file_is_not_a_run(runs_dir: Path) -> None:
     runs.folder()
     (runs_dir / "junk.json").write_text("{not json")
     assert runs.running() == []
+
+
+def test_a_secure_process_never_joins_a_run_without_the_profile() -> None:
+    """A recorder given --secure DIR and no endpoint, on a machine where a development
+    `patrol up` flies, connects as its profile says, not in plain TCP to that run's hub."""
+    bus = zenoh_config.BusConfig(secure="profile")
+    with runs.registered(_run("1a2b3c4d", "tcp/127.0.0.1:40001")):
+        assert runs.join(bus, None, named=False) == (bus, None)
+        plain = zenoh_config.BusConfig()
+        joined, run = runs.join(plain, None, named=False)
+        assert run is not None and joined.connect == ("tcp/127.0.0.1:40001",)

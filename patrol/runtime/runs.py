@@ -124,6 +124,7 @@ def join(bus: BusConfig, name: str | None, named: bool = True) -> tuple[BusConfi
     connect to or to listen on) or a Zenoh config file; else the run `name` names, or the
     only one running, on its hub; else the bus as given (the default hub).
 
+    A bus with a secure profile never joins a run without one (the profile's endpoints).
     RunsError for several runs and none named, a secure run joined without ``--secure``,
     and, with `named` (``patrol op --run``), a name that is no run here; without it (the
     processes' ``--run``, which also selects the clock to follow) such a name is a run
@@ -137,6 +138,10 @@ def join(bus: BusConfig, name: str | None, named: bool = True) -> tuple[BusConfi
             raise
         return bus, None
     if run is None:
+        return bus, None
+    if bus.secure and not run.secure:
+        # a process of a secure profile connects as its profile says, never in plain TCP
+        # to a development run's hub
         return bus, None
     if run.secure and not bus.secure:
         raise RunsError(f"run {run.run} is secure (hub {run.hub}): join it with --secure DIR")
