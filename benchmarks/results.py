@@ -183,6 +183,22 @@ def read_team_batch(out: str) -> Figures:
     return figs
 
 
+def read_liveness(out: str) -> Figures:
+    d = _json(out)
+    figs: Figures = {}
+    for n, r in d.items():
+        figs[f"n{n}.stuck"] = str(r["stuck"])
+        figs[f"n{n}.runs"] = str(r["runs"])
+        figs[f"n{n}.los"] = str(r["los"])
+        figs[f"n{n}.min_sep"] = _m(r["min_sep"])
+    figs["stuck"] = str(sum(r["stuck"] for r in d.values()))
+    figs["runs"] = str(sum(r["runs"] for r in d.values()))
+    figs["los"] = str(sum(r["los"] for r in d.values()))
+    figs["min_sep"] = _m(min(r["min_sep"] for r in d.values()))
+    figs["sizes"] = ", ".join(d)
+    return figs
+
+
 def read_evaluate(out: str) -> Figures:
     d = _json(out)
     figs: Figures = {}
@@ -289,6 +305,16 @@ ENTRIES: tuple[Entry, ...] = (
         read_team_batch,
         "default: {default.collisions} collisions, {default.los} below r_s, min sep "
         "{default.min_sep}, {default.stuck} stuck of {default.runs}",
+    ),
+    Entry(
+        "team_liveness",
+        "Teams",
+        "teams of 4 to 100 UAVs, 5 seeds of a swap, a convergence and a random crossing each, "
+        "3 rad/s, default configuration",
+        "python benchmarks/team_liveness.py",
+        read_liveness,
+        "{stuck} stuck of {runs} runs (N = {sizes}), {los} below r_s, min sep {min_sep}; "
+        "N = 100: {n100.stuck} stuck of {n100.runs}",
     ),
     Entry(
         "evaluate_paper",
