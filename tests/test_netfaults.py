@@ -192,6 +192,19 @@ cfg.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))""",
 )
 
 
+def _radios_then_sim(
+    t: Team, faults: tuple[float, float], duration: float, *args: str, prefix: list[str]
+) -> None:
+    """The radios' faults set, then the sim at speed-up 1, its clock held until the
+    onboards, the planner and the recorder are up."""
+    for u in UAVS:
+        t.net.set_radio(u, *faults)
+    waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
+    waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
+    run = ("--speedup", "1", "--duration", str(duration))
+    t.procs["sim"] = Proc(t.tmp, "sim", "sim", *args, *run, *waits, prefix=prefix)
+
+
 @contextmanager
 def secure_team(
     tmp: Path,
@@ -245,20 +258,7 @@ def secure_team(
             timeout=DEADLINE * 2,
         )
         assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
-        for u in UAVS:
-            net.set_radio(u, *faults)
-        waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
-        waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
-        t.procs["sim"] = Proc(
-            tmp,
-            "sim",
-            "sim",
-            *sc,
-            *sec,
-            *("--speedup", "1", "--duration", str(duration)),
-            *waits,
-            prefix=g,
-        )
+        _radios_then_sim(t, faults, duration, *sc, *sec, prefix=g)
         yield t
     finally:
         order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder", "router"]
@@ -339,22 +339,9 @@ def team(
         assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
         if udp:
             net.links(DEADLINE)
-        for u in UAVS:
-            net.set_radio(u, *faults)
-        waits = [a for u in UAVS for a in ("--wait", f"onboard/{u}")]
-        waits += ["--wait", "planner/planner", "--wait", "recorder/recorder"]
         bus = ["--listen", net.sim_listen(), "--connect", net.router_local()]
         bus += [a for u in UAVS for a in ("--connect", net.sim_bus(u))]
-        t.procs["sim"] = Proc(
-            tmp,
-            "sim",
-            "sim",
-            *sc,
-            *bus,
-            *("--speedup", "1", "--duration", str(duration)),
-            *waits,
-            prefix=g,
-        )
+        _radios_then_sim(t, faults, duration, *sc, *bus, prefix=g)
         yield t
     finally:
         # the sim first (the clock stops), the recorder last (it finalises the log)
