@@ -23,7 +23,9 @@ faster than its speed-up (it re-bases its schedule when late, sim/node.py), so a
 is never ahead of the reference but for the jitter of its delivery. A tick ahead of it
 raises the reference by as much and spends that much *credit*; a tick behind it (late, or
 a sim that fell behind) lowers the reference by at most the sim time it advanced and
-earns that back, up to ``JUMP_SHARE`` x ``tolerance``. So a ratchet of forged ticks, each
+earns that back, up to ``JUMP_SHARE`` x ``tolerance`` (and comes back no further than
+that: a reader starved for a while, whose ticks were late because it was, would otherwise
+lag the present clock by more than its credit and refuse it). So a ratchet of forged ticks, each
 just inside the tolerance, moves time by the credit once, and then only as fast as the
 real clock: never more than half a tolerance ahead of it (real stamps still pass). A tick
 that is not newer than the newest changes nothing, and a late tick does not drag the
@@ -112,8 +114,11 @@ class _Timeline:
         if rise > 0.0:
             self.credit -= rise
             self.offset += rise
-        else:  # late: the reference comes back by at most the sim time the clock moved
-            back = min(-rise, moved, max(0.0, wall - self.wall) * self.speedup)
+        else:  # late: the reference comes back by at most the sim time the clock moved,
+            # and by no more credit than it can earn: a reader that was starved (its ticks
+            # late because it was) must not lag the present clock by more than its credit
+            lag = max(0.0, wall - self.wall) * self.speedup
+            back = min(-rise, moved, lag, cap - self.credit)
             self.offset -= back
             self.credit = min(cap, self.credit + back)
         self.advances.append(moved)
