@@ -273,3 +273,28 @@ def test_a_burst_of_forged_ticks_between_two_real_ones_is_not_a_restarted_sim() 
         wall.t += 0.005
         t = round(t + 0.1, 6)
     assert c.latest < 100.0 and c.resyncs == 0
+
+
+def test_a_reader_starved_for_a_while_takes_the_present_clock_when_it_catches_up() -> None:
+    """Under load (the attack tests at 10x) a reader reads the ticks slower than they come:
+    they arrive late because the reader is, not the sim. Its reference must not sink below
+    the present clock by more than its credit, or every tick of the present is 'ahead'
+    and refused, and the onboards hover with no command."""
+    wall = Wall()
+    speedup = 10.0
+    c = ClockFollower(2.0, run="r", wall=wall)
+    for k in range(100):  # 0 .. 9.9 s at the clock's pace
+        assert c.on_tick(_tick(round(0.1 * k, 6), speedup)) is None
+        wall.t += 0.01
+    start = wall.t
+    for k in range(100, 150):  # starved: it reads the ticks a third as fast as they come
+        c.on_tick(_tick(round(0.1 * k, 6), speedup))
+        wall.t += 0.03
+    now = round(10.0 + (wall.t - start) * speedup, 1)  # where the sim is by now [s]
+    refused = []
+    for j in range(50):  # caught up: the present clock, at its pace
+        stamp = round(now + 0.1 * j, 6)
+        if c.on_tick(_tick(stamp, speedup)) is not None:
+            refused.append(stamp)
+        wall.t += 0.01
+    assert refused == [] and c.latest == round(now + 4.9, 6)
