@@ -117,8 +117,8 @@ class _Timeline:
         else:  # late: the reference comes back by at most the sim time the clock moved,
             # and by no more credit than it can earn: a reader that was starved (its ticks
             # late because it was) must not lag the present clock by more than its credit
-            lag = max(0.0, wall - self.wall) * self.speedup
-            back = min(-rise, moved, lag, cap - self.credit)
+            elapsed = max(0.0, wall - self.wall) * self.speedup  # [s] sim, since the newest
+            back = min(-rise, moved, elapsed, cap - self.credit)
             self.offset -= back
             self.credit = min(cap, self.credit + back)
         self.advances.append(moved)
