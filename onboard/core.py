@@ -125,7 +125,7 @@ from onboard.avoidance import (
     trigger_separation,
 )
 from onboard.guard import peer_problem, target_problem
-from onboard.neighbours import TeamView
+from onboard.neighbours import PeerTable, TeamView, table_of
 from patrol.geometry import (
     QUIET_MARGIN,
     SILENT_FLIGHT,
@@ -217,7 +217,7 @@ class Scan:
         self.order = order  # every obstacle peer (known, not landed), in id order
         self.stale = stale  # peers visited whose pose is stale or from the future
         # the filter's fresh peers within its reach, at now: their records (x, y [m],
-        # vx, vy [m/s]; OnboardCore._record)
+        # vx, vy [m/s]; the pool of OnboardCore._visit)
         self.near = near
         self.silent_near = silent_near  # its silent ones: x, y and the radius r [m]
         self.radii = radii  # [m] the uncertainty radius of every silent peer visited
@@ -231,7 +231,20 @@ class OnboardCore:
     def __init__(self, uav: str, params: OnboardParams) -> None:
         self.uav = uav
         self.p = params
-        self.peers: dict[str, Pose] = {}
+        # peer -> its latest pose (``peers``); a team view (on_team) whose poses are newer
+        # is held in _pending and written in only when something reads the dict, since the
+        # scan reads the view's table instead
+        self._peers: dict[str, Pose] = {}
+        self._pending: TeamView | None = None
+        # the ids of the last view on_team took while the peers were exactly its others:
+        # a view of the same ids is then taken lazily (_pending); None: not so
+        self._synced: tuple[str, ...] | None = None
+        # the peers as flat columns for the scan (onboard.neighbours), written by on_peer;
+        # dirty once the dict changed without it (a view), then rebuilt when next scanned
+        self._table = PeerTable()
+        self._table_dirty = False
+        self._rows_for: list[str] | None = None  # the order _order_rows was made for
+        self._order_rows: list[int] = []  # the table's row of each peer of that order
         # the obstacle peers' ids (not landed), sorted (the scan's order); None: redo
         self._order: list[str] | None = None
         self.departed: dict[str, float] = {}  # paper rule: peer -> sim time [s] its token went
@@ -264,9 +277,9 @@ class OnboardCore:
         self._held_from: float | None = None
         self._held_dist = math.inf
         self.held = False  # held by its peers (the status reason says so)
-        # peer -> its record for the velocity filter, filled in place by each scan that finds
-        # it within reach (orca.Line: the peer, then its half-plane)
-        self._records: dict[str, orca.Line] = {}
+        # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
+        # the scan fills the k-th with the k-th peer it finds within reach
+        self._pool: list[orca.Line] = []
         # [m^2] the velocity filter's reach (the scan), squared; -1 = off
         r = params.orca_radius
         self._reach_sq = (r + params.orca_horizon * 2.0 * params.speed) ** 2 if r > 0.0 else -1.0
@@ -281,10 +294,11 @@ class OnboardCore:
         """
         if pose.uav != self.uav:
             self._team = None
+            peers = self.peers
             if now is not None:
                 self._see(now)
                 old = pose.uav in self._old_timeline
-                last = None if old else self.peers.get(pose.uav)
+                last = None if old else peers.get(pose.uav)
                 why = peer_problem(last, pose, now, self.p)
                 if why is not None:
                     self.rejected_peers += 1
@@ -294,11 +308,24 @@ class OnboardCore:
                 if pose.stamp <= self.removed[pose.uav]:
                     return None  # sent before the operator removed it
                 del self.removed[pose.uav]  # a newer pose: it is there after all
-            if pose.uav not in self.peers:
-                self._order = None  # re-sorted at the next step
-            self.peers[pose.uav] = pose
+            if pose.uav not in peers:
+                self._order, self._synced = None, None  # re-sorted at the next step
+            peers[pose.uav] = pose
+            if not self._table_dirty:
+                self._table.put(pose)
             self.departed.pop(pose.uav, None)  # heard again: it is back
         return None
+
+    @property
+    def peers(self) -> dict[str, Pose]:
+        """Peer -> its latest pose (a pending team view written in first)."""
+        view = self._pending
+        if view is not None:
+            self._pending = None
+            peers = self._peers
+            peers.update(view.poses)
+            del peers[self.uav]
+        return self._peers
 
     def on_peer_left(self, uav: str, now: float) -> None:
         """The peer's liveliness token went away at sim time `now` [s] (see module docstring):
@@ -316,17 +343,22 @@ class OnboardCore:
             for pose in team.poses.values():
                 self.on_peer(pose)
             return
-        peers = self.peers
-        n = len(peers)
-        peers.update(team.poses)
-        del peers[self.uav]
-        if len(peers) != n:
-            self._order = None  # re-sorted at the next step
+        self._table_dirty = True
+        if self._synced is not None and self._synced == team.ids:
+            self._pending = team  # the same peers: written in when read (peers)
+        else:
+            peers = self.peers
+            n = len(peers)
+            peers.update(team.poses)
+            del peers[self.uav]
+            if len(peers) != n:
+                self._order = None  # re-sorted at the next step
+            # only while the peers are exactly the view's (none heard before and gone since)
+            self._synced = team.ids if len(peers) + 1 == len(team.ids) else None
         if self.departed:
             for pid in team.ids:
                 self.departed.pop(pid, None)  # heard again: it is back
-        # only while the peers are exactly the view's (none heard before and gone since)
-        self._team = (team, team.index[self.uav]) if len(peers) + 1 == len(team.ids) else None
+        self._team = (team, team.index[self.uav]) if self._synced is not None else None
 
     def scan_radius(self, own_speed: float, age: float, speed_max: float) -> float:
         """[m] The farthest a fresh peer (not silent) can be and still change a decision of
@@ -365,7 +397,7 @@ class OnboardCore:
         self.removed[uav] = stamp
         self._team = None
         if self.peers.pop(uav, None) is not None:
-            self._order = None
+            self._order, self._synced = None, None
         self.departed.pop(uav, None)
 
     def on_target(self, target: Target, now: float) -> str | None:
@@ -419,11 +451,12 @@ class OnboardCore:
         for pid in [d for d, t in self.departed.items() if now - t >= self.p.peer_forget]:
             del self.departed[pid]
             self.peers.pop(pid, None)
-            self._order = None
+            self._order, self._synced = None, None
 
-    def _to_visit(self, now: float, own: Pose, order: list[str]) -> list[str]:
-        """The peers the scan visits given a team view (on_team): all of ``order``, or
-        with a fresh view of this very pose those within scan_radius.
+    def _to_visit(self, now: float, own: Pose, team: tuple[TeamView, int]) -> list[int] | None:
+        """The rows of the team view's table (on_team, ``team``: it and this UAV's row) the
+        scan visits: with a fresh view of
+        this very pose those within scan_radius; None: every peer (the UAV's own table).
 
         Exact: every peer of a fresh view is fresh (one stamp: none silent, none stale);
         one beyond the radius adds no half-plane and no reaction-time trigger, and its
@@ -431,13 +464,11 @@ class OnboardCore:
         neither fires eq 18 nor keeps the emergency (both compare it with r_s and r_a;
         the escape itself looks at every known peer, its nearest too: _escape_from).
         """
-        assert self._team is not None
-        view, i = self._team
-        self._team = None  # a view is good for the step after it only
+        view, i = team
         age = now - view.stamp
         timeout = self.p.peer_timeout
         if age > timeout or -age > timeout or self.landed or view.poses.get(self.uav) is not own:
-            return order
+            return None
         # every row of the view asks with the fastest speed: one radius for the team (a
         # superset of this UAV's own, which is as exact)
         key = (view.speed_max, age)
@@ -445,18 +476,44 @@ class OnboardCore:
             self._scan_key, self._scan_r = key, self.scan_radius(key[0], age, key[0])
         return view.within(i, self._scan_r)
 
+    def _own_rows(self, order: list[str]) -> list[int]:
+        """The rows of the UAV's own table of the peers of ``order``, in its order; the
+        table rebuilt from ``peers`` first if a team view changed them."""
+        if self._table_dirty:
+            self._table = table_of(list(self.peers.values()))
+            self._table_dirty = False
+            self._rows_for = None
+        if self._rows_for is not order:
+            rows = self._table.rows
+            self._order_rows = [rows[pid] for pid in order]
+            self._rows_for = order
+        return self._order_rows
+
     def _scan(self, now: float, own: Pose) -> Scan:
-        """Visit the peers: each is fresh, stale or silent (module docstring); the fresh
-        ones within the velocity filter's reach, extrapolated to now from their stamps
-        (latency compensation), and the silent ones within it go to the filter; eq 18 is
-        tested on the smallest present separation or, with a reaction time, on the
-        smallest predicted within it (trigger_separation)."""
-        p = self.p
+        """Visit the peers (``_visit``): those of the team view within reach, or every
+        obstacle peer in id order (the UAV's own table)."""
         order = self._order  # the obstacle peers (known, not landed), in id order
         if order is None:  # a peer came, went or landed: sorted again
             landed = self.landed
             order = self._order = sorted(q for q in self.peers if q not in landed)
-        visit = order if self._team is None else self._to_visit(now, own, order)
+        team = self._team
+        self._team = None  # a view is good for the step after it only
+        if team is not None:
+            rows = self._to_visit(now, own, team)
+            if rows is not None:
+                return self._visit(now, own, order, team[0].table, rows)
+        rows = self._own_rows(order)  # first: it may rebuild the table
+        return self._visit(now, own, order, self._table, rows)
+
+    def _visit(
+        self, now: float, own: Pose, order: list[str], tab: PeerTable, rows: list[int]
+    ) -> Scan:
+        """The scan of the peers in ``rows`` of ``tab``: each is fresh, stale or silent
+        (module docstring); the fresh ones within the velocity filter's reach, extrapolated
+        to now from their stamps (latency compensation), and the silent ones within it go to
+        the filter; eq 18 is tested on the smallest present separation or, with a reaction
+        time, on the smallest predicted within it (trigger_separation)."""
+        p = self.p
         stale: list[str] = []
         near: list[orca.Line] = []
         silent_near: list[orca.Line] = []
@@ -464,7 +521,9 @@ class OnboardCore:
         soon = math.inf  # [m] smallest separation expected within the reaction time
         min_sep = math.inf  # [m] smallest present separation
         # the loop's constants in locals (it runs for every peer of every step)
-        peers, records = self.peers, self._records
+        pool = self._pool
+        k, npool = 0, len(pool)  # the next record of the pool, its size
+        xs, ys, vxs, vys, stamps, speeds = tab.x, tab.y, tab.vx, tab.vy, tab.stamp, tab.speed
         own_x, own_y, own_speed = own.x, own.y, own.speed
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
         # own velocity [m/s], as trigger_separation computes it
@@ -474,57 +533,52 @@ class OnboardCore:
         reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
         reach_sq = self._reach_sq  # reach**2, or -1 with the filter off
         r_s_eps = p.r_s + 1e-9
-        # math.hypot, cos and sin called by name: compiled by mypyc, cos and sin are C calls
-        for pid in visit:
-            peer = peers[pid]
-            px, py = peer.x, peer.y
+        # math.hypot called by name: compiled by mypyc it is a C call
+        for j in rows:
+            px, py = xs[j], ys[j]
             sep = math.hypot(px - own_x, py - own_y)
-            age = now - peer.stamp
+            age = now - stamps[j]
             if silent_cap > 0.0 and age > timeout:
                 # silent: hovering at its last position, somewhere within r of it
-                r = radii[pid] = silent_radius(age, p.peer_speed, silent_cap)
+                r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, silent_cap)
                 min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
                 if orca_r > 0.0 and sep < reach + r:
-                    silent_near.append(self._record(pid, px, py, 0.0, 0.0, r))
+                    if k == npool:
+                        pool.append(orca.Line())
+                        npool += 1
+                    silent_near.append(pool[k].peer(px, py, 0.0, 0.0, r))
+                    k += 1
                 if reaction_time > 0.0:
-                    them = (px, py, peer.heading, 0.0)
+                    them = (px, py, tab.heading[j], 0.0)
                     soon = min(soon, trigger_separation(own_motion, them, reaction_time) - r)
                 continue
             if sep < min_sep:
                 min_sep = sep
-            speed = peer.speed
+            vx, vy = vxs[j], vys[j]
             if age > timeout or -age > timeout:  # a pose from the future is suspect too
-                stale.append(pid)
+                stale.append(tab.ids[j])
                 if reaction_time <= 0.0:
                     continue
-                vx, vy = speed * math.cos(peer.heading), speed * math.sin(peer.heading)
             else:
-                vx, vy = speed * math.cos(peer.heading), speed * math.sin(peer.heading)
                 if sep * sep < reach_sq:
                     a = 0.0 if age < 0.0 else age  # max(age, 0.0)
-                    q = records.get(pid)
-                    if q is None:
-                        q = records[pid] = orca.Line()
-                    q.x, q.y, q.vx, q.vy = px + vx * a, py + vy * a, vx, vy
+                    if k == npool:
+                        pool.append(orca.Line())
+                        npool += 1
+                    q = pool[k]
+                    k += 1
+                    q.x, q.y, q.vx, q.vy, q.r = px + vx * a, py + vy * a, vx, vy, 0.0
                     near.append(q)
                 if reaction_time <= 0.0:
                     continue
             horizon = reaction_time + (0.0 if age < 0.0 else age)
-            if sep - (own_speed + speed) * horizon > r_s_eps:
+            if sep - (own_speed + speeds[j]) * horizon > r_s_eps:
                 continue  # cannot come within r_s in the horizon: same decision, cheaper
             # trigger_separation(own_motion, peer's, horizon), its velocities made once
             d = closest_separation(px - own_x, py - own_y, vx - own_vx, vy - own_vy, horizon)
             if d < soon:
                 soon = d
         return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
-
-    def _record(self, pid: str, x: float, y: float, vx: float, vy: float, r: float) -> orca.Line:
-        """Peer ``pid``'s record for the velocity filter, set to the peer at (x, y) [m]
-        flying (vx, vy) [m/s], with the extra radius r [m]."""
-        q = self._records.get(pid)
-        if q is None:
-            q = self._records[pid] = orca.Line()
-        return q.peer(x, y, vx, vy, r)
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:

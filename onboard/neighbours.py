@@ -15,11 +15,17 @@ The distances here are numpy's, which may differ from ``math.hypot`` in the last
 so they only select; the core recomputes the separation of every selected peer as
 before, and selects with a relative margin (``MARGIN``) far above that rounding.
 
+The poses themselves are held as a ``PeerTable``: one row per UAV, its fields in flat
+lists, with each velocity made once (the view's for every core of a tick, the onboard
+core's own for the poses it hears one at a time), so the scan reads floats by row and
+builds no object per peer.
+
 Positions [m, NED], squared distances [m^2]. Pure: numpy only, no I/O.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -33,6 +39,54 @@ from patrol.wire import Pose
 MARGIN = 1e-9
 
 
+class PeerTable:
+    """Poses as flat columns, one row per UAV (``rows`` maps its id to its row).
+
+    A plain class: compiled by mypyc its fields are native lists, read by index.
+    """
+
+    __slots__ = ("heading", "ids", "rows", "speed", "stamp", "vx", "vy", "x", "y")
+
+    def __init__(self) -> None:
+        self.ids: list[str] = []
+        self.rows: dict[str, int] = {}
+        self.x: list[float] = []  # [m]
+        self.y: list[float] = []
+        self.heading: list[float] = []  # [rad]
+        self.speed: list[float] = []  # [m/s]
+        self.vx: list[float] = []  # [m/s] speed (cos, sin)(heading)
+        self.vy: list[float] = []
+        self.stamp: list[float] = []  # [s]
+
+    def put(self, pose: Pose) -> int:
+        """Write ``pose`` into its UAV's row (a new row for a new UAV); returns the row."""
+        h, s = pose.heading, pose.speed
+        vx, vy = s * math.cos(h), s * math.sin(h)
+        row = self.rows.get(pose.uav)
+        if row is None:
+            row = self.rows[pose.uav] = len(self.ids)
+            self.ids.append(pose.uav)
+            self.x.append(pose.x)
+            self.y.append(pose.y)
+            self.heading.append(h)
+            self.speed.append(s)
+            self.vx.append(vx)
+            self.vy.append(vy)
+            self.stamp.append(pose.stamp)
+            return row
+        self.x[row], self.y[row], self.heading[row], self.speed[row] = pose.x, pose.y, h, s
+        self.vx[row], self.vy[row], self.stamp[row] = vx, vy, pose.stamp
+        return row
+
+
+def table_of(poses: Sequence[Pose]) -> PeerTable:
+    """The table of ``poses``, row i the i-th."""
+    table = PeerTable()
+    for pose in poses:
+        table.put(pose)
+    return table
+
+
 @dataclass(frozen=True, slots=True)
 class TeamView:
     """Every UAV's pose at ``stamp`` [s], in id order, with their squared distances."""
@@ -40,23 +94,23 @@ class TeamView:
     ids: tuple[str, ...]  # sorted, the order OnboardCore.step visits its peers in
     index: Mapping[str, int]  # id -> its position in ids
     poses: Mapping[str, Pose]  # every id's pose, each stamped ``stamp``
+    table: PeerTable  # the same poses, row i is ids[i]
     stamp: float  # [s]
     speed_max: float  # [m/s] the fastest pose's speed
     # (N, N): squared distance [m^2] between ids[i] and ids[j]; +inf on the diagonal
     d2: npt.NDArray[np.float64]
-    _within: dict[float, list[list[str]]] = field(default_factory=dict)  # radius -> rows
+    _within: dict[float, list[list[int]]] = field(default_factory=dict)  # radius -> rows
 
-    def within(self, i: int, radius: float) -> list[str]:
-        """The ids other than ids[i] closer than ``radius`` [m] to it (or at the margin),
-        in id order. One numpy pass for every row per radius asked (the cores of one
-        scenario ask the same)."""
+    def within(self, i: int, radius: float) -> list[int]:
+        """The indices other than i of the UAVs closer than ``radius`` [m] to ids[i] (or at
+        the margin), in id order. One numpy pass for every row per radius asked (the cores
+        of one scenario ask the same)."""
         rows = self._within.get(radius)
         if rows is None:
-            ids = self.ids
-            rows = [[] for _ in ids]
+            rows = [[] for _ in self.ids]
             hit_i, hit_j = np.nonzero(self.d2 < radius * radius * (1.0 + MARGIN))
             for a, b in zip(hit_i.tolist(), hit_j.tolist(), strict=True):
-                rows[a].append(ids[b])  # row-major: each row in id order
+                rows[a].append(b)  # row-major: each row in id order
             self._within[radius] = rows
         return rows[i]
 
@@ -75,8 +129,9 @@ def team_view(
     """The view of ``poses`` (one per id in ``ids``, sorted, each stamped ``stamp``);
     ``index`` maps each id to its position in ``ids``."""
     ps = [poses[u] for u in ids]
-    x = np.array([p.x for p in ps])
-    y = np.array([p.y for p in ps])
+    table = table_of(ps)
+    x = np.array(table.x)
+    y = np.array(table.y)
     dx = x[:, None] - x[None, :]
     dy = y[:, None] - y[None, :]
     d2 = dx * dx + dy * dy
@@ -85,7 +140,8 @@ def team_view(
         ids=tuple(ids),
         index=index,
         poses=poses,
+        table=table,
         stamp=stamp,
-        speed_max=max(p.speed for p in ps),
+        speed_max=max(table.speed),
         d2=d2,
     )

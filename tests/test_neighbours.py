@@ -130,7 +130,7 @@ def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
     view = team_view(srt, {u: i for i, u in enumerate(srt)}, poses, 0.0)
     for i, u in enumerate(srt):
         for radius in (0.5, 1.0, 2.8):
-            got = view.within(i, radius)
+            got = [srt[j] for j in view.within(i, radius)]
             assert got == sorted(got)
             for v in srt:
                 d = math.hypot(poses[u].x - poses[v].x, poses[u].y - poses[v].y)
