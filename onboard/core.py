@@ -225,6 +225,23 @@ class Scan:
         self.trigger = trigger  # [m] eq 18's separation: min_sep, or less within the reaction time
 
 
+class Own:
+    """The UAV's own pose for one step, each field read once, with its velocity.
+
+    A plain class: compiled by mypyc its fields are C doubles, while a Pose's (a msgspec
+    Struct) are Python attribute lookups, and the phases of a step read them often.
+    """
+
+    __slots__ = ("heading", "pose", "speed", "vx", "vy", "x", "y")
+
+    def __init__(self, pose: Pose) -> None:
+        self.pose = pose
+        self.x, self.y = pose.x, pose.y  # [m]
+        self.heading, self.speed = pose.heading, pose.speed  # [rad], [m/s]
+        self.vx = self.speed * math.cos(self.heading)  # [m/s]
+        self.vy = self.speed * math.sin(self.heading)
+
+
 class OnboardCore:
     """State of one UAV's onboard logic; ``step`` is a deterministic function of the inputs."""
 
@@ -277,6 +294,8 @@ class OnboardCore:
         self._held_from: float | None = None
         self._held_dist = math.inf
         self.held = False  # held by its peers (the status reason says so)
+        self._held_k = -1  # the whole seconds [s] of the held reason's text _held_text
+        self._held_text = ""
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
         # the scan fills the k-th with the k-th peer it finds within reach
         self._pool: list[orca.Line] = []
@@ -430,18 +449,19 @@ class OnboardCore:
         self._see(now)
         if self.departed:
             self._forget_departed(now)
-        scan = self._scan(now, own)
+        me = Own(own)
+        scan = self._scan(now, me)
         target_xy: Vec | None  # the point the status reports
         if self._emergency_rule(now, scan):
-            heading, speed, target_xy = self._escape_command(now, own, scan)
+            heading, speed, target_xy = self._escape_command(now, me, scan)
         else:
-            heading, speed, target_xy = self._nominal_command(now, own, scan.stale)
+            heading, speed, target_xy = self._nominal_command(now, me, scan.stale)
             if scan.near or scan.silent_near:  # both stay empty with the filter off
                 nominal = (heading, speed)
-                heading, speed = self._filter(own, heading, speed, scan)
-                self._held_rule(now, own, target_xy, (heading, speed) != nominal)
+                heading, speed = self._filter(me, heading, speed, scan)
+                self._held_rule(now, me, target_xy, (heading, speed) != nominal)
             else:
-                self._held_rule(now, own, target_xy, False)
+                self._held_rule(now, me, target_xy, False)
         cmd = Command(stamp=now, uav=self.uav, heading=heading, speed=speed)
         return cmd, self._status(now, target_xy)
 
@@ -453,7 +473,7 @@ class OnboardCore:
             self.peers.pop(pid, None)
             self._order, self._synced = None, None
 
-    def _to_visit(self, now: float, own: Pose, team: tuple[TeamView, int]) -> list[int] | None:
+    def _to_visit(self, now: float, own: Own, team: tuple[TeamView, int]) -> list[int] | None:
         """The rows of the team view's table (on_team, ``team``: it and this UAV's row) the
         scan visits: with a fresh view of
         this very pose those within scan_radius; None: every peer (the UAV's own table).
@@ -467,7 +487,12 @@ class OnboardCore:
         view, i = team
         age = now - view.stamp
         timeout = self.p.peer_timeout
-        if age > timeout or -age > timeout or self.landed or view.poses.get(self.uav) is not own:
+        if (
+            age > timeout
+            or -age > timeout
+            or self.landed
+            or view.poses.get(self.uav) is not own.pose
+        ):
             return None
         # every row of the view asks with the fastest speed: one radius for the team (a
         # superset of this UAV's own, which is as exact)
@@ -489,7 +514,7 @@ class OnboardCore:
             self._rows_for = order
         return self._order_rows
 
-    def _scan(self, now: float, own: Pose) -> Scan:
+    def _scan(self, now: float, own: Own) -> Scan:
         """Visit the peers (``_visit``): those of the team view within reach, or every
         obstacle peer in id order (the UAV's own table)."""
         order = self._order  # the obstacle peers (known, not landed), in id order
@@ -506,7 +531,7 @@ class OnboardCore:
         return self._visit(now, own, order, self._table, rows)
 
     def _visit(
-        self, now: float, own: Pose, order: list[str], tab: PeerTable, rows: list[int]
+        self, now: float, own: Own, order: list[str], tab: PeerTable, rows: list[int]
     ) -> Scan:
         """The scan of the peers in ``rows`` of ``tab``: each is fresh, stale or silent
         (module docstring); the fresh ones within the velocity filter's reach, extrapolated
@@ -526,8 +551,7 @@ class OnboardCore:
         xs, ys, vxs, vys, stamps, speeds = tab.x, tab.y, tab.vx, tab.vy, tab.stamp, tab.speed
         own_x, own_y, own_speed = own.x, own.y, own.speed
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
-        # own velocity [m/s], as trigger_separation computes it
-        own_vx, own_vy = own_speed * math.cos(own.heading), own_speed * math.sin(own.heading)
+        own_vx, own_vy = own.vx, own.vy  # [m/s] as trigger_separation computes it
         reaction_time, timeout, silent_cap = p.reaction_time, p.peer_timeout, p.silent_cap
         orca_r = p.orca_radius
         reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
@@ -613,7 +637,7 @@ class OnboardCore:
         return "transit", ""
 
     # phase 3: the command of the mode
-    def _escape_command(self, now: float, own: Pose, scan: Scan) -> tuple[float, float, Vec]:
+    def _escape_command(self, now: float, own: Own, scan: Scan) -> tuple[float, float, Vec]:
         """Emergency (heading [rad], speed [m/s], target point [m]): straight away from the
         peers _escape_from gives (eqs 19-20), turned escape_bias to the right (+ is
         clockwise in NED), or with ``escape_search`` the maximin command from there
@@ -646,7 +670,7 @@ class OnboardCore:
             (k[0], k[1], k[2]) for k in known if k[3] == nearest
         ]
 
-    def _escape_search(self, now: float, own: Pose, away: float, scan: Scan) -> tuple[float, float]:
+    def _escape_search(self, now: float, own: Own, away: float, scan: Scan) -> tuple[float, float]:
         """Emergency (heading [rad], speed [m/s]) by the maximin search (onboard.escape)
         from the heading ``away``, against every known peer extrapolated to now, a silent
         one scored less its radius."""
@@ -678,7 +702,7 @@ class OnboardCore:
         return heading, speed
 
     def _nominal_command(
-        self, now: float, own: Pose, stale: list[str]
+        self, now: float, own: Own, stale: list[str]
     ) -> tuple[float, float, Vec | None]:
         """Out of emergency (heading [rad], speed [m/s], target point [m] or None): a hold
         hovers on the present heading; yield and transit fly at V towards the planner's
@@ -692,7 +716,7 @@ class OnboardCore:
         return heading, self.p.speed, target_xy
 
     # phase 4: the velocity filter
-    def _filter(self, own: Pose, heading: float, speed: float, scan: Scan) -> tuple[float, float]:
+    def _filter(self, own: Own, heading: float, speed: float, scan: Scan) -> tuple[float, float]:
         """The velocity filter (onboard.orca) on the nominal command (heading [rad], speed
         [m/s]) against the scan's peers within its reach, the silent ones hovering
         obstacles kept ``orca_radius`` plus their radius away that take no part of the
@@ -711,7 +735,7 @@ class OnboardCore:
             or (silent and orca.in_static(pref, flown, silent, own_xy, r, tau))
         ):
             return heading, speed  # on no collision course at the filter's radius
-        own_v = (own.speed * math.cos(own.heading), own.speed * math.sin(own.heading))
+        own_v = (own.vx, own.vy)
         lines = orca.orca_lines(near, own_xy, own_v, r, tau, dt)
         if silent:
             lines = lines + orca.static_lines(silent, own_xy, own_v, r, tau, dt)
@@ -725,7 +749,7 @@ class OnboardCore:
         self.filtered += 1
         return orca.track(lines, v, own.heading, p.speed, p.turn_rate, dt, heading)
 
-    def _held_rule(self, now: float, own: Pose, target_xy: Vec | None, filtered: bool) -> None:
+    def _held_rule(self, now: float, own: Own, target_xy: Vec | None, filtered: bool) -> None:
         """The deadlock rule's test (module docstring, Held): held once the filter has changed
         every command for ``held_after`` [s] without the UAV getting HELD_PROGRESS [m] nearer
         its target. Reads only this UAV's own steps: a quiet stretch (unfiltered) ends it."""
@@ -736,9 +760,15 @@ class OnboardCore:
         dist = math.hypot(target_xy[0] - own.x, target_xy[1] - own.y)
         if self._held_from is None or dist < self._held_dist - HELD_PROGRESS:
             self._held_from, self._held_dist = now, dist  # a stretch starts, or progress
-        self.held = now - self._held_from >= p.held_after
+        held_for = now - self._held_from
+        self.held = held_for >= p.held_after
         if self.held:
-            self.reason = f"held by peers {now - self._held_from:.0f} s: detour right"
+            # the reason's text changes once a second: formatted then, not every step
+            k = round(held_for)
+            if k != self._held_k:
+                self._held_k = k
+                self._held_text = f"held by peers {held_for:.0f} s: detour right"
+            self.reason = self._held_text
 
     # phase 5: the status
     def _status(self, now: float, target_xy: Vec | None) -> Status | None:

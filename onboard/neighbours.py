@@ -107,10 +107,10 @@ class TeamView:
         of one scenario ask the same)."""
         rows = self._within.get(radius)
         if rows is None:
-            rows = [[] for _ in self.ids]
-            hit_i, hit_j = np.nonzero(self.d2 < radius * radius * (1.0 + MARGIN))
-            for a, b in zip(hit_i.tolist(), hit_j.tolist(), strict=True):
-                rows[a].append(b)  # row-major: each row in id order
+            hit = self.d2 < radius * radius * (1.0 + MARGIN)
+            cols: list[int] = np.nonzero(hit)[1].tolist()  # row-major: each row in id order
+            ends: list[int] = np.cumsum(hit.sum(axis=1)).tolist()
+            rows = [cols[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
             self._within[radius] = rows
         return rows[i]
 

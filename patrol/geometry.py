@@ -46,7 +46,19 @@ def silent_radius(age: float, speed: float, cap: float) -> float:
 
 def wrap(angle: float) -> float:
     """Angle [rad] wrapped to (-pi, pi]."""
-    a = math.fmod(angle + math.pi, 2.0 * math.pi)
+    x = angle + math.pi
+    two_pi = 2.0 * math.pi
+    # fmod(x, 2 pi), which is exact: for |x| < 4 pi it is x or x -+ 2 pi, and those
+    # differences are exact too (Sterbenz), so the same float without the call (mypyc
+    # has no native fmod; this runs several times a step)
+    if 0.0 <= x < two_pi or -two_pi < x < 0.0:
+        a = x
+    elif two_pi <= x < 2.0 * two_pi:
+        a = x - two_pi
+    elif -2.0 * two_pi < x <= -two_pi:
+        a = x + two_pi
+    else:
+        a = math.fmod(x, two_pi)
     if a <= 0.0:
         a += 2.0 * math.pi
     return a - math.pi
