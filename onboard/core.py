@@ -156,6 +156,10 @@ ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
 HELD_AFTER = 10.0  # [s]
 HELD_PROGRESS = 0.25  # [m]
 HELD_BIAS = math.radians(90.0)
+# relative margin on a squared distance [m^2] against a squared bound: x*x + y*y and
+# hypot(x, y)**2 differ by a few ulps (~1e-16 relative), so beyond it they agree which
+# side of the bound a peer is on (the scan computes the hypot only inside it)
+NEAR = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -557,13 +561,20 @@ class OnboardCore:
         reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
         reach_sq = self._reach_sq  # reach**2, or -1 with the filter off
         r_s_eps = p.r_s + 1e-9
-        # math.hypot called by name: compiled by mypyc it is a C call
+        # math.hypot only where its value decides (mypyc has no native hypot: a call costs
+        # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
+        # NEAR of a bound is on the same side of it as the hypot, so it decides alone
+        reach_in, reach_out = reach_sq * (1.0 - NEAR), reach_sq * (1.0 + NEAR)
+        closest = math.inf  # [m^2] the smallest d2 of a peer not silent (for min_sep)
+        seen = False  # some such peer had a d2 (not NaN)
         for j in rows:
             px, py = xs[j], ys[j]
-            sep = math.hypot(px - own_x, py - own_y)
+            dx, dy = px - own_x, py - own_y
+            d2 = dx * dx + dy * dy
             age = now - stamps[j]
             if silent_cap > 0.0 and age > timeout:
                 # silent: hovering at its last position, somewhere within r of it
+                sep = math.hypot(dx, dy)
                 r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, silent_cap)
                 min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
                 if orca_r > 0.0 and sep < reach + r:
@@ -576,15 +587,19 @@ class OnboardCore:
                     them = (px, py, tab.heading[j], 0.0)
                     soon = min(soon, trigger_separation(own_motion, them, reaction_time) - r)
                 continue
-            if sep < min_sep:
-                min_sep = sep
+            if d2 <= closest:
+                closest, seen = d2, True
             vx, vy = vxs[j], vys[j]
             if age > timeout or -age > timeout:  # a pose from the future is suspect too
                 stale.append(tab.ids[j])
                 if reaction_time <= 0.0:
                     continue
             else:
-                if sep * sep < reach_sq:
+                inside = d2 < reach_in
+                if not inside and not d2 > reach_out:  # at the bound: as hypot has it
+                    sep = math.hypot(dx, dy)
+                    inside = sep * sep < reach_sq
+                if inside:
                     a = 0.0 if age < 0.0 else age  # max(age, 0.0)
                     if k == npool:
                         pool.append(orca.Line())
@@ -596,13 +611,37 @@ class OnboardCore:
                 if reaction_time <= 0.0:
                     continue
             horizon = reaction_time + (0.0 if age < 0.0 else age)
-            if sep - (own_speed + speeds[j]) * horizon > r_s_eps:
+            bound = r_s_eps + (own_speed + speeds[j]) * horizon
+            if bound >= 0.0 and d2 > bound * bound * (1.0 + NEAR):
                 continue  # cannot come within r_s in the horizon: same decision, cheaper
+            if math.hypot(dx, dy) - (own_speed + speeds[j]) * horizon > r_s_eps:
+                continue
             # trigger_separation(own_motion, peer's, horizon), its velocities made once
-            d = closest_separation(px - own_x, py - own_y, vx - own_vx, vy - own_vy, horizon)
+            d = closest_separation(dx, dy, vx - own_vx, vy - own_vy, horizon)
             if d < soon:
                 soon = d
+        if seen:
+            min_sep = self._nearest(now, own, tab, rows, closest, min_sep)
         return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
+
+    def _nearest(
+        self, now: float, own: Own, tab: PeerTable, rows: list[int], closest: float, sep: float
+    ) -> float:
+        """The smallest of ``sep`` [m] and the hypot separation of the peers of ``rows``
+        not silent, given the smallest squared distance ``closest`` [m^2] among them: only
+        those within the margin NEAR of it can have the smallest hypot."""
+        p = self.p
+        xs, ys, stamps = tab.x, tab.y, tab.stamp
+        own_x, own_y = own.x, own.y
+        timeout, silent_cap = p.peer_timeout, p.silent_cap
+        limit = closest * (1.0 + NEAR)
+        for j in rows:
+            dx, dy = xs[j] - own_x, ys[j] - own_y
+            if dx * dx + dy * dy <= limit and not (silent_cap > 0.0 and now - stamps[j] > timeout):
+                d = math.hypot(dx, dy)
+                if d < sep:
+                    sep = d
+        return sep
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:
