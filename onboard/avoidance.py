@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Final
 
-_EPS = 1e-9  # [m] positions closer than this are treated as coincident
+_EPS: Final = 1e-9  # [m] positions closer than this are treated as coincident
 
 
 def escape_heading(

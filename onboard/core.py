@@ -114,6 +114,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -138,7 +139,7 @@ from patrol.geometry import (
 from patrol.wire import Command, Mode, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
-STATUS_PERIOD = 1.0  # [s] a status is re-sent at least this often
+STATUS_PERIOD: Final = 1.0  # [s] a status is re-sent at least this often
 # [rad] default escape bias (module docstring): 20 deg to the right of straight away
 ESCAPE_BIAS = math.radians(20.0)
 # Velocity filter (default mode, onboard.orca): it keeps 0.8 m = (r_s + r_a) / 2 plus
@@ -154,12 +155,12 @@ ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
 # The deadlock rule (module docstring, Held): a UAV filtered for HELD_AFTER with no
 # HELD_PROGRESS towards its target is held, and detours HELD_BIAS to the right
 HELD_AFTER = 10.0  # [s]
-HELD_PROGRESS = 0.25  # [m]
+HELD_PROGRESS: Final = 0.25  # [m]
 HELD_BIAS = math.radians(90.0)
 # relative margin on a squared distance [m^2] against a squared bound: x*x + y*y and
 # hypot(x, y)**2 differ by a few ulps (~1e-16 relative), so beyond it they agree which
 # side of the bound a peer is on (the scan computes the hypot only inside it)
-NEAR = 1e-9
+NEAR: Final = 1e-9
 
 
 @dataclass(frozen=True, slots=True)

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -237,7 +237,7 @@ def _wrap(angle: Arr, out: Arr) -> Arr:
 
 # from this many peers on, those that cannot be the nearest are dropped first: with
 # fewer, the pruning's own numpy calls cost more than the pass it shortens
-_PRUNE_FROM = 24
+_PRUNE_FROM: Final = 24
 
 
 def _contenders(

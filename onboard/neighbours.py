@@ -6,12 +6,13 @@ An onboard step looks at every known peer: its separation (eq 18 and the emergen
 r_a exit), its staleness, the velocity filter's reach and the reaction-time trigger.
 With N UAVs in one process (patrol.harness.inprocess) that is N (N - 1) peer visits in
 Python per control period, most of them for peers too far away to matter. Where every
-pose is known at once, one numpy pass gives all squared distances, and each
+pose is known at once, one pass gives all squared distances (numpy's from NUMPY_FROM
+UAVs, a loop over the pairs below, with the same float operations), and each
 OnboardCore (``on_team``) then visits only the peers within the radius its own rules
 can reach (``OnboardCore.scan_radius``); the others provably change no decision (the
 argument is on ``OnboardCore.step``).
 
-The distances here are numpy's, which may differ from ``math.hypot`` in the last bit,
+The squared distances here may differ from ``math.hypot``'s squared in the last bit,
 so they only select; the core recomputes the separation of every selected peer as
 before, and selects with a relative margin (``MARGIN``) far above that rounding.
 
@@ -28,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +38,10 @@ from patrol.wire import Pose
 
 # relative margin on a squared radius: numpy's x*x + y*y and hypot(x, y)**2 differ by a
 # few ulps (~1e-16 relative); a peer this close to the edge is simply visited
-MARGIN = 1e-9
+MARGIN: Final = 1e-9
+# From this many UAVs the view's distances are one numpy pass; below it a plain loop over
+# the pairs costs less than numpy's calls (compiled, and about as much in pure Python)
+NUMPY_FROM: Final = 32
 
 
 class PeerTable:
@@ -97,30 +102,55 @@ class TeamView:
     table: PeerTable  # the same poses, row i is ids[i]
     stamp: float  # [s]
     speed_max: float  # [m/s] the fastest pose's speed
-    # (N, N): squared distance [m^2] between ids[i] and ids[j]; +inf on the diagonal
-    d2: npt.NDArray[np.float64]
+    # (N, N): squared distance [m^2] between ids[i] and ids[j], +inf on the diagonal; None
+    # below NUMPY_FROM UAVs, where the pairs are visited in a plain loop instead
+    d2: npt.NDArray[np.float64] | None
     _within: dict[float, list[list[int]]] = field(default_factory=dict)  # radius -> rows
 
     def within(self, i: int, radius: float) -> list[int]:
         """The indices other than i of the UAVs closer than ``radius`` [m] to ids[i] (or at
-        the margin), in id order. One numpy pass for every row per radius asked (the cores
-        of one scenario ask the same)."""
+        the margin), in id order. One pass for every row per radius asked (the cores of
+        one scenario ask the same)."""
         rows = self._within.get(radius)
         if rows is None:
-            hit = self.d2 < radius * radius * (1.0 + MARGIN)
-            cols: list[int] = np.nonzero(hit)[1].tolist()  # row-major: each row in id order
-            ends: list[int] = np.cumsum(hit.sum(axis=1)).tolist()
-            rows = [cols[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+            bound = radius * radius * (1.0 + MARGIN)
+            if self.d2 is None:
+                rows = [[] for _ in self.ids]
+                for a, b in self._pairs(bound):  # row-major: each row in id order
+                    rows[a].append(b)
+                    rows[b].append(a)
+            else:
+                hit = self.d2 < bound
+                cols: list[int] = np.nonzero(hit)[1].tolist()  # row-major: id order
+                ends: list[int] = np.cumsum(hit.sum(axis=1)).tolist()
+                rows = [cols[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
             self._within[radius] = rows
         return rows[i]
 
     def pairs_below(self, d2_max: float) -> list[tuple[int, int]]:
-        """Index pairs (i < j) whose squared distance is below ``d2_max`` (with the margin)."""
+        """Index pairs (i < j) whose squared distance is below ``d2_max`` (with the margin),
+        in row-major order."""
         bound = d2_max * (1.0 + MARGIN)
+        if self.d2 is None:
+            return self._pairs(bound)
         if not self.d2.min() < bound:  # the usual case: no pair beats it (one reduction)
             return []
         hit_i, hit_j = np.nonzero(np.triu(self.d2 < bound, 1))
         return list(zip(hit_i.tolist(), hit_j.tolist(), strict=True))
+
+    def _pairs(self, bound: float) -> list[tuple[int, int]]:
+        """The pairs (i < j) whose squared distance, as numpy's d2 has it (the same float
+        operations), is below ``bound`` [m^2], in row-major order."""
+        xs, ys = self.table.x, self.table.y
+        n = len(xs)
+        out: list[tuple[int, int]] = []
+        for a in range(n):
+            xa, ya = xs[a], ys[a]
+            for b in range(a + 1, n):
+                dx, dy = xa - xs[b], ya - ys[b]
+                if dx * dx + dy * dy < bound:
+                    out.append((a, b))
+        return out
 
 
 def team_view(
@@ -130,12 +160,14 @@ def team_view(
     ``index`` maps each id to its position in ``ids``."""
     ps = [poses[u] for u in ids]
     table = table_of(ps)
-    x = np.array(table.x)
-    y = np.array(table.y)
-    dx = x[:, None] - x[None, :]
-    dy = y[:, None] - y[None, :]
-    d2 = dx * dx + dy * dy
-    np.fill_diagonal(d2, np.inf)
+    d2 = None
+    if len(ps) >= NUMPY_FROM:
+        x = np.array(table.x)
+        y = np.array(table.y)
+        dx = x[:, None] - x[None, :]
+        dy = y[:, None] - y[None, :]
+        d2 = dx * dx + dy * dy
+        np.fill_diagonal(d2, np.inf)
     return TeamView(
         ids=tuple(ids),
         index=index,

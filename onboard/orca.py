@@ -49,10 +49,11 @@ Pure: no I/O.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from patrol.geometry import Vec, next_heading
 
-EPS = 1e-5  # RVO2's RVO_EPSILON
+EPS: Final = 1e-5  # RVO2's RVO_EPSILON
 
 
 class Line:
@@ -354,7 +355,7 @@ def rotate(v: Vec, angle: float) -> Vec:
     return (v[0] * c - v[1] * s, v[0] * s + v[1] * c)
 
 
-_RAY_SAMPLES = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
+_RAY_SAMPLES: Final = 20  # ray_speed's samples of [0, v_max] when no speed is feasible
 
 
 def ray_speed(lines: list[Line], heading: float, s_pref: float, v_max: float) -> float:

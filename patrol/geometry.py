@@ -8,18 +8,19 @@ harness that fast-forwards them, ask the same questions of the same code.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 Vec = tuple[float, float]
 # [m] the margin of every distance a core's quiet_until tests: a pass that grazes a
 # threshold must not be called quiet by a rounding error
-QUIET_MARGIN = 1e-6
+QUIET_MARGIN: Final = 1e-6
 # [s] how long a vehicle whose pose stream stopped may fly on before its own failsafe
 # hovers it: the longest of the sim's command timeout (1 s), the onboard's own hold when
 # the planner falls silent (target_timeout, 1.5 s) and ArduPilot's guided-mode command
 # timeout (GUID_TIMEOUT, 3 s). A silent vehicle's uncertainty radius (silent_radius) is
 # capped at the fastest vehicle's speed times this; a larger cap blocks more of a small
 # region for nothing.
-SILENT_FLIGHT = 3.0
+SILENT_FLIGHT: Final = 3.0
 
 
 def first_within(d: Vec, w: Vec, radius: float) -> float:

@@ -11,8 +11,10 @@ from __future__ import annotations
 import math
 
 import msgspec
+import numpy as np
 import pytest
 
+from onboard import neighbours
 from onboard.core import OnboardCore
 from onboard.core import params_from as onboard_params
 from onboard.neighbours import team_view
@@ -138,3 +140,34 @@ def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
                     assert v in got
                 if v == u:
                     assert v not in got
+
+
+def test_the_loop_over_pairs_selects_as_numpy_does() -> None:
+    """Below NUMPY_FROM UAVs the view visits the pairs in a loop: the same rows and pairs as
+    numpy's matrix, peers exactly on a radius included (a grid of 0.5 m)."""
+    n = neighbours.NUMPY_FROM
+    ids = sorted(f"uav{i:02d}" for i in range(n))
+    rng = np.random.default_rng(3)
+    xy = np.concatenate(
+        [rng.uniform(-4, 4, (n // 2, 2)), 0.5 * rng.integers(-6, 6, (n - n // 2, 2))]
+    )
+    poses = {
+        u: Pose(stamp=0.0, uav=u, x=float(x), y=float(y), heading=0.0, speed=0.0)
+        for u, (x, y) in zip(ids, xy, strict=True)
+    }
+    fast = team_view(ids, {u: i for i, u in enumerate(ids)}, poses, 0.0)
+    assert fast.d2 is not None
+    loop = neighbours.TeamView(
+        ids=fast.ids,
+        index=fast.index,
+        poses=fast.poses,
+        table=fast.table,
+        stamp=0.0,
+        speed_max=0.0,
+        d2=None,
+    )
+    for radius in (0.5, 1.0, 1.5, 2.8, 20.0):
+        for i in range(n):
+            assert loop.within(i, radius) == fast.within(i, radius)
+        assert loop.pairs_below(radius * radius) == fast.pairs_below(radius * radius)
+    assert fast.within(0, 20.0)  # the radii selected something
