@@ -128,9 +128,11 @@ from onboard.avoidance import (
 from onboard.guard import peer_problem, target_problem
 from onboard.neighbours import PeerTable, TeamView, table_of
 from patrol.geometry import (
+    NEAR,
     QUIET_MARGIN,
     SILENT_FLIGHT,
     Vec,
+    beyond,
     first_within,
     next_heading,
     silent_radius,
@@ -157,10 +159,6 @@ ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
 HELD_AFTER = 10.0  # [s]
 HELD_PROGRESS: Final = 0.25  # [m]
 HELD_BIAS = math.radians(90.0)
-# relative margin on a squared distance [m^2] against a squared bound: x*x + y*y and
-# hypot(x, y)**2 differ by a few ulps (~1e-16 relative), so beyond it they agree which
-# side of the bound a peer is on (the scan computes the hypot only inside it)
-NEAR: Final = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -492,12 +490,7 @@ class OnboardCore:
         view, i = team
         age = now - view.stamp
         timeout = self.p.peer_timeout
-        if (
-            age > timeout
-            or -age > timeout
-            or self.landed
-            or view.poses.get(self.uav) is not own.pose
-        ):
+        if age > timeout or -age > timeout or self.landed or view.by_row[i] is not own.pose:
             return None
         # every row of the view asks with the fastest speed: one radius for the team (a
         # superset of this UAV's own, which is as exact)
@@ -922,7 +915,7 @@ def track_heading(x: float, y: float, heading: float, target: Vec, tolerance: fl
     """Transit guidance from (x, y) [m]: head straight at the target; within the tolerance
     keep the heading (the planner reassigns at its waypoint tolerance, which is larger)."""
     dx, dy = target[0] - x, target[1] - y
-    if math.hypot(dx, dy) > tolerance:
+    if beyond(dx, dy, tolerance):
         return math.atan2(dy, dx)
     return heading
 

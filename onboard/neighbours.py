@@ -100,6 +100,7 @@ class TeamView:
     index: Mapping[str, int]  # id -> its position in ids
     poses: Mapping[str, Pose]  # every id's pose, each stamped ``stamp``
     table: PeerTable  # the same poses, row i is ids[i]
+    by_row: list[Pose]  # the same poses, the i-th ids[i]'s
     stamp: float  # [s]
     speed_max: float  # [m/s] the fastest pose's speed
     # (N, N): squared distance [m^2] between ids[i] and ids[j], +inf on the diagonal; None
@@ -115,10 +116,7 @@ class TeamView:
         if rows is None:
             bound = radius * radius * (1.0 + MARGIN)
             if self.d2 is None:
-                rows = [[] for _ in self.ids]
-                for a, b in self._pairs(bound):  # row-major: each row in id order
-                    rows[a].append(b)
-                    rows[b].append(a)
+                rows = self._rows(bound)
             else:
                 hit = self.d2 < bound
                 cols: list[int] = np.nonzero(hit)[1].tolist()  # row-major: id order
@@ -137,6 +135,22 @@ class TeamView:
             return []
         hit_i, hit_j = np.nonzero(np.triu(self.d2 < bound, 1))
         return list(zip(hit_i.tolist(), hit_j.tolist(), strict=True))
+
+    def _rows(self, bound: float) -> list[list[int]]:
+        """Each UAV's row of ``within``: the others whose squared distance, as numpy's d2
+        has it (the same float operations), is below ``bound`` [m^2], in id order."""
+        xs, ys = self.table.x, self.table.y
+        n = len(xs)
+        rows: list[list[int]] = [[] for _ in range(n)]
+        for a in range(n):
+            xa, ya = xs[a], ys[a]
+            row = rows[a]
+            for b in range(a + 1, n):  # pair (a, b) goes to row a now, to row b before b's own
+                dx, dy = xa - xs[b], ya - ys[b]
+                if dx * dx + dy * dy < bound:
+                    row.append(b)
+                    rows[b].append(a)
+        return rows
 
     def _pairs(self, bound: float) -> list[tuple[int, int]]:
         """The pairs (i < j) whose squared distance, as numpy's d2 has it (the same float
@@ -173,6 +187,7 @@ def team_view(
         index=index,
         poses=poses,
         table=table,
+        by_row=ps,
         stamp=stamp,
         speed_max=max(table.speed),
         d2=d2,

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from patrol.geometry import Vec, next_heading
+from patrol.geometry import Vec, beyond, next_heading
 
 EPS: Final = 1e-5  # RVO2's RVO_EPSILON
 
@@ -425,8 +425,7 @@ def track(
 
     ``psi`` is the present heading [rad]; ``next_heading`` the one after a period.
     """
-    n = math.hypot(v[0], v[1])
-    heading = math.atan2(v[1], v[0]) if n > 1e-9 else fallback_heading
+    heading = math.atan2(v[1], v[0]) if beyond(v[0], v[1], 1e-9) else fallback_heading
     psi_next = next_heading(psi, heading, turn_rate, dt)
     s_pref = v[0] * math.cos(psi_next) + v[1] * math.sin(psi_next)
     s = ray_speed(lines, psi_next, s_pref if s_pref > 0.0 else 0.0, v_max)

@@ -45,6 +45,26 @@ def silent_radius(age: float, speed: float, cap: float) -> float:
     return min(speed * max(age, 0.0), cap)
 
 
+# relative margin on a squared length [m^2] against a squared bound: x*x + y*y and
+# hypot(x, y)**2 differ by a few ulps (~1e-16 relative), so beyond it they agree which
+# side of the bound the vector is on (math.hypot, which mypyc cannot compile to a C call
+# and which costs as much as the rest of a peer's visit, is asked only inside it)
+NEAR: Final = 1e-9
+
+
+def beyond(dx: float, dy: float, bound: float) -> bool:
+    """``math.hypot(dx, dy) > bound`` [m], the same answer, mostly without the hypot."""
+    # a bound far below any length in use would square to a subnormal, whose rounding
+    # is coarser than the margin: then the hypot
+    if bound > 1e-150:
+        d2, b2 = dx * dx + dy * dy, bound * bound
+        if d2 > b2 * (1.0 + NEAR):
+            return True
+        if d2 < b2 * (1.0 - NEAR):
+            return False
+    return math.hypot(dx, dy) > bound
+
+
 def wrap(angle: float) -> float:
     """Angle [rad] wrapped to (-pi, pi]."""
     x = angle + math.pi

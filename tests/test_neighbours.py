@@ -162,6 +162,7 @@ def test_the_loop_over_pairs_selects_as_numpy_does() -> None:
         index=fast.index,
         poses=fast.poses,
         table=fast.table,
+        by_row=fast.by_row,
         stamp=0.0,
         speed_max=0.0,
         d2=None,

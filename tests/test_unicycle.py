@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from patrol.geometry import wrap
+from patrol.geometry import beyond, wrap
 from sim.unicycle import State, step
 
 
@@ -43,3 +43,39 @@ def test_wrap() -> None:
     assert wrap(3 * math.pi) == pytest.approx(math.pi)
     assert wrap(-math.pi) == pytest.approx(math.pi)
     assert wrap(0.5) == pytest.approx(0.5)
+
+
+def _wrap_by_fmod(angle: float) -> float:
+    """geometry.wrap as it was written with math.fmod (the oracle of its exact fast path)."""
+    a = math.fmod(angle + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def test_wrap_is_the_fmod_wrap_to_the_bit() -> None:
+    edges = [k * math.pi for k in range(-6, 7)]
+    angles = [0.0, -0.0, 1e-300, -1e-300, 5e300, -5e300, math.nan]
+    for e in edges:  # every float within 40 ulps of each multiple of pi
+        up = down = e
+        for _ in range(40):
+            up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+            angles += [up, down]
+    angles += [math.sin(k) * 13.0 for k in range(20000)]
+    for a in angles:
+        got, want = wrap(a), _wrap_by_fmod(a)
+        assert got == want or (math.isnan(got) and math.isnan(want)), a
+        assert math.copysign(1.0, got) == math.copysign(1.0, want) or math.isnan(got), a
+
+
+def test_beyond_answers_as_hypot_does_at_and_near_the_bound() -> None:
+    for k in range(-40, 10):
+        bound = 1.7**k
+        for scale in (1.0, 1.0 + 1e-16, 1.0 - 1e-16, 1.0 + 1e-12, 1.0 - 1e-12, 0.5, 2.0):
+            for angle in (0.0, 0.3, 1.0, 2.5, -2.0):
+                r = bound * scale
+                dx, dy = r * math.cos(angle), r * math.sin(angle)
+                assert beyond(dx, dy, bound) == (math.hypot(dx, dy) > bound), (dx, dy, bound)
+        for dx in (bound, math.nextafter(bound, 0.0), math.nextafter(bound, math.inf)):
+            assert beyond(dx, 0.0, bound) == (dx > bound)
+    assert not beyond(math.nan, 1.0, 1.0) and beyond(1.0, 1.0, -1.0) and not beyond(0, 0, 0)
