@@ -93,7 +93,7 @@ class Team:
         enc = team.swap(n, R_A)
         sc = team.team_scenario(paper, enc, "default", 1, TURN_RATE)
         self.ids = [v.id for v in sc.vehicles]
-        self.sorted = sorted(self.ids)
+        self.sorted = tuple(sorted(self.ids))  # as patrol.harness.inprocess keeps it
         self.index = {u: i for i, u in enumerate(self.sorted)}
         self.cores = {u: OnboardCore(u, onboard_params(sc, u, "default")) for u in self.ids}
         self.goals = {u: leg.goal for u, leg in zip(self.ids, enc.legs, strict=True)}

@@ -366,7 +366,8 @@ class OnboardCore:
                 self.on_peer(pose)
             return
         self._table_dirty = True
-        if self._synced is not None and self._synced == team.ids:
+        synced = self._synced
+        if synced is not None and (synced is team.ids or synced == team.ids):
             self._pending = team  # the same peers: written in when read (peers)
         else:
             peers = self.peers

@@ -391,18 +391,21 @@ def _least_violating_speed(lines: list[Line], cx: float, cy: float, v_max: float
     """ray_speed's infeasible case: of the samples s = v_max k / n (k = 0..n) the first
     whose largest violation max_i (b_i - s a_i) is smallest (by more than 1e-12)."""
     n = _RAY_SAMPLES
-    a_s = [ln.dx * cy - ln.dy * cx for ln in lines]
-    b_s = [ln.dx * ln.py - ln.dy * ln.px for ln in lines]
-    m = len(a_s)
+    first = lines[0]
+    a0, b0 = first.dx * cy - first.dy * cx, first.dx * first.py - first.dy * first.px
+    m = len(lines)
     best_s, best_v = 0.0, math.inf
     for k in range(n + 1):
         s = v_max * float(k) / float(n)
         bar = best_v - 1e-12  # a sample wins only below this
-        worst = b_s[0] - s * a_s[0]
-        # a violation at or above the bar loses: the rest cannot lower the maximum
+        worst = b0 - s * a0
+        # a violation at or above the bar loses: the rest cannot lower the maximum. a_i
+        # and b_i are made again from the line's fields (the same floats each time):
+        # compiled, that is cheaper than reading them back from a list
         i = 1
         while i < m and worst < bar:
-            w = b_s[i] - s * a_s[i]
+            ln = lines[i]
+            w = (ln.dx * ln.py - ln.dy * ln.px) - s * (ln.dx * cy - ln.dy * cx)
             if w > worst or w != w:  # max, and NaN as numpy's max takes it (it loses)
                 worst = w
             i += 1

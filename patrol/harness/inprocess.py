@@ -148,7 +148,9 @@ class InProcess:
         # the fixed team, built once: every pair (id order), and each UAV's peers
         self._pairs = [(a, b) for i, a in enumerate(self.ids) for b in self.ids[i + 1 :]]
         self._peers = {u: [v for v in self.ids if v != u] for u in self.ids}
-        self._sorted = sorted(self.ids)  # a TeamView's order (onboard.neighbours)
+        # a TeamView's order (onboard.neighbours); one tuple, so each view's ids are it and the
+        # cores see the same peers by identity (OnboardCore.on_team)
+        self._sorted = tuple(sorted(self.ids))
         self._index = {u: i for i, u in enumerate(self._sorted)}
         # the team view pays for its numpy pass from TEAM_VIEW_MIN UAVs; perturbed runs
         # hear delayed, dropped, noisy poses one by one
