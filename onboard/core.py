@@ -159,6 +159,9 @@ ESCAPE_HORIZON = 1.5  # [s] emergency search look-ahead
 HELD_AFTER = 10.0  # [s]
 HELD_PROGRESS: Final = 0.25  # [m]
 HELD_BIAS = math.radians(90.0)
+# a held UAV whose right detour leaves it less than this fraction of its speed tries the
+# left one too (OnboardCore._detour)
+HELD_STALL: Final = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -776,12 +779,26 @@ class OnboardCore:
         pref_ok = orca.satisfies(lines, pref)
         if pref_ok and orca.satisfies(lines, flown):
             return heading, speed  # inside every half-plane: the nominal command, unchanged
-        if not pref_ok:
-            # side preference (module docstring), or the detour of a held UAV (Held)
-            pref = orca.rotate(pref, p.held_bias if self.held else p.orca_bias)
-        v = orca.solve(lines, p.speed, pref)
+        if not pref_ok and self.held:
+            v = self._detour(lines, pref)
+        else:
+            if not pref_ok:
+                pref = orca.rotate(pref, p.orca_bias)  # side preference (module docstring)
+            v = orca.solve(lines, p.speed, pref)
         self.filtered += 1
         return orca.track(lines, v, own.heading, p.speed, p.turn_rate, dt, heading)
+
+    def _detour(self, lines: list[orca.Line], pref: Vec) -> Vec:
+        """A held UAV's velocity (module docstring, Held): ``pref`` turned ``held_bias`` to
+        the right; if the half-planes leave that detour less than HELD_STALL of the speed
+        (a UAV squeezed between two hovering peers, whose free side is its left), the
+        faster of it and the same turn to the left."""
+        p = self.p
+        v = orca.solve(lines, p.speed, orca.rotate(pref, p.held_bias))
+        if math.hypot(v[0], v[1]) >= HELD_STALL * p.speed:
+            return v
+        left = orca.solve(lines, p.speed, orca.rotate(pref, -p.held_bias))
+        return left if math.hypot(left[0], left[1]) > math.hypot(v[0], v[1]) else v
 
     def _held_rule(self, now: float, own: Own, target_xy: Vec | None, filtered: bool) -> None:
         """The deadlock rule's test (module docstring, Held): held once the filter has changed

@@ -143,3 +143,33 @@ def test_a_uav_held_by_its_peers_says_so_and_detours_right() -> None:
         assert min(math.hypot(s.x - q.x, s.y - q.y) for q in wall) > PAPER.r_s
     assert any(r.startswith("held by peers") for r in reasons), reasons
     assert core.held
+
+
+def test_a_held_uav_squeezed_on_its_right_detours_left() -> None:
+    """A UAV pinned between two hovering peers on its right (the 100-UAV swap's ring of
+    arrived UAVs: one squeezed between two of them) finds its right detour blocked: held,
+    it takes the left one (onboard.core, OnboardCore._detour) instead of hovering there."""
+    from onboard.core import HELD_AFTER, OnboardCore, params_from
+    from patrol.wire import Pose, Target
+
+    sc = team.team_scenario(PAPER, team.swap(4, PAPER.r_a), "default", seed=1, turn_rate=3.0)
+    core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
+    # its target 5 m north; the peers north-east and south-east, 0.8 m off (the filter's
+    # radius): free to the west only, the left of north in NED
+    pins = [
+        Pose(stamp=0.0, uav="uav2", x=0.55, y=0.58, heading=0.0, speed=0.0),
+        Pose(stamp=0.0, uav="uav3", x=-0.55, y=0.58, heading=0.0, speed=0.0),
+    ]
+    cmds = []
+    for k in range(round((HELD_AFTER + 1.0) / sc.dt)):
+        now = k * sc.dt
+        core.on_target(Target(stamp=now, uav="uav1", target=(5.0, 0.0), sector=0), now)
+        for q in pins:
+            core.on_peer(msgspec.structs.replace(q, stamp=now))
+        own = Pose(stamp=now, uav="uav1", x=0.0, y=0.0, heading=-math.pi / 2, speed=0.0)
+        cmds.append((core.step(now, own)[0], core.held))
+    before = [c for c, held in cmds if not held]
+    after = [c for c, held in cmds if held]
+    assert before and after, "held within the run"
+    assert before[-1].speed < 0.3  # slowed by the pins before (its right detour: a crawl)
+    assert after[-1].speed > 0.25 and abs(after[-1].heading + math.pi / 2) < 0.3  # west
