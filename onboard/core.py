@@ -161,7 +161,7 @@ HELD_PROGRESS: Final = 0.25  # [m]
 HELD_BIAS = math.radians(90.0)
 # a held UAV whose right detour leaves it less than this fraction of its speed tries the
 # left one too (OnboardCore._detour)
-HELD_STALL: Final = 0.1
+HELD_STALL: Final = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -563,8 +563,9 @@ class OnboardCore:
         # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
         # NEAR of a bound is on the same side of it as the hypot, so it decides alone
         reach_in, reach_out = reach_sq * (1.0 - NEAR), reach_sq * (1.0 + NEAR)
-        closest = math.inf  # [m^2] the smallest d2 of a peer not silent (for min_sep)
-        seen = False  # some such peer had a d2 (not NaN)
+        # [m^2] the smallest d2 of a peer not silent so far, and the margin above it: a peer
+        # beyond that cannot have the smallest hypot (min_sep), so its hypot is not asked
+        closest = closest_near = math.inf
         for j in rows:
             px, py = xs[j], ys[j]
             dx, dy = px - own_x, py - own_y
@@ -585,8 +586,12 @@ class OnboardCore:
                     them = (px, py, tab.heading[j], 0.0)
                     soon = min(soon, trigger_separation(own_motion, them, reaction_time) - r)
                 continue
-            if d2 <= closest:
-                closest, seen = d2, True
+            if d2 <= closest_near:
+                sep = math.hypot(dx, dy)
+                if sep < min_sep:
+                    min_sep = sep
+                if d2 < closest:
+                    closest, closest_near = d2, d2 * (1.0 + NEAR)
             vx, vy = vxs[j], vys[j]
             if age > timeout or -age > timeout:  # a pose from the future is suspect too
                 stale.append(tab.ids[j])
@@ -618,28 +623,7 @@ class OnboardCore:
             d = closest_separation(dx, dy, vx - own_vx, vy - own_vy, horizon)
             if d < soon:
                 soon = d
-        if seen:
-            min_sep = self._nearest(now, own, tab, rows, closest, min_sep)
         return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
-
-    def _nearest(
-        self, now: float, own: Own, tab: PeerTable, rows: list[int], closest: float, sep: float
-    ) -> float:
-        """The smallest of ``sep`` [m] and the hypot separation of the peers of ``rows``
-        not silent, given the smallest squared distance ``closest`` [m^2] among them: only
-        those within the margin NEAR of it can have the smallest hypot."""
-        p = self.p
-        xs, ys, stamps = tab.x, tab.y, tab.stamp
-        own_x, own_y = own.x, own.y
-        timeout, silent_cap = p.peer_timeout, p.silent_cap
-        limit = closest * (1.0 + NEAR)
-        for j in rows:
-            dx, dy = xs[j] - own_x, ys[j] - own_y
-            if dx * dx + dy * dy <= limit and not (silent_cap > 0.0 and now - stamps[j] > timeout):
-                d = math.hypot(dx, dy)
-                if d < sep:
-                    sep = d
-        return sep
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:

@@ -40,8 +40,9 @@ from patrol.wire import Pose
 # few ulps (~1e-16 relative); a peer this close to the edge is simply visited
 MARGIN: Final = 1e-9
 # From this many UAVs the view's distances are one numpy pass; below it a plain loop over
-# the pairs costs less than numpy's calls (compiled, and about as much in pure Python)
-NUMPY_FROM: Final = 32
+# the pairs. Compiled (patrol.runtime.native), the loop costs less than numpy's calls up to
+# about 32 UAVs; in pure Python numpy costs less from the smallest team that has a view
+NUMPY_FROM: Final = 32 if not __file__.endswith(".py") else 2
 
 
 class PeerTable:
@@ -85,10 +86,17 @@ class PeerTable:
 
 
 def table_of(poses: Sequence[Pose]) -> PeerTable:
-    """The table of ``poses``, row i the i-th."""
+    """The table of ``poses``, row i the i-th (as ``put`` writes them, a column at a time)."""
     table = PeerTable()
-    for pose in poses:
-        table.put(pose)
+    table.ids = [q.uav for q in poses]
+    table.rows = {u: i for i, u in enumerate(table.ids)}
+    table.x = [q.x for q in poses]
+    table.y = [q.y for q in poses]
+    table.heading = [q.heading for q in poses]
+    table.speed = [q.speed for q in poses]
+    table.vx = [q.speed * math.cos(q.heading) for q in poses]
+    table.vy = [q.speed * math.sin(q.heading) for q in poses]
+    table.stamp = [q.stamp for q in poses]
     return table
 
 

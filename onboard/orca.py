@@ -62,7 +62,7 @@ class Line:
     A plain class: compiled by mypyc its fields are C doubles, read and written in place.
     """
 
-    __slots__ = ("dx", "dy", "px", "py", "r", "vx", "vy", "x", "y")
+    __slots__ = ("a", "b", "dx", "dy", "px", "py", "r", "vx", "vy", "x", "y")
 
     def __init__(
         self,
@@ -81,6 +81,7 @@ class Line:
         self.x, self.y = x, y  # [m] the peer's position (a peer's line)
         self.vx, self.vy = vx, vy  # [m/s] its velocity
         self.r = r  # [m] its extra radius (a silent peer's uncertainty)
+        self.a = self.b = 0.0  # scratch of _least_violating_speed
 
     def peer(self, x: float, y: float, vx: float, vy: float, r: float) -> Line:
         """This record, set to a peer at (x, y) [m] flying (vx, vy) [m/s]; its line unset."""
@@ -391,21 +392,21 @@ def _least_violating_speed(lines: list[Line], cx: float, cy: float, v_max: float
     """ray_speed's infeasible case: of the samples s = v_max k / n (k = 0..n) the first
     whose largest violation max_i (b_i - s a_i) is smallest (by more than 1e-12)."""
     n = _RAY_SAMPLES
+    for ln in lines:  # a_i and b_i into each line's scratch fields (compiled: C doubles)
+        ln.a, ln.b = ln.dx * cy - ln.dy * cx, ln.dx * ln.py - ln.dy * ln.px
     first = lines[0]
-    a0, b0 = first.dx * cy - first.dy * cx, first.dx * first.py - first.dy * first.px
+    a0, b0 = first.a, first.b
     m = len(lines)
     best_s, best_v = 0.0, math.inf
     for k in range(n + 1):
         s = v_max * float(k) / float(n)
         bar = best_v - 1e-12  # a sample wins only below this
         worst = b0 - s * a0
-        # a violation at or above the bar loses: the rest cannot lower the maximum. a_i
-        # and b_i are made again from the line's fields (the same floats each time):
-        # compiled, that is cheaper than reading them back from a list
+        # a violation at or above the bar loses: the rest cannot lower the maximum
         i = 1
         while i < m and worst < bar:
             ln = lines[i]
-            w = (ln.dx * ln.py - ln.dy * ln.px) - s * (ln.dx * cy - ln.dy * cx)
+            w = ln.b - s * ln.a
             if w > worst or w != w:  # max, and NaN as numpy's max takes it (it loses)
                 worst = w
             i += 1

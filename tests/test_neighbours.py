@@ -145,7 +145,7 @@ def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
 def test_the_loop_over_pairs_selects_as_numpy_does() -> None:
     """Below NUMPY_FROM UAVs the view visits the pairs in a loop: the same rows and pairs as
     numpy's matrix, peers exactly on a radius included (a grid of 0.5 m)."""
-    n = neighbours.NUMPY_FROM
+    n = 40  # at least NUMPY_FROM in either build: the view has its numpy matrix
     ids = sorted(f"uav{i:02d}" for i in range(n))
     rng = np.random.default_rng(3)
     xy = np.concatenate(
