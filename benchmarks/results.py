@@ -196,6 +196,8 @@ def read_liveness(out: str) -> Figures:
     figs["los"] = str(sum(r["los"] for r in d.values()))
     figs["min_sep"] = _m(min(r["min_sep"] for r in d.values()))
     figs["sizes"] = ", ".join(d)
+    figs["rotations"] = str(max(r.get("rotations", 0) for r in d.values()))
+    figs["swap_stuck"] = str(sum(r.get("swap_stuck", 0) for r in d.values()))
     return figs
 
 
@@ -310,11 +312,12 @@ ENTRIES: tuple[Entry, ...] = (
         "team_liveness",
         "Teams",
         "teams of 4 to 100 UAVs, 5 seeds of a swap, a convergence and a random crossing each, "
-        "3 rad/s, default configuration",
+        "and the antipodal swap at 10 rotations of a slot; 3 rad/s, default configuration",
         "python benchmarks/team_liveness.py",
         read_liveness,
         "{stuck} stuck of {runs} runs (N = {sizes}), {los} below r_s, min sep {min_sep}; "
-        "N = 100: {n100.stuck} stuck of {n100.runs}",
+        "N = 100: {n100.stuck} stuck of {n100.runs}; the swap at {rotations} rotations per N: "
+        "{swap_stuck} stuck",
     ),
     Entry(
         "evaluate_paper",
