@@ -574,16 +574,24 @@ def refresh_marks(text: str, data: dict[str, dict[str, Any]]) -> str:
     return MARK.sub(sub, text)
 
 
+def _replace(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (a run stopped mid-write, e.g. by a
+    signal, leaves the old file, not half of the new one)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def write(data: dict[str, dict[str, Any]]) -> None:
-    DATA.write_text(json.dumps(data, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
-    DOC.write_text(render(data))
+    _replace(DATA, json.dumps(data, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
+    _replace(DOC, render(data))
     for path in doc_files():
         if path == DOC:
             continue
         text = path.read_text()
         new = refresh_marks(text, data)
         if new != text:
-            path.write_text(new)
+            _replace(path, new)
 
 
 def main(argv: Iterable[str] | None = None) -> int:

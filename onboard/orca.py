@@ -41,8 +41,8 @@ Vectors are (x, y) tuples [m, NED] or [m/s]. A half-plane is a ``Line``: the poi
 (px, py) on its boundary and the unit direction (dx, dy); the permitted side is on the left
 of d, det(d, v - p) >= 0 (RVO2's convention). A ``Line`` built from a peer also holds that
 peer (x, y [m], vx, vy [m/s] at now, and r [m], the extra radius of a silent one): the
-onboard core keeps one per peer between steps and fills it in place, so a step builds no
-Python object per peer (``orca_lines`` writes each peer's half-plane into its own record).
+onboard core keeps a pool of them between steps and fills them in place, so a step builds
+no Python object per peer (``orca_lines`` writes each peer's half-plane into its record).
 Pure: no I/O.
 """
 
