@@ -3,6 +3,7 @@
     sudo .venv/bin/python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2
     sudo .venv/bin/python benchmarks/netfaults.py --scenario FILE ...   # e.g. other timeouts
     sudo .venv/bin/python benchmarks/netfaults.py --secure ...   # the secure profile
+    sudo .venv/bin/python benchmarks/netfaults.py --secure --topology flat --link quic ...
 
 Root (network namespaces). The same set-up as tests/test_netfaults.py (tests/netns.py:
 the ground's router, planner, recorder and sim; a namespace per UAV with its router and
@@ -32,6 +33,7 @@ from tests import netns
 from tests.test_netfaults import (
     SCENARIO,
     SECURE_LINKS,
+    TOPOLOGIES,
     UAVS,
     Team,
     secure_team,
@@ -61,10 +63,18 @@ def main() -> int:
         "ground's router, the onboards over their radios) instead of the insecure one",
     )
     p.add_argument(
+        "--topology",
+        choices=TOPOLOGIES,
+        default="bridge",
+        help="with --secure: bridge (a router per UAV joined to the ground's over TLS, and the "
+        "radio bridge's datagrams beside it) or flat (every process a client of the ground's "
+        "router, the onboards over their radios)",
+    )
+    p.add_argument(
         "--link",
         choices=sorted(SECURE_LINKS),
         default="tls",
-        help="with --secure: the profile's link (tls: as patrol secure init writes it)",
+        help="with --secure --topology flat: the link (tls: as patrol secure init writes it)",
     )
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
     args = p.parse_args()
@@ -89,7 +99,7 @@ def main() -> int:
         "duration": args.duration,
         "loss": args.loss,
         "delay": args.delay,
-        "profile": f"secure ({args.link})" if args.secure else "insecure",
+        "profile": profile(args),
         "radio": radio(args),
         "wall": round(time.monotonic() - t0, 1),
         "min_separation": rep.min_separation,
@@ -111,12 +121,20 @@ def run(args: argparse.Namespace, tmp: Path, net: netns.Net) -> AbstractContextM
     """The team of the flags, on the namespaces `net`, its files in `tmp`."""
     faults = (args.loss, args.delay)
     if args.secure:
-        return secure_team(tmp, net, args.duration, args.scenario, args.link, faults)
+        return secure_team(tmp, net, args.duration, args.scenario, args.link, faults, args.topology)
     return team(tmp, net, args.duration, args.scenario, udp=not args.tcp_only, faults=faults)
+
+
+def profile(args: argparse.Namespace) -> str:
+    if not args.secure:
+        return "insecure"
+    return f"secure ({args.topology}{', ' + args.link if args.topology == 'flat' else ''})"
 
 
 def radio(args: argparse.Namespace) -> str:
     """What crosses each radio: the links of the profile."""
+    if args.secure and args.topology == "bridge":
+        return "tls+bridge datagrams"
     if args.secure:
         return "+".join(proto for proto, _ in SECURE_LINKS[args.link])
     return "tcp" if args.tcp_only else "tcp+udp"

@@ -47,6 +47,7 @@ from typing import Any
 _SEQ = itertools.count()
 ROUTER_PORT = 7447  # inside the private namespaces: no other process listens there
 SIM_PORT = 7448
+BRIDGE_PORT = 7450  # the radio bridge's UDP port at both ends (patrol.runtime.radio)
 
 
 class NetnsError(AssertionError):
@@ -181,6 +182,10 @@ class Net:
     def sim_bus(self, uav: str) -> str:
         """`uav`'s router, seen from the ground (over its vehicle bus)."""
         return f"tcp/10.1.{self.index[uav]}.2:{ROUTER_PORT}"
+
+    def radio_address(self, uav: str, side: str) -> str:
+        """HOST:PORT of the radio bridge of `uav` on `side` (``uav`` or ``ground``)."""
+        return f"10.0.{self.index[uav]}.{2 if side == 'uav' else 1}:{BRIDGE_PORT}"
 
     def sim_listen(self) -> str:
         """The sim listens somewhere as a peer: the ground's loopback, beside the router."""

@@ -36,6 +36,8 @@ from patrol import wire
 from patrol.analysis import report
 from patrol.log import contract, reader
 from patrol.log.recover import read_complete
+from patrol.runtime.secure import SIM
+from patrol.runtime.secure.profile import CONFIG
 from tests import netns
 from tests.procs import DEADLINE, Proc, wait_for
 
@@ -127,11 +129,12 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
     return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
 
 
-# The secure profile's links to the router (``secure_profile``): "tls" is the profile as
-# ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same certificates,
-# in its place or beside it, for comparison (benchmarks/netfaults.py --secure --link).
-# Each is the links' endpoint suffixes ``PROTO/...:PORT`` + metadata; two links make one
-# Zenoh transport of two links (multilink), picked per message by its reliability.
+# The secure profile's links to the router (``secure_profile``, topology "flat"): "tls" is
+# the profile as ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same
+# certificates, in its place or beside it, for comparison (benchmarks/netfaults.py
+# --secure --topology flat --link). Each is the links' endpoint suffixes ``PROTO/...:PORT``
+# + metadata; two links make one Zenoh transport of two links (multilink), picked per
+# message by its reliability.
 SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
     "tls": (("tls", ""),),
     "quic": (("quic", ""),),  # one stream
@@ -140,27 +143,37 @@ SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
     # reliable over TLS, best effort in QUIC datagrams (the insecure radio's TCP + UDP)
     "tls+quic-datagram": (("tls", "?rel=1"), ("quic", "?rel=0")),
 }
+# The secure team's set-ups (``secure_team``): "bridge", the profile's radio set-up, a
+# router per UAV (its own identity ``router-UAV``) joined to the ground's over TLS, and the
+# radio bridge beside it for the latest-value streams (patrol.runtime.radio); "flat", every
+# process a client of the ground's router, the onboards over their radios (the vehicles'
+# clock, states and commands cross them too), with the links of ``SECURE_LINKS``.
+TOPOLOGIES = ("bridge", "flat")
 WATCHER = "watch"  # an identity of the test's own: it may watch liveliness tokens
 
 
-def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
+def secure_profile(root: Path, net: netns.Net, link: str = "tls", topology: str = "flat") -> Path:
     """A secure profile for the namespaces (patrol.runtime.secure.profile): the ground's
     router listens on every address of the ground namespace (its loopback and each
-    radio); each UAV's identity connects to it over that UAV's radio, with the links of
-    `link` (``SECURE_LINKS``); the ground's processes over the ground's loopback, with the
-    first of them."""
+    radio); the ground's processes connect over the ground's loopback. "flat": each UAV's
+    identity connects to it over that UAV's radio, with the links of `link`
+    (``SECURE_LINKS``). "bridge": each UAV's identity connects to its own router, on its
+    namespace's loopback; that router listens there and on the UAV's vehicle bus (the
+    sim) and joins the ground's over the radio."""
     from patrol.runtime.secure.acl import Grants
-    from patrol.runtime.secure.profile import CONFIG, init
+    from patrol.runtime.secure.profile import init
 
     hosts = ["localhost", "127.0.0.1", *(f"10.0.{k}.1" for k in net.index.values())]
     extra = {WATCHER: Grants(alive=(wire.ALL_ALIVE,))}
-    init(root, net.uavs, router_hosts=hosts, extra=extra)
+    own = {u: ["localhost", "127.0.0.1", f"10.1.{k}.2"] for u, k in net.index.items()}
+    init(root, net.uavs, router_hosts=hosts, extra=extra, uav_router_hosts=own)
     links = SECURE_LINKS[link]
     port = netns.ROUTER_PORT
 
     def endpoints(host: str, which: tuple[tuple[str, str], ...]) -> list[str]:
         return [f"{proto}/{host}:{port}{meta}" for proto, meta in which]
 
+    routers = {f"router-{u}": k for u, k in net.index.items()}
     for d in root.iterdir():
         path = d / CONFIG
         if not path.is_file():
@@ -171,6 +184,12 @@ def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
         cfg["transport"].setdefault("unicast", {})["max_links"] = len(links)
         if d.name == "router":
             cfg["listen"]["endpoints"] = endpoints("0.0.0.0", links)
+        elif d.name in routers:
+            k = routers[d.name]
+            cfg["listen"]["endpoints"] = [f"tls/127.0.0.1:{port}", f"tls/10.1.{k}.2:{port}"]
+            cfg["connect"]["endpoints"] = [f"tls/10.0.{k}.1:{port}"]
+        elif d.name in net.index and topology == "bridge":
+            cfg["connect"]["endpoints"] = [f"tls/localhost:{port}"]
         elif d.name in net.index:
             # a client connects to one endpoint, or to every locator of an allOf group
             radio = endpoints(f"10.0.{net.index[d.name]}.1", links)
@@ -180,6 +199,25 @@ def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
             cfg["connect"]["endpoints"] = endpoints("localhost", links[:1])
         path.write_text(header + "\n" + json.dumps(cfg, indent=2) + "\n")
     return root
+
+
+def sim_peer(root: Path, net: netns.Net) -> list[str]:
+    """The sim's flags in the "bridge" set-up: a TLS peer (its own identity) of the ground's
+    router and of every UAV's router over that UAV's vehicle bus, as each helicopter's
+    flight controller is wired to its companion computer. A peer of routers forwards
+    nothing between them; it listens on the ground's loopback with its certificate (mTLS)
+    and tells no one (gossip and scouting off)."""
+    path = root / SIM / CONFIG
+    cfg = json.loads(path.read_text().split("\n", 1)[1])
+    tls = cfg["transport"]["link"]["tls"]
+    tls["listen_certificate_base64"] = tls["connect_certificate_base64"]
+    tls["listen_private_key_base64"] = tls["connect_private_key_base64"]
+    out = root / "sim-peer.json5"
+    out.write_text(json.dumps(cfg, indent=2))
+    port = netns.ROUTER_PORT
+    ends = [f"tls/localhost:{port}", *(f"tls/10.1.{k}.2:{port}" for k in net.index.values())]
+    flags = ["--zenoh-config", str(out), "--mode", "peer", "--listen", "tls/127.0.0.1:0"]
+    return flags + [a for ep in ends for a in ("--connect", ep)]
 
 
 # ALIVE in the secure profile: a session of the watcher's identity (argv[1]: its config)
@@ -205,6 +243,34 @@ def _radios_then_sim(
     t.procs["sim"] = Proc(t.tmp, "sim", "sim", *args, *run, *waits, prefix=prefix)
 
 
+def bridge(t: Team, root: Path, uav: str, side: str, prefix: list[str]) -> None:
+    """The radio bridge of `uav` on `side` (patrol.runtime.radio), a client of its side's
+    router: bound to its end of the radio, sending to the other."""
+    other = "ground" if side == "uav" else "uav"
+    t.procs[f"bridge {uav} {side}"] = Proc(
+        t.tmp,
+        f"bridge {uav} {side}",
+        "patrol.runtime.radio",
+        *("--side", side, "--uav", uav, "--secure", str(root)),
+        *("--bind", t.net.radio_address(uav, side), "--peer", t.net.radio_address(uav, other)),
+        prefix=prefix,
+    )
+
+
+def _uav_side(t: Team, root: Path, uav: str, sc: list[str], private: list[str]) -> None:
+    """`uav`'s namespace in the "bridge" set-up: its router, its onboard, its bridge."""
+    ns = [*t.net.exec_prefix(uav), *private]
+    name = f"router {uav}"
+    cfg = str(root / f"router-{uav}" / CONFIG)
+    t.procs[name] = Proc(t.tmp, name, "patrol.cli", "router", "--zenoh-config", cfg, prefix=ns)
+    wait_for(lambda: "listening on" in t.procs[name].stderr(), f"{uav}'s router")
+    sec = ["--secure", str(root)]
+    t.procs[f"onboard {uav}"] = Proc(
+        t.tmp, f"onboard {uav}", "onboard", *sc, "--uav", uav, *sec, prefix=ns
+    )
+    bridge(t, root, uav, "uav", ns)
+
+
 @contextmanager
 def secure_team(
     tmp: Path,
@@ -213,22 +279,23 @@ def secure_team(
     scenario: str = SCENARIO,
     link: str = "tls",
     faults: tuple[float, float] = (0.0, 0.0),
+    topology: str = "bridge",
 ) -> Iterator[Team]:
     """The team of ``team`` in the secure profile (docs/how-to/secure.md): the ground's
-    router with mTLS and the ACL, and every process a client of it with its own
-    identity, the onboards over their radios. The profile has no router per UAV, so a
-    UAV's vehicle traffic (the clock, its state, its commands: the sim stands in for
-    the vehicle) crosses its radio too; the vehicle buses are not used. `link`: the
-    profile's link (``SECURE_LINKS``); `faults` as in ``team``."""
+    router with mTLS and the ACL, every process with its own identity. `topology`
+    (``TOPOLOGIES``): "bridge", a router per UAV and the radio bridge; "flat", every
+    process a client of the ground's router, the onboards over their radios with the
+    links of `link` (``SECURE_LINKS``), the vehicle buses not used. `faults` as in
+    ``team``."""
     # a runs folder of the team's own: a secure process given no --connect joins the only
     # ``patrol up`` on this machine (patrol.runtime.runs), and other runs may be flying
     private = ["env", f"PATROL_RUNS_DIR={tmp / 'runs'}"]
     g = [*net.exec_prefix(None), *private]
-    root = secure_profile(tmp / "secure", net, link)
+    root = secure_profile(tmp / "secure", net, link if topology == "flat" else "tls", topology)
     t = Team(net, tmp, tmp / "run.mcap")
     sc = ["--scenario", scenario]
     try:
-        router_cfg = str(root / "router" / "zenoh.json5")
+        router_cfg = str(root / "router" / CONFIG)
         t.procs["router"] = Proc(
             tmp, "router", "patrol.cli", "router", "--zenoh-config", router_cfg, prefix=g
         )
@@ -239,18 +306,16 @@ def secure_team(
             tmp, "recorder", "recorder", *sc, *sec, "--log", str(t.log_path), prefix=g
         )
         for u in UAVS:
+            if topology == "bridge":
+                bridge(t, root, u, "ground", g)
+                _uav_side(t, root, u, sc, private)
+                continue
+            ns = [*net.exec_prefix(u), *private]
             t.procs[f"onboard {u}"] = Proc(
-                tmp,
-                f"onboard {u}",
-                "onboard",
-                *sc,
-                "--uav",
-                u,
-                *sec,
-                prefix=[*net.exec_prefix(u), *private],
+                tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *sec, prefix=ns
             )
         tokens = [wire.alive_key("onboard", u) for u in UAVS]
-        watch = str(root / WATCHER / "zenoh.json5")
+        watch = str(root / WATCHER / CONFIG)
         heard = subprocess.run(
             [*g, sys.executable, "-c", ALIVE_SECURE, watch, str(DEADLINE), *tokens],
             capture_output=True,
@@ -258,10 +323,13 @@ def secure_team(
             timeout=DEADLINE * 2,
         )
         assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
-        _radios_then_sim(t, faults, duration, *sc, *sec, prefix=g)
+        sim = sim_peer(root, net) if topology == "bridge" else sec
+        _radios_then_sim(t, faults, duration, *sc, *sim, prefix=g)
         yield t
     finally:
-        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder", "router"]
+        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder"]
+        order += [f"bridge {u} {side}" for u in UAVS for side in ("uav", "ground")]
+        order += [f"router {u}" for u in UAVS] + ["router"]
         for name in order:
             if name in t.procs:
                 t.procs[name].stop()

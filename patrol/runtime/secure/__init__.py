@@ -8,8 +8,9 @@ rules (``acl``). Each process then opens its session with its own identity
 
 Identities: ``router``, ``sim``, ``planner``, ``recorder``, ``operator``, ``live``
 (the Foxglove bridge: reads everything, relays operator requests) and one per UAV
-(``uav1`` ...); ``replay`` only with ``--replay`` (it may publish every topic, so a
-live deployment should not issue it).
+(``uav1`` ...), and for each UAV's radio its router ``router-UAV`` and its ground bridge
+``bridge-UAV`` (patrol.runtime.radio); ``replay`` only with ``--replay`` (it may publish
+every topic, so a live deployment should not issue it).
 
 Runtime needs only zenoh (the configs carry the PEM material base64-encoded);
 ``cryptography`` (the ``secure`` extra) is imported by ``init`` alone, so a companion
@@ -28,6 +29,16 @@ OPERATOR = "operator"
 REPLAY = "replay"
 LIVE = "live"
 ROLES = (ROUTER, SIM, PLANNER, RECORDER, OPERATOR, REPLAY, LIVE)
+# a UAV's radio identities (patrol.runtime.radio): its own router, its ground bridge
+RADIO_PREFIXES = ("router-", "bridge-")
+
+
+def uav_router(uav: str) -> str:
+    return f"router-{uav}"
+
+
+def ground_bridge(uav: str) -> str:
+    return f"bridge-{uav}"
 
 
 class SecureError(UserError):

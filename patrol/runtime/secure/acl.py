@@ -32,7 +32,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from patrol import wire
-from patrol.runtime.secure import LIVE, OPERATOR, PLANNER, RECORDER, REPLAY, SIM
+from patrol.runtime.secure import (
+    LIVE,
+    OPERATOR,
+    PLANNER,
+    RECORDER,
+    REPLAY,
+    SIM,
+    ground_bridge,
+    uav_router,
+)
 
 
 @dataclass(frozen=True)
@@ -45,6 +54,9 @@ class Grants:
     query: tuple[str, ...] = ()  # sends queries on
     token: tuple[str, ...] = ()  # declares liveliness tokens on
     alive: tuple[str, ...] = ()  # watches liveliness tokens on
+    # the subscribers and queryables it is told of (None: every one, ``patrol/**``): what a
+    # UAV's router sends over its radio's TLS link is only what the ground has asked for
+    told: tuple[str, ...] | None = None
 
 
 def grants(
@@ -111,9 +123,33 @@ def grants(
             alive=(wire.alive_key("onboard", "*"),),
             queryable=(wire.vehicle_key(u),),  # take-off / land requests (onboard/vehicle_ops.py)
         )
+        g |= radio_grants(u)
     if replay:
         g[REPLAY] = Grants(put=(f"{p}/**",))
     return g | (extra or {})
+
+
+def radio_grants(u: str) -> dict[str, Grants]:
+    """The two identities of UAV `u`'s radio (patrol.runtime.radio): its router, joined to
+    the ground's over TLS, and its ground bridge. The bridge carries the latest-value
+    streams (its pose up; its target, its peers' poses and states down), so the router's
+    TLS link carries none of them, nor the vehicle's own clock, state and commands (they
+    stay on the UAV): only its status, its take-off/land port, its onboard's token and
+    the planner's removals."""
+    return {
+        uav_router(u): Grants(
+            put=(wire.status_key(u),),
+            sub=(wire.ALL_STATUS, wire.REMOVED_KEY),
+            queryable=(wire.vehicle_key(u),),
+            token=(wire.alive_key("onboard", u),),
+            alive=(wire.alive_key("onboard", "*"),),
+            told=(wire.ALL_STATUS,),
+        ),
+        ground_bridge(u): Grants(
+            put=(wire.pose_key(u),),
+            sub=(wire.target_key(u), wire.ALL_POSES, wire.ALL_STATES),
+        ),
+    }
 
 
 def _rule(rid: str, flow: str, messages: list[str], keys: Iterable[str]) -> dict[str, Any]:
@@ -142,7 +178,8 @@ def acl(
                 f"{name}-match",
                 "egress",
                 ["declare_subscriber", "declare_queryable"],
-                [wire.ALL_KEYS, *gr.put, *gr.query],  # (an extra identity's keys may lie outside)
+                # (an extra identity's keys may lie outside patrol/**)
+                [wire.ALL_KEYS, *gr.put, *gr.query] if gr.told is None else gr.told,
             )
         ]
         if gr.put:

@@ -44,16 +44,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from patrol import wire
+from patrol.runtime.radio import keys as radio_keys
 from patrol.runtime.secure import (
     LIVE,
     OPERATOR,
     PLANNER,
+    RADIO_PREFIXES,
     RECORDER,
     REPLAY,
     ROLES,
     ROUTER,
     SIM,
     SecureError,
+    ground_bridge,
+    uav_router,
 )
 from patrol.runtime.secure.acl import Grants, acl
 from patrol.runtime.secure.certs import DEFAULT_DAYS, Authority, issue, load_ca, new_ca, reusable
@@ -63,6 +68,9 @@ DEFAULT_LISTEN = "tls/0.0.0.0:7447"
 DEFAULT_CONNECT = "tls/localhost:7447"
 # names the router's certificate is valid for (a client checks the endpoint's host against them)
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "router")
+# a UAV's own router, on its companion computer: its onboard and radio bridge reach it there
+UAV_ROUTER_LISTEN = "tls/127.0.0.1:7447"
+UAV_ROUTER_HOSTS = ("localhost", "127.0.0.1")
 
 
 def _b64(pem: bytes) -> str:
@@ -120,6 +128,48 @@ def client_config(ca: bytes, cert: bytes, key: bytes, connect: str) -> dict[str,
     return cfg
 
 
+def uav_router_config(
+    ca: bytes, cert: bytes, key: bytes, connect: str, uav: str, uavs: Sequence[str]
+) -> dict[str, Any]:
+    """UAV `uav`'s own router (identity ``router-UAV``): a TLS listener with mTLS on the
+    companion computer for its onboard and radio bridge, joined to the ground's router
+    over the radio with its own certificate. What crosses that link is the ground's ACL
+    for ``router-UAV`` (acl.radio_grants); this router's own ACL keeps the vehicle's bus
+    to its own vehicle: the sim, which stands in for every vehicle, may not put another
+    vehicle's state here (those come over the radio bridge, as on a real helicopter)."""
+    cfg = router_config(ca, cert, key, UAV_ROUTER_LISTEN, [], False)
+    cfg["connect"] = {"endpoints": [connect]}
+    cfg["transport"]["link"]["tls"] |= {
+        "connect_certificate_base64": _b64(cert),
+        "connect_private_key_base64": _b64(key),
+        "verify_name_on_connect": True,
+    }
+    others = [wire.state_key(u) for u in uavs if u != uav]
+    rules = (
+        []
+        if not others
+        else [
+            {
+                "id": "bus-own-vehicle",
+                "permission": "deny",
+                "flows": ["ingress"],
+                "messages": ["put", "delete"],
+                "key_exprs": others,
+            }
+        ]
+    )
+    cfg["access_control"] = {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": rules,
+        "subjects": [{"id": "cn-sim", "cert_common_names": [SIM]}],
+        "policies": [{"id": "sim", "rules": [r["id"] for r in rules], "subjects": ["cn-sim"]}]
+        if rules
+        else [],
+    }
+    return cfg
+
+
 def _write(path: Path, data: bytes | str, private: bool) -> None:
     raw = data.encode() if isinstance(data, str) else data
     # create with the final mode: a private key is never readable by others, not even briefly
@@ -136,7 +186,7 @@ def check_uavs(uavs: Sequence[str]) -> list[str]:
     for u in uavs:
         if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", u):
             raise SecureError(f"--uavs: {u!r} is not 1-64 of letters, digits, _ and -")
-        if u in ROLES:
+        if u in ROLES or u.startswith(RADIO_PREFIXES):
             raise SecureError(f"--uavs: {u!r} is the name of a process identity; rename the UAV")
         if u in out:
             raise SecureError(f"--uavs: {u!r} given twice")
@@ -173,6 +223,7 @@ def init(
     extra: dict[str, Grants] | None = None,
     keep: bool = False,
     kept: list[str] | None = None,
+    uav_router_hosts: dict[str, Sequence[str]] | None = None,
 ) -> list[str]:
     """Write a complete profile into `root` (module docstring); the identities written.
 
@@ -181,7 +232,9 @@ def init(
     profile's CA is kept, and so is every identity's key and certificate that is still
     good (``certs.reusable``); missing or stale ones are issued by that CA, and every
     config, the router's ACL included, is written anew from the arguments. Without a CA
-    in `root` it is a new profile. The identities kept are appended to `kept`."""
+    in `root` it is a new profile. The identities kept are appended to `kept`.
+    `uav_router_hosts`: per UAV, the names its own router's certificate is valid for
+    (default ``UAV_ROUTER_HOSTS``)."""
     uavs = check_uavs(uavs)
     for ep, what in ((listen, "--listen"), (connect, "--connect")):
         if not ep.startswith("tls/"):
@@ -200,7 +253,33 @@ def init(
         cert, key = mint.material(name)
         write_identity(root, ca, name, client_config(ca.cert, cert, key, connect), cert, key)
         names.append(name)
+    for u in uavs:
+        names += write_radio(root, mint, u, uavs, connect, (uav_router_hosts or {}).get(u))
     return names
+
+
+def write_radio(
+    root: Path, mint: _Mint, u: str, uavs: Sequence[str], connect: str, hosts: Any
+) -> list[str]:
+    """UAV `u`'s radio identities (its router, its ground bridge) and its radio key, in
+    the UAV's directory and its ground bridge's (kept with ``--keep`` if both hold it)."""
+    ca = mint.ca
+    cert, key = mint.material(uav_router(u), tuple(hosts or UAV_ROUTER_HOSTS))
+    cfg = uav_router_config(ca.cert, cert, key, connect, u, uavs)
+    write_identity(root, ca, uav_router(u), cfg, cert, key)
+    bridge = ground_bridge(u)
+    cert, key = mint.material(bridge)
+    write_identity(root, ca, bridge, client_config(ca.cert, cert, key, connect), cert, key)
+    paths = [root / u / radio_keys.FILE, root / bridge / radio_keys.FILE]
+    held = {p.read_text() for p in paths if p.is_file()}
+    rk = (
+        radio_keys.parse(held.pop(), str(paths[0]))
+        if mint.reuse and len(held) == 1 and all(p.is_file() for p in paths)
+        else radio_keys.new(u)
+    )
+    for p in paths:
+        _write(p, rk.to_json() + "\n", private=True)
+    return [uav_router(u), bridge]
 
 
 class _Mint:

@@ -1,0 +1,5 @@
+import sys
+
+from patrol.runtime.radio.node import main
+
+sys.exit(main())
