@@ -23,3 +23,7 @@ def weights(draw: st.DrawFn, min_size: int = 2, max_size: int = 20) -> list[floa
     w = [x / total for x in raw]
     w[-1] = max(0.0, 1.0 - sum(w[:-1]))
     return w
+
+
+# a radio receiver's arrivals: offsets [us] from a start, repeats and reordering included
+arrivals = st.lists(st.integers(min_value=0, max_value=3_000_000), min_size=1, max_size=200)

@@ -86,6 +86,7 @@ ENTRY_POINTS = {
     "live/node.py",
     "live/layout.py",
     "patrol/runtime/router.py",
+    "patrol/runtime/radio/node.py",
     "patrol/runtime/native.py",
     "patrol/harness/runcheck.py",
 }

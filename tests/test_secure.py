@@ -21,7 +21,15 @@ from patrol.runtime.secure import certs
 from patrol.runtime.secure import profile as secure_profile
 
 UAVS = ["uav1", "uav2"]
-ALL = ["router", "sim", "planner", "recorder", "operator", "live", *UAVS]
+
+
+def identities(uavs: list[str]) -> list[str]:
+    """What ``init`` writes for `uavs`: the processes, the UAVs, then each UAV's radio."""
+    radio = [n for u in uavs for n in (secure.uav_router(u), secure.ground_bridge(u))]
+    return ["router", "sim", "planner", "recorder", "operator", "live", *uavs, *radio]
+
+
+ALL = identities(UAVS)
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +76,11 @@ def test_configs_are_tls_only_clients_and_an_mtls_router(profile: Path) -> None:
             assert cfg["mode"] == "router" and cfg["listen"]["endpoints"] == [
                 secure_profile.DEFAULT_LISTEN
             ]
+        elif name.startswith("router-"):  # a UAV's own router: on its companion computer
+            assert cfg["mode"] == "router"
+            assert cfg["listen"]["endpoints"] == [secure_profile.UAV_ROUTER_LISTEN]
+            assert cfg["connect"]["endpoints"] == [secure_profile.DEFAULT_CONNECT]
+            assert tls["verify_name_on_connect"] is True and "connect_certificate_base64" in tls
         else:
             assert cfg["mode"] == "client" and cfg["listen"]["endpoints"] == []
             assert cfg["connect"]["endpoints"] == [secure_profile.DEFAULT_CONNECT]
@@ -122,10 +135,23 @@ def test_acl_default_deny_by_common_name_with_the_issues_grants(profile: Path) -
         queryable = _allowed(acl, n, "ingress", "declare_queryable")
         query = _allowed(acl, n, "ingress", "query")
         mine = {"planner": {wire.OPERATOR_REQUEST_KEY}} | {u: {wire.vehicle_key(u)} for u in UAVS}
+        mine |= {secure.uav_router(u): {wire.vehicle_key(u)} for u in UAVS}
         assert queryable == mine.get(n, set()), n
         ops = {"operator": {wire.OPERATOR_REQUEST_KEY, wire.vehicle_key("*")}}
         ops["live"] = {wire.OPERATOR_REQUEST_KEY}  # the Foxglove bridge relays operator requests
         assert query == ops.get(n, set()), n
+    # a UAV's radio: its router's TLS link carries its status, its ground bridge its pose
+    for u in UAVS:
+        r, b = secure.uav_router(u), secure.ground_bridge(u)
+        assert put[r] == {wire.status_key(u)} and put[b] == {wire.pose_key(u)}
+        assert _allowed(acl, r, "egress", "put") == {wire.ALL_STATUS, wire.REMOVED_KEY}
+        # told of the statuses' subscribers only: it sends nothing else over the radio's TLS
+        assert _allowed(acl, r, "egress", "declare_subscriber") == {wire.ALL_STATUS}
+        assert _allowed(acl, b, "egress", "put") == {
+            wire.target_key(u),
+            wire.ALL_POSES,
+            wire.ALL_STATES,
+        }
     # liveliness tokens: each process its own
     assert _allowed(acl, "uav1", "ingress", "liveliness_token") == {
         wire.alive_key("onboard", "uav1")
@@ -170,7 +196,7 @@ def test_init_keep_keeps_the_ca_and_good_identities_and_issues_the_rest(tmp_path
     (root / "uav1" / "key.pem").write_bytes(key)
     kept: list[str] = []
     names = secure_profile.init(root, [*UAVS, "uav3"], keep=True, kept=kept)
-    assert names == [*ALL, "uav3"]
+    assert names == identities([*UAVS, "uav3"])
     assert kept == [n for n in ALL if n != "uav1"], "every good identity kept"
     assert (root / "ca.pem").read_bytes() == ca, "the same CA"
     for n in kept:
@@ -182,7 +208,7 @@ def test_init_keep_keeps_the_ca_and_good_identities_and_issues_the_rest(tmp_path
     # again: nothing to issue; another router host name: the router's certificate anew
     kept.clear()
     secure_profile.init(root, [*UAVS, "uav3"], keep=True, kept=kept)
-    assert kept == [*ALL, "uav3"]
+    assert kept == identities([*UAVS, "uav3"])
     kept.clear()
     secure_profile.init(root, UAVS, router_hosts=["router", "base.example"], keep=True, kept=kept)
     assert "router" not in kept and len(kept) == len(ALL) - 1
