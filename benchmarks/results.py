@@ -256,11 +256,17 @@ def read_netfaults(out: str) -> Figures:
         "below_r_s": f"{d['time_below_r_s']:.1f} s",
         "assignments": " / ".join(str(v) for v in d["assignments"].values()),
         "hold": " / ".join(f"{v:.1f}" for v in hold.values()) + " s",
+        "hold_share": " / ".join(f"{100 * v / d['duration']:.1f}" for v in hold.values()) + " %",
         "duration": f"{d['duration']:.0f} s",
     }
 
 
 # --- the entries -----------------------------------------------------------------------
+
+NETFAULTS_ROW = (
+    "{duration}: min sep {min_sep}, {below_r_s} below r_s, assignments {assignments}, "
+    "in hold {hold} ({hold_share})"
+)
 
 ENTRIES: tuple[Entry, ...] = (
     Entry(
@@ -437,13 +443,50 @@ ENTRIES: tuple[Entry, ...] = (
     Entry(
         "lossy_radio_secure",
         "Network faults",
-        "the same radios in the secure profile (TLS, mTLS and the ACL; the onboards clients "
-        "of the ground's router over their radios)",
-        "python benchmarks/netfaults.py --duration 60 --loss 0.3 --delay 0.2 --secure",
+        "the same radios for 600 s in the secure profile: a router per UAV joined to the "
+        "ground's over TLS (mTLS, the ACL), the radio bridge's sealed datagrams beside it",
+        "python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2 --secure",
         read_netfaults,
-        "{duration}: min sep {min_sep}, {below_r_s} below r_s, assignments {assignments}, "
-        "in hold {hold}",
+        NETFAULTS_ROW,
+        needs=("root", "cryptography"),
+    ),
+    Entry(
+        "lossy_radio_600",
+        "Network faults",
+        "the same radios for 600 s in the insecure profile (TCP and UDP links)",
+        "python benchmarks/netfaults.py --duration 600 --loss 0.3 --delay 0.2",
+        read_netfaults,
+        NETFAULTS_ROW,
         needs=("root",),
+    ),
+    Entry(
+        "mild_radio_secure",
+        "Network faults",
+        "10 % loss and 50 ms each way for 600 s, secure profile (router per UAV, radio bridge)",
+        "python benchmarks/netfaults.py --duration 600 --loss 0.1 --delay 0.05 --secure",
+        read_netfaults,
+        NETFAULTS_ROW,
+        needs=("root", "cryptography"),
+    ),
+    Entry(
+        "mild_radio",
+        "Network faults",
+        "10 % loss and 50 ms each way for 600 s, insecure profile",
+        "python benchmarks/netfaults.py --duration 600 --loss 0.1 --delay 0.05",
+        read_netfaults,
+        NETFAULTS_ROW,
+        needs=("root",),
+    ),
+    Entry(
+        "mild_radio_secure_flat",
+        "Network faults",
+        "10 % loss and 50 ms each way for 600 s, secure profile without the radio set-up "
+        "(every process a client of the ground's router over TLS, the onboards over their radios)",
+        "python benchmarks/netfaults.py --duration 600 --loss 0.1 --delay 0.05 --secure "
+        "--topology flat",
+        read_netfaults,
+        NETFAULTS_ROW,
+        needs=("root", "cryptography"),
     ),
 )
 BY_NAME = {e.name: e for e in ENTRIES}

@@ -690,25 +690,125 @@ def test_namespaces_and_radios_go_on_close() -> None:
     assert all(p.poll() is not None for p in links)
 
 
+# An attacker on the ground's side of uav1's radio (argv: the radio's device, the ground
+# bridge's HOST:PORT, the profile, how many of each): it captures genuine datagrams both
+# ways off the device, then sends the ground bridge the captured UAV ones again
+# (replays), the captured ground ones back (reflected), poses of uav1 sealed with uav2's
+# key (under uav2's key id, and under uav1's: forged), uav1's key sealing what the UAV may
+# not send (a target, another UAV's pose), and junk. Every pose it seals is at x = 99 m,
+# so the log shows whether one got through. Prints what it sent, by kind, as JSON.
+ATTACK = """
+import json, os, socket, sys, time
+from pathlib import Path
+from patrol import wire
+from patrol.runtime.radio import channel, keys, routes
+dev, host, port = sys.argv[1], sys.argv[2], int(sys.argv[3])
+root, n = Path(sys.argv[4]), int(sys.argv[5])
+cap = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(0x0003))
+cap.bind((dev, 0))
+up, down = [], []
+while len(up) < n or len(down) < n:
+    pkt, addr = cap.recvfrom(65536)
+    ihl = (pkt[0] & 15) * 4
+    if pkt[0] >> 4 != 4 or pkt[9] != 17 or int.from_bytes(pkt[ihl + 2:ihl + 4], "big") != port:
+        continue
+    (down if addr[2] == socket.PACKET_OUTGOING else up).append(pkt[ihl + 8:])
+cap.close()
+k1, k2 = keys.load(root / "uav1"), keys.load(root / "uav2")
+pose = wire.Pose(uav="uav1", stamp=1.0, x=99.0, y=1.0, heading=0.0, speed=0.0)
+body = wire.encode(pose)
+def sealed(key, what, count):
+    tx = channel.Sender(key, routes.UAV)
+    return [tx.seal(what, body, time.time_ns() // 1000) for _ in range(count)]
+kinds = {
+    "replay": up[:n],
+    "wrong direction": down[:n],
+    "another key id": sealed(k2, wire.pose_key("uav1"), n),
+    "forged": sealed(keys.RadioKey("uav2", k1.key_id, k2.key), wire.pose_key("uav1"), n),
+    "key not allowed": sealed(k1, wire.target_key("uav1"), n // 2)
+    + sealed(k1, wire.pose_key("uav2"), n - n // 2),
+    "bad frame": [os.urandom(40) for _ in range(n)],
+}
+tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for datagrams in kinds.values():
+    for d in datagrams:
+        tx.sendto(d, (host, port))
+print(json.dumps({k: len(v) for k, v in kinds.items()}), flush=True)
+"""
+ATTACKS = 40  # datagrams of each kind
+
+
+@dataclass
+class SecureLossyRun(LossyRun):
+    sent: dict[str, int]  # the attack's datagrams, by kind
+    refused: dict[str, int]  # the ground bridge of uav1's refusals, by reason
+    poses_at_99: int  # uav1 poses in the log at the attack's x
+
+
 @pytest.fixture(scope="module")
-def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
-    """The lossy run in the secure profile (``secure_team``): 30 % loss and 200 ms delay
-    each way on every radio, TLS links, mTLS and the router's ACL."""
+def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> SecureLossyRun:
+    """The lossy run in the secure profile (``secure_team``: a router per UAV and the radio
+    bridge): 30 % loss and 200 ms delay each way on every radio, mTLS and the ACL on the
+    routers' TLS link, the radio key on the bridge's datagrams. Once the patrol runs, the
+    ``ATTACK`` on uav1's ground bridge."""
     tmp = tmp_path_factory.mktemp("secure-lossy")
     with netns.net(UAVS) as net, secure_team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        until(t, lambda: clock_of(t.records()) >= 5.0, "the patrol to run (5 s)")
+        host, port = net.radio_address("uav1", "ground").split(":")
+        r = subprocess.run(
+            [
+                *net.exec_prefix(None),
+                *(sys.executable, "-c", ATTACK, "radio1", host, port),
+                *(str(tmp / "secure"), str(ATTACKS)),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE,
+        )
+        assert r.returncode == 0, r.stderr
+        sent = json.loads(r.stdout)
         counters = fly(t, LOSSY_DURATION)
-    return lossy_figures(t, counters)
+    run = lossy_figures(t, counters)
+    said = t.procs["bridge uav1 ground"].stderr()
+    m = re.search(r"refused: (.*); sending", said)
+    assert m, said
+    refused = {k: int(v) for k, v in re.findall(r"([a-z][a-z ]*?) (\d+)(?:, |$)", m.group(1))}
+    recs = report.load(t.log_path).records
+    at_99 = [x for x in recs if isinstance(x.msg, wire.Pose) and x.msg.x == 99.0]
+    return SecureLossyRun(**vars(run), sent=sent, refused=refused, poses_at_99=len(at_99))
 
 
 def test_secure_profile_over_lossy_radios_keeps_separation(secure_lossy_run: LossyRun) -> None:
-    """The secure profile over 30 % loss and 200 ms: the onboards join over their radios
-    with their own certificates, and no sample is below r_s. The patrol itself does not go
-    on (TLS over TCP only: docs/limitations.md), so only safety is asserted here."""
+    """The secure profile over 30 % loss and 200 ms: the team joins with its certificates
+    (each UAV's router over its radio), and no sample is below r_s."""
     rep, figures = secure_lossy_run.rep, secure_lossy_run.figures
     assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
     assert rep.time_below_r_s == 0.0, figures
-    assert all(n >= 1 for n in secure_lossy_run.per_uav.values()), figures
     for u, c in secure_lossy_run.counters.items():
         for way in ("a->b", "b->a"):
             got = c[way]["dropped"] / max(1, c[way]["received"])
             assert 0.2 < got < 0.4, (u, way, figures)
+
+
+def test_secure_profile_over_lossy_radios_the_patrol_goes_on(secure_lossy_run: LossyRun) -> None:
+    """As the insecure profile's (``test_lossy_delayed_radios_the_patrol_goes_on``): the
+    latest-value streams cross each radio as the bridge's datagrams, so a lost one delays
+    only itself. Over TLS alone (every process a client of the ground's router) every UAV
+    had one assignment and held most of the run."""
+    figures = secure_lossy_run.figures
+    for u in UAVS:
+        assert secure_lossy_run.per_uav[u] >= MIN_ASSIGNMENTS, (u, figures)
+        assert secure_lossy_run.rep.idle_time[u] <= MAX_HOLD, (u, figures)
+
+
+def test_the_radio_bridge_refuses_replayed_reflected_and_forged_datagrams(
+    secure_lossy_run: SecureLossyRun,
+) -> None:
+    """The ``ATTACK`` on uav1's ground bridge mid-patrol: every datagram refused and counted
+    by its reason (replays, reflections, another UAV's key, forgeries, keys the UAV may not
+    send, junk), none of its poses in the log, and the patrol went on (the tests above)."""
+    run = secure_lossy_run
+    for kind, n in run.sent.items():
+        assert n == ATTACKS, run.sent
+        assert run.refused.get(kind, 0) >= n, (kind, run.refused)
+    assert run.poses_at_99 == 0
