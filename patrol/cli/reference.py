@@ -43,6 +43,7 @@ def processes() -> Iterator[tuple[str, argparse.ArgumentParser]]:
     from live import node as live
     from onboard import node as onboard
     from patrol.runtime import router
+    from patrol.runtime.radio import node as radio
     from planner import node as planner
     from recorder import node as recorder
     from sim import node as sim
@@ -54,6 +55,7 @@ def processes() -> Iterator[tuple[str, argparse.ArgumentParser]]:
     yield "python -m live", live.build_parser()
     yield "python -m live.layout", layout.build_parser()
     yield "python -m patrol.runtime.router", router.build_parser()
+    yield "python -m patrol.runtime.radio", radio.build_parser()
 
 
 def render() -> str:

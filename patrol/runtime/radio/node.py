@@ -1,4 +1,6 @@
-"""``python -m patrol.runtime.radio``: one side of a UAV's radio bridge (the package docstring).
+"""One side of a UAV's radio bridge: its local router's samples to sealed datagrams and back.
+
+``python -m patrol.runtime.radio`` (theory of operation: the package docstring)::
 
     python -m patrol.runtime.radio --side uav --uav uav1 --secure DIR \\
         --bind 10.0.1.2:7450 --peer 10.0.1.1:7450 --connect tls/localhost:7447
@@ -41,7 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--side", choices=routes.SIDES, required=True, help="which end of the radio")
     p.add_argument("--uav", required=True, help="the UAV whose radio this is")
     p.add_argument("--bind", required=True, metavar="HOST:PORT", help="UDP address to receive on")
-    p.add_argument("--peer", metavar="HOST:PORT", help="the other end (default: the first heard)")
+    p.add_argument(
+        "--peer",
+        metavar="HOST:PORT",
+        help="the other end (default: where the first good datagram came from)",
+    )
     zenoh_config.add_args(p)
     return p
 

@@ -21,17 +21,15 @@ listens with ``enable_mtls``: a client without a certificate signed by this CA, 
 with an expired one, cannot open a session. Every process is a *client* of the
 router: peers would link to each other directly and bypass the router's ACL.
 
-A lossy radio in this profile: the real-time streams are best effort
-(patrol.runtime.zenoh_config.stream_qos), but TLS over TCP is the only link, so they
-wait behind every lost segment, and the onboards, clients of the router over their
-radios, hold. The insecure radio set-up's second link, plain UDP (README
-"Reliability", "Network faults"), would carry poses and targets unauthenticated
-around TLS, so this profile opens none. Zenoh offers no DTLS, and its QUIC links (one
-stream, a stream per priority, datagrams beside a stream or beside TLS) are congestion
-controlled by QUIC with no setting in Zenoh: random loss on a radio reads as congestion,
-the window collapses and samples queue behind it, later than over TLS
-(``benchmarks/netfaults.py --secure --link``, ``benchmarks/radio_links.py``). Under
-heavy loss the secure profile's patrol therefore holds, safely (docs/limitations.md).
+A radio (patrol.runtime.radio): over TLS (TCP) a lost segment holds back every sample
+behind it, so for each UAV the profile also holds its own router (``router-UAV``,
+``uav_router_config``), joined to the ground's over TLS with only the UAV's status,
+token, take-off/land port and the planner's removals on that link (acl.radio_grants),
+and its radio key, in the UAV's directory and its ground bridge's (``bridge-UAV``):
+the bridges carry the latest-value streams as sealed datagrams. Zenoh offers no DTLS,
+and its QUIC links are congestion controlled with no setting in Zenoh, which takes a
+radio's random loss for congestion (``benchmarks/netfaults.py --secure --topology flat
+--link``, ``benchmarks/radio_links.py``).
 """
 
 from __future__ import annotations
