@@ -216,3 +216,17 @@ def test_a_bad_radio_key_file_is_one_line(tmp_path: Path) -> None:
 def test_a_uav_may_not_take_a_radio_identitys_name(tmp_path: Path) -> None:
     with pytest.raises(secure.SecureError, match="name of a process identity"):
         profile.init(tmp_path / "p", ["uav1", "router-uav1"])
+
+
+def test_a_uavs_router_takes_from_the_sim_its_own_vehicles_state_only(tmp_path: Path) -> None:
+    """The sim stands in for every vehicle, and reaches each UAV's router over that UAV's
+    bus: the router refuses the other vehicles' states from it (they come over the radio
+    bridge, as on a real helicopter)."""
+    root = tmp_path / "p"
+    profile.init(root, ["uav1", "uav2", "uav3"])
+    text = (root / secure.uav_router("uav1") / profile.CONFIG).read_text()
+    acl = json.loads(text.split("\n", 1)[1])["access_control"]
+    assert acl["subjects"] == [{"id": "cn-sim", "cert_common_names": ["sim"]}]
+    (rule,) = acl["rules"]
+    assert rule["permission"] == "deny" and rule["flows"] == ["ingress"]
+    assert rule["key_exprs"] == [wire.state_key("uav2"), wire.state_key("uav3")]
