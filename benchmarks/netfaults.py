@@ -43,7 +43,7 @@ from tests.test_netfaults import (
 )
 
 
-def main() -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=600.0, help="sim = wall seconds")
     p.add_argument("--loss", type=float, default=0.3, help="per packet, each way, in [0, 1]")
@@ -77,7 +77,11 @@ def main() -> int:
         help="with --secure --topology flat: the link (tls: as patrol secure init writes it)",
     )
     p.add_argument("--keep", help="directory for the log and the processes' stderr")
-    args = p.parse_args()
+    return p
+
+
+def main() -> int:
+    args = build_parser().parse_args()
     # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces are deleted
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
     tmp = Path(args.keep or tempfile.mkdtemp(prefix="netfaults-"))
