@@ -718,7 +718,7 @@ k1, k2 = keys.load(root / "uav1"), keys.load(root / "uav2")
 pose = wire.Pose(uav="uav1", stamp=1.0, x=99.0, y=1.0, heading=0.0, speed=0.0)
 body = wire.encode(pose)
 def sealed(key, what, count):
-    tx = channel.Sender(key, routes.UAV)
+    tx = channel.Sender(key, routes.UAV, 7)
     return [tx.seal(what, body, time.time_ns() // 1000) for _ in range(count)]
 kinds = {
     "replay": up[:n],

@@ -25,7 +25,7 @@ POSE = wire.pose_key("uav1")
 def pair(uav: str = "uav1") -> tuple[keys.RadioKey, channel.Sender, channel.Receiver]:
     """uav's key, the UAV side's sender and the ground side's receiver."""
     k = keys.new(uav)
-    return k, channel.Sender(k, routes.UAV), channel.Receiver(k, routes.GROUND)
+    return k, channel.Sender(k, routes.UAV, 1), channel.Receiver(k, routes.GROUND)
 
 
 def test_a_sealed_sample_arrives_once_with_its_key_and_payload() -> None:
@@ -64,10 +64,10 @@ def test_another_uavs_key_cannot_seal_for_this_uav() -> None:
     key id (refused: not this UAV's) or, lying, this UAV's id (refused: forged)."""
     _, _, rx = pair("uav1")
     k2 = keys.new("uav2")
-    honest = channel.Sender(k2, routes.UAV).seal(POSE, b"{}", NOW)
+    honest = channel.Sender(k2, routes.UAV, 2).seal(POSE, b"{}", NOW)
     got = rx.take(honest, NOW)
     assert isinstance(got, channel.Refused) and got.reason == channel.OTHER_KEY
-    liar = channel.Sender(keys.RadioKey("uav2", rx.key.key_id, k2.key), routes.UAV)
+    liar = channel.Sender(keys.RadioKey("uav2", rx.key.key_id, k2.key), routes.UAV, 2)
     got = rx.take(liar.seal(POSE, b"{}", NOW), NOW)
     assert isinstance(got, channel.Refused) and got.reason == channel.FORGED
 
@@ -76,10 +76,10 @@ def test_a_reflected_datagram_is_refused() -> None:
     """The ground's own datagrams sent back to it (same key, same numbers) are the wrong
     direction, so are the UAV's sent to the UAV."""
     k = keys.new("uav1")
-    down = channel.Sender(k, routes.GROUND).seal(wire.target_key("uav1"), b"{}", NOW)
+    down = channel.Sender(k, routes.GROUND, 1).seal(wire.target_key("uav1"), b"{}", NOW)
     got = channel.Receiver(k, routes.GROUND).take(down, NOW)
     assert isinstance(got, channel.Refused) and got.reason == channel.WRONG_WAY
-    up = channel.Sender(k, routes.UAV).seal(POSE, b"{}", NOW)
+    up = channel.Sender(k, routes.UAV, 1).seal(POSE, b"{}", NOW)
     got = channel.Receiver(k, routes.UAV).take(up, NOW)
     assert isinstance(got, channel.Refused) and got.reason == channel.WRONG_WAY
 
@@ -88,7 +88,7 @@ def test_each_side_takes_only_what_the_other_may_send() -> None:
     """The UAV sends its own pose only; the ground sends it its target and its peers' poses
     and states. Sealed with the right key, anything else is refused."""
     k = keys.new("uav1")
-    up, ground = channel.Sender(k, routes.UAV), channel.Receiver(k, routes.GROUND)
+    up, ground = channel.Sender(k, routes.UAV, 1), channel.Receiver(k, routes.GROUND)
     for key in (
         wire.pose_key("uav2"),
         wire.status_key("uav1"),
@@ -98,7 +98,7 @@ def test_each_side_takes_only_what_the_other_may_send() -> None:
     ):
         got = ground.take(up.seal(key, b"{}", NOW), NOW)
         assert isinstance(got, channel.Refused) and got.reason == channel.NOT_ALLOWED, key
-    down, uav = channel.Sender(k, routes.GROUND), channel.Receiver(k, routes.UAV)
+    down, uav = channel.Sender(k, routes.GROUND, 1), channel.Receiver(k, routes.UAV)
     ok = [wire.target_key("uav1"), wire.pose_key("uav2"), wire.state_key("uav3")]
     for key in ok:
         assert isinstance(uav.take(down.seal(key, b"{}", NOW), NOW), channel.Sample), key
@@ -148,6 +148,19 @@ def test_a_short_or_foreign_datagram_is_a_bad_frame() -> None:
         assert isinstance(got, channel.Refused) and got.reason == channel.BAD_FRAME
     with pytest.raises(frame.FrameError):
         tx.seal(POSE, b"x" * frame.MAX_DATAGRAM, NOW)
+
+
+def test_two_sessions_of_one_key_never_share_a_nonce() -> None:
+    """A sender restarted with the clock set back numbers as it did before: its other
+    session makes other nonces (another ciphertext of the same sample), and the receiver,
+    which has seen those numbers, refuses them until they pass its newest."""
+    k, first, rx = pair()
+    again = channel.Sender(k, routes.UAV, 2)
+    a, b = first.seal(POSE, b"{}", NOW), again.seal(POSE, b"{}", NOW)
+    assert a[: frame.HEADER.size - 12] == b[: frame.HEADER.size - 12] and a[-24:] != b[-24:]
+    assert isinstance(rx.take(a, NOW), channel.Sample)
+    got = rx.take(b, NOW)
+    assert isinstance(got, channel.Refused) and got.reason == channel.REPLAY
 
 
 def test_sequence_numbers_rise_and_follow_the_wall_clock() -> None:

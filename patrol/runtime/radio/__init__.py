@@ -14,8 +14,8 @@ One bridge on each side of each radio, each a client of its local router:
   put that UAV's pose and nothing else): the reverse.
 
 Each datagram is sealed with the UAV's radio key (``patrol secure init`` writes it,
-``keys``) by an AEAD, its header (version, direction, key id, sequence number) the
-associated data (``frame``), as MAVLink 2 signing, DTLS and IPsec ESP do. The receiver
+``keys``) by an AEAD, its header (version, direction, key id, session, sequence
+number) the associated data (``frame``), as MAVLink 2 signing, DTLS and IPsec ESP do. The receiver
 refuses, counts and names in one line: a frame that does not parse, another key id, the
 other direction (a reflected datagram), a sequence number already seen or older than
 its window (a replay; ``window``), one that fails authentication (a forgery: another

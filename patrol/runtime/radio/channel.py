@@ -31,17 +31,19 @@ def direction_from(side: str) -> int:
 
 
 class Sender:
-    """The datagrams the bridge on `side` of the key's UAV sends."""
+    """The datagrams the bridge on `side` of the key's UAV sends; `session` is drawn at
+    random by the caller, once per start (frame.Header)."""
 
-    def __init__(self, key: RadioKey, side: str) -> None:
+    def __init__(self, key: RadioKey, side: str, session: int) -> None:
         self.key = key
         self.side = side
+        self.session = session
         self._sealer = frame.Sealer(key.key)
         self._seq = frame.Sequencer()
         self._direction = direction_from(side)
 
     def seal(self, key_expr: str, payload: bytes, now_us: int) -> bytes:
-        h = frame.Header(self._direction, self.key.key_id, self._seq.next(now_us))
+        h = frame.Header(self._direction, self.key.key_id, self.session, self._seq.next(now_us))
         return self._sealer.seal(h, key_expr, payload)
 
 

@@ -5,13 +5,16 @@ Layout (network byte order)::
     version  u8    FORMAT
     dir      u8    GROUND_TO_UAV or UAV_TO_GROUND
     key_id   u32   which UAV's radio key sealed it (keys.RadioKey.key_id)
+    session  u32   24 random bits the sender drew at its start (the top byte zero)
     seq      u64   the sender's sequence number in this direction
     sealed   ...   ChaCha20-Poly1305 of (u16 length, key expression, payload), 16-byte tag
 
 The header is the associated data (authenticated, not encrypted). The 96-bit nonce is
-the direction byte, three zero bytes and the sequence number: the two directions share
-the UAV's key and never a nonce, and a sender never repeats a sequence number
-(``Sequencer``). Pure: no I/O, no clock.
+the direction byte, the session's three bytes and the sequence number: the two
+directions share the UAV's key and never a nonce; a sender never repeats a sequence
+number (``Sequencer``); and a sender restarted with the wall clock set back, whose
+numbers then run over its last run's, still uses other nonces unless it drew the same
+session (one chance in 2^24). Pure: no I/O, no clock, no random draw.
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ from dataclasses import dataclass
 FORMAT = 1
 GROUND_TO_UAV = 0
 UAV_TO_GROUND = 1
-HEADER = struct.Struct("!BBIQ")
-NONCE = struct.Struct("!B3xQ")
+HEADER = struct.Struct("!BBIIQ")
+SESSIONS = 1 << 24
 KEY_LEN = struct.Struct("!H")
 TAG = 16  # [bytes] Poly1305
 MAX_DATAGRAM = 1400  # [bytes] under a radio's usual MTU: one sample never fragments
@@ -37,7 +40,12 @@ class FrameError(ValueError):
 class Header:
     direction: int
     key_id: int
+    session: int  # in [0, SESSIONS)
     seq: int
+
+    def nonce(self) -> bytes:
+        session = self.session.to_bytes(3, "big")
+        return bytes([self.direction]) + session + self.seq.to_bytes(8, "big")
 
 
 class Sealer:
@@ -52,10 +60,10 @@ class Sealer:
         """The datagram carrying `payload` on `key_expr`; FrameError if it is too long."""
         k = key_expr.encode()
         plain = KEY_LEN.pack(len(k)) + k + payload
-        head = HEADER.pack(FORMAT, h.direction, h.key_id, h.seq)
+        head = HEADER.pack(FORMAT, h.direction, h.key_id, h.session, h.seq)
         if len(head) + len(plain) + TAG > MAX_DATAGRAM:
             raise FrameError(f"{key_expr}: {len(payload)} bytes do not fit one datagram")
-        return head + self._aead.encrypt(NONCE.pack(h.direction, h.seq), plain, head)
+        return head + self._aead.encrypt(h.nonce(), plain, head)
 
     def open(self, h: Header, datagram: bytes) -> tuple[str, bytes]:
         """(key expression, payload) of a datagram whose header is `h` (``header``);
@@ -64,7 +72,7 @@ class Sealer:
 
         head, sealed = datagram[: HEADER.size], datagram[HEADER.size :]
         try:
-            plain = self._aead.decrypt(NONCE.pack(h.direction, h.seq), sealed, head)
+            plain = self._aead.decrypt(h.nonce(), sealed, head)
         except InvalidTag:
             raise FrameError("fails authentication (forged, or sealed with another key)") from None
         if len(plain) < KEY_LEN.size:
@@ -83,12 +91,14 @@ def header(datagram: bytes) -> Header:
     """The header of `datagram`, unauthenticated yet; FrameError if it is not one."""
     if len(datagram) < HEADER.size + TAG:
         raise FrameError(f"{len(datagram)} bytes: shorter than a header and a tag")
-    version, direction, key_id, seq = HEADER.unpack_from(datagram)
+    version, direction, key_id, session, seq = HEADER.unpack_from(datagram)
     if version != FORMAT:
         raise FrameError(f"format {version}, not {FORMAT}")
     if direction not in (GROUND_TO_UAV, UAV_TO_GROUND):
         raise FrameError(f"direction {direction} is neither")
-    return Header(direction, key_id, seq)
+    if session >= SESSIONS:
+        raise FrameError(f"session {session} is not 24 bits")
+    return Header(direction, key_id, session, seq)
 
 
 class Sequencer:

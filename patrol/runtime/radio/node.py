@@ -19,6 +19,7 @@ every count.
 from __future__ import annotations
 
 import argparse
+import secrets
 import select
 import socket
 import sys
@@ -31,7 +32,7 @@ from typing import Any
 from patrol.errors import UserError
 from patrol.runtime import cli_args, lifecycle, zenoh_config
 from patrol.runtime.lifecycle import Shell
-from patrol.runtime.radio import channel, keys, routes
+from patrol.runtime.radio import channel, frame, keys, routes
 from patrol.runtime.secure.profile import identity_config
 
 LINES = 10  # refusal lines per reason before they are counted only
@@ -68,7 +69,7 @@ class Bridge:
 
     def __init__(self, shell: Shell, key: keys.RadioKey, side: str, sock: socket.socket) -> None:
         self.shell, self.side, self.sock = shell, side, sock
-        self.sender = channel.Sender(key, side)
+        self.sender = channel.Sender(key, side, secrets.randbelow(frame.SESSIONS))
         self.receiver = channel.Receiver(key, side)
         self.peer: tuple[str, int] | None = None
         self.sent: Counter[str] = Counter()
