@@ -411,7 +411,8 @@ def test_compose_services_run_as_local_processes(tmp_path: Path, insecure: bool)
     if insecure:
         assert "insecure development profile" in said and not any(tmp_path.glob("**/*.pem"))
     else:
-        assert "issued 8:" in said, said
+        # 6 processes, 2 UAVs, and each UAV's router and ground bridge (its radio)
+        assert "issued 12:" in said, said
         ca = (volumes["secure"] / "ca.pem").read_bytes()
         router_cfg = (volumes["secure-router"] / "zenoh.json5").read_bytes()
         # a restart: the same CA and every identity, the configs written again
