@@ -36,6 +36,8 @@ from patrol import wire
 from patrol.analysis import report
 from patrol.log import contract, reader
 from patrol.log.recover import read_complete
+from patrol.runtime.secure import SIM
+from patrol.runtime.secure.profile import CONFIG
 from tests import netns
 from tests.procs import DEADLINE, Proc, wait_for
 
@@ -127,11 +129,12 @@ def assignments(recs: list[tuple[str, float, object]]) -> list[wire.Assignment]:
     return [m for _k, _t, m in recs if isinstance(m, wire.Assignment)]
 
 
-# The secure profile's links to the router (``secure_profile``): "tls" is the profile as
-# ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same certificates,
-# in its place or beside it, for comparison (benchmarks/netfaults.py --secure --link).
-# Each is the links' endpoint suffixes ``PROTO/...:PORT`` + metadata; two links make one
-# Zenoh transport of two links (multilink), picked per message by its reliability.
+# The secure profile's links to the router (``secure_profile``, topology "flat"): "tls" is
+# the profile as ``patrol secure init`` writes it; the others put Zenoh's QUIC links, same
+# certificates, in its place or beside it, for comparison (benchmarks/netfaults.py
+# --secure --topology flat --link). Each is the links' endpoint suffixes ``PROTO/...:PORT``
+# + metadata; two links make one Zenoh transport of two links (multilink), picked per
+# message by its reliability.
 SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
     "tls": (("tls", ""),),
     "quic": (("quic", ""),),  # one stream
@@ -140,27 +143,37 @@ SECURE_LINKS: dict[str, tuple[tuple[str, str], ...]] = {
     # reliable over TLS, best effort in QUIC datagrams (the insecure radio's TCP + UDP)
     "tls+quic-datagram": (("tls", "?rel=1"), ("quic", "?rel=0")),
 }
+# The secure team's set-ups (``secure_team``): "bridge", the profile's radio set-up, a
+# router per UAV (its own identity ``router-UAV``) joined to the ground's over TLS, and the
+# radio bridge beside it for the latest-value streams (patrol.runtime.radio); "flat", every
+# process a client of the ground's router, the onboards over their radios (the vehicles'
+# clock, states and commands cross them too), with the links of ``SECURE_LINKS``.
+TOPOLOGIES = ("bridge", "flat")
 WATCHER = "watch"  # an identity of the test's own: it may watch liveliness tokens
 
 
-def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
+def secure_profile(root: Path, net: netns.Net, link: str = "tls", topology: str = "flat") -> Path:
     """A secure profile for the namespaces (patrol.runtime.secure.profile): the ground's
     router listens on every address of the ground namespace (its loopback and each
-    radio); each UAV's identity connects to it over that UAV's radio, with the links of
-    `link` (``SECURE_LINKS``); the ground's processes over the ground's loopback, with the
-    first of them."""
+    radio); the ground's processes connect over the ground's loopback. "flat": each UAV's
+    identity connects to it over that UAV's radio, with the links of `link`
+    (``SECURE_LINKS``). "bridge": each UAV's identity connects to its own router, on its
+    namespace's loopback; that router listens there and on the UAV's vehicle bus (the
+    sim) and joins the ground's over the radio."""
     from patrol.runtime.secure.acl import Grants
-    from patrol.runtime.secure.profile import CONFIG, init
+    from patrol.runtime.secure.profile import init
 
     hosts = ["localhost", "127.0.0.1", *(f"10.0.{k}.1" for k in net.index.values())]
     extra = {WATCHER: Grants(alive=(wire.ALL_ALIVE,))}
-    init(root, net.uavs, router_hosts=hosts, extra=extra)
+    own = {u: ["localhost", "127.0.0.1", f"10.1.{k}.2"] for u, k in net.index.items()}
+    init(root, net.uavs, router_hosts=hosts, extra=extra, uav_router_hosts=own)
     links = SECURE_LINKS[link]
     port = netns.ROUTER_PORT
 
     def endpoints(host: str, which: tuple[tuple[str, str], ...]) -> list[str]:
         return [f"{proto}/{host}:{port}{meta}" for proto, meta in which]
 
+    routers = {f"router-{u}": k for u, k in net.index.items()}
     for d in root.iterdir():
         path = d / CONFIG
         if not path.is_file():
@@ -171,6 +184,12 @@ def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
         cfg["transport"].setdefault("unicast", {})["max_links"] = len(links)
         if d.name == "router":
             cfg["listen"]["endpoints"] = endpoints("0.0.0.0", links)
+        elif d.name in routers:
+            k = routers[d.name]
+            cfg["listen"]["endpoints"] = [f"tls/127.0.0.1:{port}", f"tls/10.1.{k}.2:{port}"]
+            cfg["connect"]["endpoints"] = [f"tls/10.0.{k}.1:{port}"]
+        elif d.name in net.index and topology == "bridge":
+            cfg["connect"]["endpoints"] = [f"tls/localhost:{port}"]
         elif d.name in net.index:
             # a client connects to one endpoint, or to every locator of an allOf group
             radio = endpoints(f"10.0.{net.index[d.name]}.1", links)
@@ -180,6 +199,25 @@ def secure_profile(root: Path, net: netns.Net, link: str = "tls") -> Path:
             cfg["connect"]["endpoints"] = endpoints("localhost", links[:1])
         path.write_text(header + "\n" + json.dumps(cfg, indent=2) + "\n")
     return root
+
+
+def sim_peer(root: Path, net: netns.Net) -> list[str]:
+    """The sim's flags in the "bridge" set-up: a TLS peer (its own identity) of the ground's
+    router and of every UAV's router over that UAV's vehicle bus, as each helicopter's
+    flight controller is wired to its companion computer. A peer of routers forwards
+    nothing between them; it listens on the ground's loopback with its certificate (mTLS)
+    and tells no one (gossip and scouting off)."""
+    path = root / SIM / CONFIG
+    cfg = json.loads(path.read_text().split("\n", 1)[1])
+    tls = cfg["transport"]["link"]["tls"]
+    tls["listen_certificate_base64"] = tls["connect_certificate_base64"]
+    tls["listen_private_key_base64"] = tls["connect_private_key_base64"]
+    out = root / "sim-peer.json5"
+    out.write_text(json.dumps(cfg, indent=2))
+    port = netns.ROUTER_PORT
+    ends = [f"tls/localhost:{port}", *(f"tls/10.1.{k}.2:{port}" for k in net.index.values())]
+    flags = ["--zenoh-config", str(out), "--mode", "peer", "--listen", "tls/127.0.0.1:0"]
+    return flags + [a for ep in ends for a in ("--connect", ep)]
 
 
 # ALIVE in the secure profile: a session of the watcher's identity (argv[1]: its config)
@@ -205,6 +243,34 @@ def _radios_then_sim(
     t.procs["sim"] = Proc(t.tmp, "sim", "sim", *args, *run, *waits, prefix=prefix)
 
 
+def bridge(t: Team, root: Path, uav: str, side: str, prefix: list[str]) -> None:
+    """The radio bridge of `uav` on `side` (patrol.runtime.radio), a client of its side's
+    router: bound to its end of the radio, sending to the other."""
+    other = "ground" if side == "uav" else "uav"
+    t.procs[f"bridge {uav} {side}"] = Proc(
+        t.tmp,
+        f"bridge {uav} {side}",
+        "patrol.runtime.radio",
+        *("--side", side, "--uav", uav, "--secure", str(root)),
+        *("--bind", t.net.radio_address(uav, side), "--peer", t.net.radio_address(uav, other)),
+        prefix=prefix,
+    )
+
+
+def _uav_side(t: Team, root: Path, uav: str, sc: list[str], private: list[str]) -> None:
+    """`uav`'s namespace in the "bridge" set-up: its router, its onboard, its bridge."""
+    ns = [*t.net.exec_prefix(uav), *private]
+    name = f"router {uav}"
+    cfg = str(root / f"router-{uav}" / CONFIG)
+    t.procs[name] = Proc(t.tmp, name, "patrol.cli", "router", "--zenoh-config", cfg, prefix=ns)
+    wait_for(lambda: "listening on" in t.procs[name].stderr(), f"{uav}'s router")
+    sec = ["--secure", str(root)]
+    t.procs[f"onboard {uav}"] = Proc(
+        t.tmp, f"onboard {uav}", "onboard", *sc, "--uav", uav, *sec, prefix=ns
+    )
+    bridge(t, root, uav, "uav", ns)
+
+
 @contextmanager
 def secure_team(
     tmp: Path,
@@ -213,22 +279,23 @@ def secure_team(
     scenario: str = SCENARIO,
     link: str = "tls",
     faults: tuple[float, float] = (0.0, 0.0),
+    topology: str = "bridge",
 ) -> Iterator[Team]:
     """The team of ``team`` in the secure profile (docs/how-to/secure.md): the ground's
-    router with mTLS and the ACL, and every process a client of it with its own
-    identity, the onboards over their radios. The profile has no router per UAV, so a
-    UAV's vehicle traffic (the clock, its state, its commands: the sim stands in for
-    the vehicle) crosses its radio too; the vehicle buses are not used. `link`: the
-    profile's link (``SECURE_LINKS``); `faults` as in ``team``."""
+    router with mTLS and the ACL, every process with its own identity. `topology`
+    (``TOPOLOGIES``): "bridge", a router per UAV and the radio bridge; "flat", every
+    process a client of the ground's router, the onboards over their radios with the
+    links of `link` (``SECURE_LINKS``), the vehicle buses not used. `faults` as in
+    ``team``."""
     # a runs folder of the team's own: a secure process given no --connect joins the only
     # ``patrol up`` on this machine (patrol.runtime.runs), and other runs may be flying
     private = ["env", f"PATROL_RUNS_DIR={tmp / 'runs'}"]
     g = [*net.exec_prefix(None), *private]
-    root = secure_profile(tmp / "secure", net, link)
+    root = secure_profile(tmp / "secure", net, link if topology == "flat" else "tls", topology)
     t = Team(net, tmp, tmp / "run.mcap")
     sc = ["--scenario", scenario]
     try:
-        router_cfg = str(root / "router" / "zenoh.json5")
+        router_cfg = str(root / "router" / CONFIG)
         t.procs["router"] = Proc(
             tmp, "router", "patrol.cli", "router", "--zenoh-config", router_cfg, prefix=g
         )
@@ -239,18 +306,16 @@ def secure_team(
             tmp, "recorder", "recorder", *sc, *sec, "--log", str(t.log_path), prefix=g
         )
         for u in UAVS:
+            if topology == "bridge":
+                bridge(t, root, u, "ground", g)
+                _uav_side(t, root, u, sc, private)
+                continue
+            ns = [*net.exec_prefix(u), *private]
             t.procs[f"onboard {u}"] = Proc(
-                tmp,
-                f"onboard {u}",
-                "onboard",
-                *sc,
-                "--uav",
-                u,
-                *sec,
-                prefix=[*net.exec_prefix(u), *private],
+                tmp, f"onboard {u}", "onboard", *sc, "--uav", u, *sec, prefix=ns
             )
         tokens = [wire.alive_key("onboard", u) for u in UAVS]
-        watch = str(root / WATCHER / "zenoh.json5")
+        watch = str(root / WATCHER / CONFIG)
         heard = subprocess.run(
             [*g, sys.executable, "-c", ALIVE_SECURE, watch, str(DEADLINE), *tokens],
             capture_output=True,
@@ -258,10 +323,13 @@ def secure_team(
             timeout=DEADLINE * 2,
         )
         assert heard.returncode == 0, f"the ground never heard: {heard.stdout}{heard.stderr}"
-        _radios_then_sim(t, faults, duration, *sc, *sec, prefix=g)
+        sim = sim_peer(root, net) if topology == "bridge" else sec
+        _radios_then_sim(t, faults, duration, *sc, *sim, prefix=g)
         yield t
     finally:
-        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder", "router"]
+        order = ["sim", *[f"onboard {u}" for u in UAVS], "planner", "recorder"]
+        order += [f"bridge {u} {side}" for u in UAVS for side in ("uav", "ground")]
+        order += [f"router {u}" for u in UAVS] + ["router"]
         for name in order:
             if name in t.procs:
                 t.procs[name].stop()
@@ -622,25 +690,125 @@ def test_namespaces_and_radios_go_on_close() -> None:
     assert all(p.poll() is not None for p in links)
 
 
+# An attacker on the ground's side of uav1's radio (argv: the radio's device, the ground
+# bridge's HOST:PORT, the profile, how many of each): it captures genuine datagrams both
+# ways off the device, then sends the ground bridge the captured UAV ones again
+# (replays), the captured ground ones back (reflected), poses of uav1 sealed with uav2's
+# key (under uav2's key id, and under uav1's: forged), uav1's key sealing what the UAV may
+# not send (a target, another UAV's pose), and junk. Every pose it seals is at x = 99 m,
+# so the log shows whether one got through. Prints what it sent, by kind, as JSON.
+ATTACK = """
+import json, os, socket, sys, time
+from pathlib import Path
+from patrol import wire
+from patrol.runtime.radio import channel, keys, routes
+dev, host, port = sys.argv[1], sys.argv[2], int(sys.argv[3])
+root, n = Path(sys.argv[4]), int(sys.argv[5])
+cap = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(0x0003))
+cap.bind((dev, 0))
+up, down = [], []
+while len(up) < n or len(down) < n:
+    pkt, addr = cap.recvfrom(65536)
+    ihl = (pkt[0] & 15) * 4
+    if pkt[0] >> 4 != 4 or pkt[9] != 17 or int.from_bytes(pkt[ihl + 2:ihl + 4], "big") != port:
+        continue
+    (down if addr[2] == socket.PACKET_OUTGOING else up).append(pkt[ihl + 8:])
+cap.close()
+k1, k2 = keys.load(root / "uav1"), keys.load(root / "uav2")
+pose = wire.Pose(uav="uav1", stamp=1.0, x=99.0, y=1.0, heading=0.0, speed=0.0)
+body = wire.encode(pose)
+def sealed(key, what, count):
+    tx = channel.Sender(key, routes.UAV, 7)
+    return [tx.seal(what, body, time.time_ns() // 1000) for _ in range(count)]
+kinds = {
+    "replay": up[:n],
+    "wrong direction": down[:n],
+    "another key id": sealed(k2, wire.pose_key("uav1"), n),
+    "forged": sealed(keys.RadioKey("uav2", k1.key_id, k2.key), wire.pose_key("uav1"), n),
+    "key not allowed": sealed(k1, wire.target_key("uav1"), n // 2)
+    + sealed(k1, wire.pose_key("uav2"), n - n // 2),
+    "bad frame": [os.urandom(40) for _ in range(n)],
+}
+tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for datagrams in kinds.values():
+    for d in datagrams:
+        tx.sendto(d, (host, port))
+print(json.dumps({k: len(v) for k, v in kinds.items()}), flush=True)
+"""
+ATTACKS = 40  # datagrams of each kind
+
+
+@dataclass
+class SecureLossyRun(LossyRun):
+    sent: dict[str, int]  # the attack's datagrams, by kind
+    refused: dict[str, int]  # the ground bridge of uav1's refusals, by reason
+    poses_at_99: int  # uav1 poses in the log at the attack's x
+
+
 @pytest.fixture(scope="module")
-def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
-    """The lossy run in the secure profile (``secure_team``): 30 % loss and 200 ms delay
-    each way on every radio, TLS links, mTLS and the router's ACL."""
+def secure_lossy_run(tmp_path_factory: pytest.TempPathFactory) -> SecureLossyRun:
+    """The lossy run in the secure profile (``secure_team``: a router per UAV and the radio
+    bridge): 30 % loss and 200 ms delay each way on every radio, mTLS and the ACL on the
+    routers' TLS link, the radio key on the bridge's datagrams. Once the patrol runs, the
+    ``ATTACK`` on uav1's ground bridge."""
     tmp = tmp_path_factory.mktemp("secure-lossy")
     with netns.net(UAVS) as net, secure_team(tmp, net, LOSSY_DURATION, faults=(0.3, 0.2)) as t:
+        until(t, lambda: clock_of(t.records()) >= 5.0, "the patrol to run (5 s)")
+        host, port = net.radio_address("uav1", "ground").split(":")
+        r = subprocess.run(
+            [
+                *net.exec_prefix(None),
+                *(sys.executable, "-c", ATTACK, "radio1", host, port),
+                *(str(tmp / "secure"), str(ATTACKS)),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=DEADLINE,
+        )
+        assert r.returncode == 0, r.stderr
+        sent = json.loads(r.stdout)
         counters = fly(t, LOSSY_DURATION)
-    return lossy_figures(t, counters)
+    run = lossy_figures(t, counters)
+    said = t.procs["bridge uav1 ground"].stderr()
+    m = re.search(r"refused: (.*); sending", said)
+    assert m, said
+    refused = {k: int(v) for k, v in re.findall(r"([a-z][a-z ]*?) (\d+)(?:, |$)", m.group(1))}
+    recs = report.load(t.log_path).records
+    at_99 = [x for x in recs if isinstance(x.msg, wire.Pose) and x.msg.x == 99.0]
+    return SecureLossyRun(**vars(run), sent=sent, refused=refused, poses_at_99=len(at_99))
 
 
 def test_secure_profile_over_lossy_radios_keeps_separation(secure_lossy_run: LossyRun) -> None:
-    """The secure profile over 30 % loss and 200 ms: the onboards join over their radios
-    with their own certificates, and no sample is below r_s. The patrol itself does not go
-    on (TLS over TCP only: docs/limitations.md), so only safety is asserted here."""
+    """The secure profile over 30 % loss and 200 ms: the team joins with its certificates
+    (each UAV's router over its radio), and no sample is below r_s."""
     rep, figures = secure_lossy_run.rep, secure_lossy_run.figures
     assert rep.min_separation is not None and rep.min_separation > rep.r_s, figures
     assert rep.time_below_r_s == 0.0, figures
-    assert all(n >= 1 for n in secure_lossy_run.per_uav.values()), figures
     for u, c in secure_lossy_run.counters.items():
         for way in ("a->b", "b->a"):
             got = c[way]["dropped"] / max(1, c[way]["received"])
             assert 0.2 < got < 0.4, (u, way, figures)
+
+
+def test_secure_profile_over_lossy_radios_the_patrol_goes_on(secure_lossy_run: LossyRun) -> None:
+    """As the insecure profile's (``test_lossy_delayed_radios_the_patrol_goes_on``): the
+    latest-value streams cross each radio as the bridge's datagrams, so a lost one delays
+    only itself. Over TLS alone (every process a client of the ground's router) every UAV
+    had one assignment and held most of the run."""
+    figures = secure_lossy_run.figures
+    for u in UAVS:
+        assert secure_lossy_run.per_uav[u] >= MIN_ASSIGNMENTS, (u, figures)
+        assert secure_lossy_run.rep.idle_time[u] <= MAX_HOLD, (u, figures)
+
+
+def test_the_radio_bridge_refuses_replayed_reflected_and_forged_datagrams(
+    secure_lossy_run: SecureLossyRun,
+) -> None:
+    """The ``ATTACK`` on uav1's ground bridge mid-patrol: every datagram refused and counted
+    by its reason (replays, reflections, another UAV's key, forgeries, keys the UAV may not
+    send, junk), none of its poses in the log, and the patrol went on (the tests above)."""
+    run = secure_lossy_run
+    for kind, n in run.sent.items():
+        assert n == ATTACKS, run.sent
+        assert run.refused.get(kind, 0) >= n, (kind, run.refused)
+    assert run.poses_at_99 == 0
