@@ -75,6 +75,12 @@ def test_mavlink_requirements_are_the_mavlink_extra() -> None:
     assert set(extra["mavlink"]) <= set(extra["test"])  # CI tests the MAVLink link
 
 
+def test_radio_requirements_are_the_secure_extra() -> None:
+    """The radio bridge on a companion computer needs the secure extra (its AEAD)."""
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert requirements("requirements-onboard-radio.txt") == extra["secure"]
+
+
 def test_mavlink_link_without_pymavlink_is_one_line_naming_the_extra(onboard_venv: Path) -> None:
     py = str(onboard_venv / "bin" / "python")
     res = subprocess.run(
