@@ -7,6 +7,7 @@ Carlo are in benchmarks/team_safety.py and ``patrol batch --team N``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import msgspec
 import pytest
@@ -112,12 +113,21 @@ def test_batch_team_cli_json_and_bad_option(capsys: pytest.CaptureFixture[str]) 
     assert len(err) == 1 and "--team" in err[0]
 
 
+def _hear(core: Any, now: float, target: tuple[float, float], peers: list[Any]) -> None:
+    """uav1's core hears its target and the peers' poses, each stamped ``now`` [s]."""
+    from patrol.wire import Target
+
+    core.on_target(Target(stamp=now, uav="uav1", target=target, sector=0), now)
+    for q in peers:
+        core.on_peer(msgspec.structs.replace(q, stamp=now))
+
+
 def test_a_uav_held_by_its_peers_says_so_and_detours_right() -> None:
     """The deadlock rule (onboard.core, Held): a UAV whose filter changes every command for
     HELD_AFTER with no progress towards its target is held, its status says so, and its
     preferred velocity turns HELD_BIAS right; progress or a free path ends it."""
     from onboard.core import HELD_AFTER, OnboardCore, params_from
-    from patrol.wire import Pose, Target
+    from patrol.wire import Pose
     from sim.unicycle import State, step
 
     sc = team.team_scenario(PAPER, team.swap(4, PAPER.r_a), "default", seed=1, turn_rate=3.0)
@@ -132,9 +142,7 @@ def test_a_uav_held_by_its_peers_says_so_and_detours_right() -> None:
     reasons = []
     for k in range(round((HELD_AFTER + 30.0) / sc.dt)):
         now = k * sc.dt
-        core.on_target(Target(stamp=now, uav="uav1", target=(4.0, 0.0), sector=0), now)
-        for q in wall:
-            core.on_peer(msgspec.structs.replace(q, stamp=now))
+        _hear(core, now, (4.0, 0.0), wall)
         cmd, status = core.step(now, Pose(stamp=now, uav="uav1", x=s.x, y=s.y, heading=s.psi,
                                           speed=s.v))  # fmt: skip
         if status is not None:
@@ -150,7 +158,7 @@ def test_a_held_uav_squeezed_on_its_right_detours_left() -> None:
     arrived UAVs: one squeezed between two of them) finds its right detour blocked: held,
     it takes the left one (onboard.core, OnboardCore._detour) instead of hovering there."""
     from onboard.core import HELD_AFTER, OnboardCore, params_from
-    from patrol.wire import Pose, Target
+    from patrol.wire import Pose
 
     sc = team.team_scenario(PAPER, team.swap(4, PAPER.r_a), "default", seed=1, turn_rate=3.0)
     core = OnboardCore("uav1", params_from(sc, "uav1", "default"))
@@ -163,9 +171,7 @@ def test_a_held_uav_squeezed_on_its_right_detours_left() -> None:
     cmds = []
     for k in range(round((HELD_AFTER + 1.0) / sc.dt)):
         now = k * sc.dt
-        core.on_target(Target(stamp=now, uav="uav1", target=(5.0, 0.0), sector=0), now)
-        for q in pins:
-            core.on_peer(msgspec.structs.replace(q, stamp=now))
+        _hear(core, now, (5.0, 0.0), pins)
         own = Pose(stamp=now, uav="uav1", x=0.0, y=0.0, heading=-math.pi / 2, speed=0.0)
         cmds.append((core.step(now, own)[0], core.held))
     before = [c for c, held in cmds if not held]
