@@ -305,6 +305,7 @@ class OnboardCore:
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
         # the scan fills the k-th with the k-th peer it finds within reach
         self._pool: list[orca.Line] = []
+        self._silent_near: list[orca.Line] = []  # the present scan's silent peers in reach
         # [m^2] the velocity filter's reach (the scan), squared; -1 = off
         r = params.orca_radius
         self._reach_sq = (r + params.orca_horizon * 2.0 * params.speed) ** 2 if r > 0.0 else -1.0
@@ -543,7 +544,8 @@ class OnboardCore:
         p = self.p
         stale: list[str] = []
         near: list[orca.Line] = []
-        silent_near: list[orca.Line] = []
+        silent_near: list[orca.Line] = []  # filled by _silent
+        self._silent_near = silent_near
         radii: dict[str, float] = {}
         soon = math.inf  # [m] smallest separation expected within the reaction time
         min_sep = math.inf  # [m] smallest present separation
@@ -555,9 +557,7 @@ class OnboardCore:
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
         own_vx, own_vy = own.vx, own.vy  # [m/s] as trigger_separation computes it
         reaction_time, timeout, silent_cap = p.reaction_time, p.peer_timeout, p.silent_cap
-        orca_r = p.orca_radius
-        reach = orca_r + p.orca_horizon * 2.0 * p.speed  # [m] the filter's reach
-        reach_sq = self._reach_sq  # reach**2, or -1 with the filter off
+        reach_sq = self._reach_sq  # [m^2] the filter's reach squared, or -1 with it off
         r_s_eps = p.r_s + 1e-9
         # math.hypot only where its value decides (mypyc has no native hypot: a call costs
         # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
@@ -572,19 +572,8 @@ class OnboardCore:
             d2 = dx * dx + dy * dy
             age = now - stamps[j]
             if silent_cap > 0.0 and age > timeout:
-                # silent: hovering at its last position, somewhere within r of it
-                sep = math.hypot(dx, dy)
-                r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, silent_cap)
-                min_sep = min(min_sep, sep - r)  # eq 18 on the nearest point it may be at
-                if orca_r > 0.0 and sep < reach + r:
-                    if k == npool:
-                        pool.append(orca.Line())
-                        npool += 1
-                    silent_near.append(pool[k].peer(px, py, 0.0, 0.0, r))
-                    k += 1
-                if reaction_time > 0.0:
-                    them = (px, py, tab.heading[j], 0.0)
-                    soon = min(soon, trigger_separation(own_motion, them, reaction_time) - r)
+                low, soon_j = self._silent(tab, j, math.hypot(dx, dy), age, own_motion, radii)
+                min_sep, soon = min(min_sep, low), min(soon, soon_j)
                 continue
             if d2 <= closest_near:
                 sep = math.hypot(dx, dy)
@@ -624,6 +613,30 @@ class OnboardCore:
             if d < soon:
                 soon = d
         return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
+
+    def _silent(
+        self,
+        tab: PeerTable,
+        j: int,
+        sep: float,
+        age: float,
+        own_motion: tuple[float, float, float, float],
+        radii: dict[str, float],
+    ) -> tuple[float, float]:
+        """A silent peer of the scan, row j of ``tab``, ``sep`` [m] away, its pose ``age``
+        [s] old: hovering at its last position, somewhere within r of it. Its radius goes
+        into ``radii`` and, within the filter's reach, it goes to ``_silent_near``; returns
+        eq 18's separation from the nearest point it may be at, and the reaction time's
+        (inf without one) [m]."""
+        p = self.p
+        px, py = tab.x[j], tab.y[j]
+        r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, p.silent_cap)
+        if p.orca_radius > 0.0 and sep < p.orca_radius + p.orca_horizon * 2.0 * p.speed + r:
+            self._silent_near.append(orca.Line().peer(px, py, 0.0, 0.0, r))
+        if p.reaction_time <= 0.0:
+            return sep - r, math.inf
+        them = (px, py, tab.heading[j], 0.0)
+        return sep - r, trigger_separation(own_motion, them, p.reaction_time) - r
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:
