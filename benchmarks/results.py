@@ -7,7 +7,7 @@
 
 ``docs/results.json`` holds each entry's command, figures, date, machine load and commit;
 ``docs/results.md`` is rendered from it, and so is every figure quoted in README.md or
-docs/ as ``<!--r:ENTRY.FIGURE-->text<!--/r-->``. ``tests/test_results.py`` fails when the
+docs/ as ``<!--r:ENTRY.FIGURE-->text<!--/r-->``. ``tests/test_docs.py`` fails when the
 document or a quoted figure was edited by hand, so a figure is refreshed by running its
 entry, never by typing it.
 
