@@ -305,10 +305,10 @@ class OnboardCore:
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
         # the scan fills the k-th with the k-th peer it finds within reach
         self._pool: list[orca.Line] = []
-        self._silent_near: list[orca.Line] = []  # the present scan's silent peers in reach
-        # [m^2] the velocity filter's reach (the scan), squared; -1 = off
+        # [m] the velocity filter's reach (the scan), and squared [m^2]; -1 = off
         r = params.orca_radius
-        self._reach_sq = (r + params.orca_horizon * 2.0 * params.speed) ** 2 if r > 0.0 else -1.0
+        self._reach = r + params.orca_horizon * 2.0 * params.speed
+        self._reach_sq = self._reach**2 if r > 0.0 else -1.0
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
@@ -396,7 +396,7 @@ class OnboardCore:
         p = self.p
         radius = p.r_a
         if p.orca_radius > 0.0:
-            radius = max(radius, p.orca_radius + p.orca_horizon * 2.0 * p.speed)
+            radius = max(radius, self._reach)
         if p.reaction_time > 0.0:
             horizon = p.reaction_time + max(age, 0.0)
             radius = max(radius, p.r_s + 1e-9 + (own_speed + speed_max) * horizon)
@@ -483,8 +483,8 @@ class OnboardCore:
 
     def _to_visit(self, now: float, own: Own, team: tuple[TeamView, int]) -> list[int] | None:
         """The rows of the team view's table (on_team, ``team``: it and this UAV's row) the
-        scan visits: with a fresh view of
-        this very pose those within scan_radius; None: every peer (the UAV's own table).
+        scan visits: with a fresh view of this very pose those within scan_radius; None:
+        every peer (the UAV's own table).
 
         Exact: every peer of a fresh view is fresh (one stamp: none silent, none stale);
         one beyond the radius adds no half-plane and no reaction-time trigger, and its
@@ -545,7 +545,6 @@ class OnboardCore:
         stale: list[str] = []
         near: list[orca.Line] = []
         silent_near: list[orca.Line] = []  # filled by _silent
-        self._silent_near = silent_near
         radii: dict[str, float] = {}
         soon = math.inf  # [m] smallest separation expected within the reaction time
         min_sep = math.inf  # [m] smallest present separation
@@ -572,7 +571,8 @@ class OnboardCore:
             d2 = dx * dx + dy * dy
             age = now - stamps[j]
             if silent_cap > 0.0 and age > timeout:
-                low, soon_j = self._silent(tab, j, math.hypot(dx, dy), age, own_motion, radii)
+                sep = math.hypot(dx, dy)
+                low, soon_j = self._silent(tab, j, sep, age, own_motion, radii, silent_near)
                 min_sep, soon = min(min_sep, low), min(soon, soon_j)
                 continue
             if d2 <= closest_near:
@@ -622,17 +622,18 @@ class OnboardCore:
         age: float,
         own_motion: tuple[float, float, float, float],
         radii: dict[str, float],
+        silent_near: list[orca.Line],
     ) -> tuple[float, float]:
         """A silent peer of the scan, row j of ``tab``, ``sep`` [m] away, its pose ``age``
         [s] old: hovering at its last position, somewhere within r of it. Its radius goes
-        into ``radii`` and, within the filter's reach, it goes to ``_silent_near``; returns
+        into ``radii`` and, within the filter's reach, its record to ``silent_near``; returns
         eq 18's separation from the nearest point it may be at, and the reaction time's
         (inf without one) [m]."""
         p = self.p
         px, py = tab.x[j], tab.y[j]
         r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, p.silent_cap)
-        if p.orca_radius > 0.0 and sep < p.orca_radius + p.orca_horizon * 2.0 * p.speed + r:
-            self._silent_near.append(orca.Line().peer(px, py, 0.0, 0.0, r))
+        if p.orca_radius > 0.0 and sep < self._reach + r:
+            silent_near.append(orca.Line().peer(px, py, 0.0, 0.0, r))
         if p.reaction_time <= 0.0:
             return sep - r, math.inf
         them = (px, py, tab.heading[j], 0.0)
@@ -792,10 +793,11 @@ class OnboardCore:
         faster of it and the same turn to the left."""
         p = self.p
         v = orca.solve(lines, p.speed, orca.rotate(pref, p.held_bias))
-        if math.hypot(v[0], v[1]) >= HELD_STALL * p.speed:
+        speed = math.hypot(v[0], v[1])
+        if speed >= HELD_STALL * p.speed:
             return v
         left = orca.solve(lines, p.speed, orca.rotate(pref, -p.held_bias))
-        return left if math.hypot(left[0], left[1]) > math.hypot(v[0], v[1]) else v
+        return left if math.hypot(left[0], left[1]) > speed else v
 
     def _held_rule(self, now: float, own: Own, target_xy: Vec | None, filtered: bool) -> None:
         """The deadlock rule's test (module docstring, Held): held once the filter has changed

@@ -64,8 +64,8 @@ class PeerTable:
         self.vy: list[float] = []
         self.stamp: list[float] = []  # [s]
 
-    def put(self, pose: Pose) -> int:
-        """Write ``pose`` into its UAV's row (a new row for a new UAV); returns the row."""
+    def put(self, pose: Pose) -> None:
+        """Write ``pose`` into its UAV's row (a new row for a new UAV)."""
         h, s = pose.heading, pose.speed
         vx, vy = s * math.cos(h), s * math.sin(h)
         row = self.rows.get(pose.uav)
@@ -79,24 +79,16 @@ class PeerTable:
             self.vx.append(vx)
             self.vy.append(vy)
             self.stamp.append(pose.stamp)
-            return row
+            return
         self.x[row], self.y[row], self.heading[row], self.speed[row] = pose.x, pose.y, h, s
         self.vx[row], self.vy[row], self.stamp[row] = vx, vy, pose.stamp
-        return row
 
 
 def table_of(poses: Sequence[Pose]) -> PeerTable:
-    """The table of ``poses``, row i the i-th (as ``put`` writes them, a column at a time)."""
+    """The table of ``poses`` (one per UAV), row i the i-th."""
     table = PeerTable()
-    table.ids = [q.uav for q in poses]
-    table.rows = {u: i for i, u in enumerate(table.ids)}
-    table.x = [q.x for q in poses]
-    table.y = [q.y for q in poses]
-    table.heading = [q.heading for q in poses]
-    table.speed = [q.speed for q in poses]
-    table.vx = [q.speed * math.cos(q.heading) for q in poses]
-    table.vy = [q.speed * math.sin(q.heading) for q in poses]
-    table.stamp = [q.stamp for q in poses]
+    for pose in poses:
+        table.put(pose)
     return table
 
 
@@ -163,16 +155,7 @@ class TeamView:
     def _pairs(self, bound: float) -> list[tuple[int, int]]:
         """The pairs (i < j) whose squared distance, as numpy's d2 has it (the same float
         operations), is below ``bound`` [m^2], in row-major order."""
-        xs, ys = self.table.x, self.table.y
-        n = len(xs)
-        out: list[tuple[int, int]] = []
-        for a in range(n):
-            xa, ya = xs[a], ys[a]
-            for b in range(a + 1, n):
-                dx, dy = xa - xs[b], ya - ys[b]
-                if dx * dx + dy * dy < bound:
-                    out.append((a, b))
-        return out
+        return [(a, b) for a, row in enumerate(self._rows(bound)) for b in row if b > a]
 
 
 def team_view(
