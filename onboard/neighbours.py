@@ -85,10 +85,18 @@ class PeerTable:
 
 
 def table_of(poses: Sequence[Pose]) -> PeerTable:
-    """The table of ``poses`` (one per UAV), row i the i-th."""
+    """The table of ``poses`` (one per UAV), row i the i-th: as ``put`` writes them, but a
+    column at a time (the simulator builds one for the team every tick)."""
     table = PeerTable()
-    for pose in poses:
-        table.put(pose)
+    table.ids = [q.uav for q in poses]
+    table.rows = {u: i for i, u in enumerate(table.ids)}
+    table.x = [q.x for q in poses]
+    table.y = [q.y for q in poses]
+    table.heading = [q.heading for q in poses]
+    table.speed = [q.speed for q in poses]
+    table.vx = [q.speed * math.cos(q.heading) for q in poses]
+    table.vy = [q.speed * math.sin(q.heading) for q in poses]
+    table.stamp = [q.stamp for q in poses]
     return table
 
 

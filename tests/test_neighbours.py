@@ -172,3 +172,20 @@ def test_the_loop_over_pairs_selects_as_numpy_does() -> None:
             assert loop.within(i, radius) == fast.within(i, radius)
         assert loop.pairs_below(radius * radius) == fast.pairs_below(radius * radius)
     assert fast.within(0, 20.0)  # the radii selected something
+
+
+def test_a_table_of_poses_is_the_table_their_puts_write() -> None:
+    """table_of writes a column at a time what PeerTable.put writes a row at a time."""
+    rng = np.random.default_rng(5)
+    poses = [
+        Pose(
+            stamp=float(t), uav=f"uav{i}", x=float(x), y=float(y), heading=float(h), speed=float(s)
+        )
+        for i, (t, x, y, h, s) in enumerate(rng.uniform(-4, 4, (9, 5)))
+    ]
+    by_put = neighbours.PeerTable()
+    for pose in poses:
+        by_put.put(pose)
+    table = neighbours.table_of(poses)
+    for col in ("ids", "rows", "x", "y", "heading", "speed", "vx", "vy", "stamp"):
+        assert getattr(table, col) == getattr(by_put, col), col
