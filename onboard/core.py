@@ -464,12 +464,13 @@ class OnboardCore:
             heading, speed, target_xy = self._escape_command(now, me, scan)
         else:
             heading, speed, target_xy = self._nominal_command(now, me, scan.stale)
+            filtered = False
             if scan.near or scan.silent_near:  # both stay empty with the filter off
                 nominal = (heading, speed)
                 heading, speed = self._filter(me, heading, speed, scan)
-                self._held_rule(now, me, target_xy, (heading, speed) != nominal)
-            else:
-                self._held_rule(now, me, target_xy, False)
+                filtered = (heading, speed) != nominal
+            if filtered or self._held_from is not None:  # else the rule has nothing to reset
+                self._held_rule(now, me, target_xy, filtered)
         cmd = Command(stamp=now, uav=self.uav, heading=heading, speed=speed)
         return cmd, self._status(now, target_xy)
 
@@ -555,13 +556,16 @@ class OnboardCore:
         own_x, own_y, own_speed = own.x, own.y, own.speed
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
         own_vx, own_vy = own.vx, own.vy  # [m/s] as trigger_separation computes it
-        reaction_time, timeout, silent_cap = p.reaction_time, p.peer_timeout, p.silent_cap
+        reaction_time, timeout = p.reaction_time, p.peer_timeout
+        # [s] the age beyond which a peer is silent (inf: never, the paper's rule)
+        silent_after = timeout if p.silent_cap > 0.0 else math.inf
         reach_sq = self._reach_sq  # [m^2] the filter's reach squared, or -1 with it off
         r_s_eps = p.r_s + 1e-9
         # math.hypot only where its value decides (mypyc has no native hypot: a call costs
         # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
         # NEAR of a bound is on the same side of it as the hypot, so it decides alone
-        reach_in, reach_out = reach_sq * (1.0 - NEAR), reach_sq * (1.0 + NEAR)
+        near_up = 1.0 + NEAR
+        reach_in, reach_out = reach_sq * (1.0 - NEAR), reach_sq * near_up
         # [m^2] the smallest d2 of a peer not silent so far, and the margin above it: a peer
         # beyond that cannot have the smallest hypot (min_sep), so its hypot is not asked
         closest = closest_near = math.inf
@@ -570,7 +574,7 @@ class OnboardCore:
             dx, dy = px - own_x, py - own_y
             d2 = dx * dx + dy * dy
             age = now - stamps[j]
-            if silent_cap > 0.0 and age > timeout:
+            if age > silent_after:
                 sep = math.hypot(dx, dy)
                 low, soon_j = self._silent(tab, j, sep, age, own_motion, radii, silent_near)
                 min_sep, soon = min(min_sep, low), min(soon, soon_j)
@@ -580,7 +584,7 @@ class OnboardCore:
                 if sep < min_sep:
                     min_sep = sep
                 if d2 < closest:
-                    closest, closest_near = d2, d2 * (1.0 + NEAR)
+                    closest, closest_near = d2, d2 * near_up
             vx, vy = vxs[j], vys[j]
             if age > timeout or -age > timeout:  # a pose from the future is suspect too
                 stale.append(tab.ids[j])
@@ -604,7 +608,7 @@ class OnboardCore:
                     continue
             horizon = reaction_time + (0.0 if age < 0.0 else age)
             bound = r_s_eps + (own_speed + speeds[j]) * horizon
-            if bound >= 0.0 and d2 > bound * bound * (1.0 + NEAR):
+            if bound >= 0.0 and d2 > bound * bound * near_up:
                 continue  # cannot come within r_s in the horizon: same decision, cheaper
             if math.hypot(dx, dy) - (own_speed + speeds[j]) * horizon > r_s_eps:
                 continue
@@ -761,7 +765,11 @@ class OnboardCore:
         pref = (speed * math.cos(heading), speed * math.sin(heading))
         # the velocity the nominal command flies next period (heading after the turn limit)
         psi_next = next_heading(own.heading, heading, p.turn_rate, p.control_period)
-        flown = (speed * math.cos(psi_next), speed * math.sin(psi_next))
+        # (pref itself when the turn is done; not at 0, where sin(-0.0) would keep the sign)
+        if psi_next == heading and psi_next != 0.0:
+            flown = pref
+        else:
+            flown = (speed * math.cos(psi_next), speed * math.sin(psi_next))
         own_xy = (own.x, own.y)
         r, tau, dt = p.orca_radius, p.orca_horizon, p.control_period
         if not (

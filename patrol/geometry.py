@@ -93,4 +93,7 @@ def next_heading(psi: float, command: float, turn_rate: float | None, dt: float)
         return wrap(command)
     err = wrap(command - psi)
     lim = turn_rate * dt
-    return wrap(psi + max(-lim, min(lim, err)))  # u = clamp(err / dt, +-turn_rate)
+    # u = clamp(err / dt, +-turn_rate): max(-lim, min(lim, err)) without the two calls
+    # (the same float, a NaN error too: it becomes lim)
+    turn = err if err < lim else lim
+    return wrap(psi + (turn if turn > -lim else -lim))

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from patrol.geometry import beyond, wrap
+from patrol.geometry import beyond, next_heading, wrap
 from sim.unicycle import State, step
 
 
@@ -79,3 +79,22 @@ def test_beyond_answers_as_hypot_does_at_and_near_the_bound() -> None:
         for dx in (bound, math.nextafter(bound, 0.0), math.nextafter(bound, math.inf)):
             assert beyond(dx, 0.0, bound) == (dx > bound)
     assert not beyond(math.nan, 1.0, 1.0) and beyond(1.0, 1.0, -1.0) and not beyond(0, 0, 0)
+
+
+def test_next_heading_clamps_as_max_of_min_does() -> None:
+    """next_heading's turn, clamped without max and min, is max(-lim, min(lim, err)) to the
+    bit: at the limits, at signed zeros, and a NaN error (it turns by the limit)."""
+    rates = [0.0, 1e-9, 0.3, 3.0, 1e6]
+    values = [0.0, -0.0, 1e-300, math.pi, -math.pi, 2.0, -2.0, 7.5, math.nan]
+    values += [math.sin(k) * 4.0 for k in range(3000)]
+    for rate in rates:
+        lim = rate * 0.1
+        values += [lim, -lim, math.nextafter(lim, 0.0), math.nextafter(-lim, 0.0)]
+    for rate in rates:
+        for psi in (0.0, -0.0, 1.0, -3.0, math.pi):
+            for cmd in values:
+                err, lim = wrap(cmd - psi), rate * 0.1
+                want = wrap(psi + max(-lim, min(lim, err)))
+                got = next_heading(psi, cmd, rate, 0.1)
+                assert got == want or (math.isnan(got) and math.isnan(want)), (psi, cmd, rate)
+                assert math.copysign(1.0, got) == math.copysign(1.0, want) or math.isnan(got)
