@@ -19,14 +19,16 @@ alternates from tick to tick), in this thread's CPU time:
 
 The per-tick medians and the ratios to RVO2 are printed per N, once per build: the pure
 sources (``PATROL_PURE=1``) and, where the tree is compiled (``PATROL_MYPYC=1 pip
-install -e .``), the compiled cores, each in a process of its own.
+install -e .``), the compiled cores, each in a process of its own. With ``--runs K`` the
+builds' processes run K times, interleaved, and each figure is the median over the runs,
+the step ratio with its range.
 
 How the two differ: RVO2 steers a holonomic disc (any velocity in one step) in single
 precision (pyrvo's build); the project's UAV is a unicycle with a turn-rate limit
 (3 rad/s here) in double precision, whose step also keeps the emergency rule (eq 18),
 the mode table, the silent-peer bookkeeping and the status.
 
-    .venv/bin/python benchmarks/bench_rvo2.py [--sizes 4,16,50,100] [--json]
+    .venv/bin/python benchmarks/bench_rvo2.py [--sizes 4,16,50,100] [--runs 5] [--json]
 """
 
 from __future__ import annotations
@@ -217,11 +219,35 @@ def _builds() -> list[str]:
     return ["pure", "compiled"] if native.compiled_modules() else ["pure"]
 
 
+def combine(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One build's rows over repeated runs (each a child's): per team size the median of
+    each run's medians [us] and of its ratios, and the ratios' range over the runs (the
+    shared machine's speed drifts from run to run, and RVO2's C++ and the Python cores do
+    not drift alike)."""
+    rows = []
+    for i, first in enumerate(runs[0]["rows"]):
+        same = [run["rows"][i] for run in runs]
+        step = [r["step_ratio"] for r in same]
+        rows.append(
+            {
+                "n": first["n"],
+                "ticks": first["ticks"],
+                "runs": len(same),
+                "us": {k: statistics.median(r["us"][k] for r in same) for k in first["us"]},
+                "filter_ratio": statistics.median(r["filter_ratio"] for r in same),
+                "step_ratio": statistics.median(step),
+                "step_ratio_range": [min(step), max(step)],
+            }
+        )
+    return {"build": runs[0]["build"], "rows": rows}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="4,16,50,100", help="team sizes, comma separated")
     ap.add_argument("--ticks", type=int, default=2500, help="at most this many ticks per swap")
     ap.add_argument("--seed", type=int, default=1, help="RVO2's perturbation")
+    ap.add_argument("--runs", type=int, default=1, help="runs per build, interleaved (medians)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -229,31 +255,39 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(sizes, args.ticks, args.seed)))
         return
+    if args.runs < 1:
+        sys.exit(f"bench_rvo2: --runs {args.runs}: needs at least 1")
     try:
         import pyrvo  # noqa: F401
     except ImportError:
         sys.exit("bench_rvo2: needs pyrvo (pip install --no-deps pyrvo)")
-    docs = []
-    for build in _builds():
-        env = dict(os.environ)
-        env.pop("PATROL_PURE", None)
-        if build == "pure":
-            env["PATROL_PURE"] = "1"
-        cmd = [sys.executable, __file__, "--child", "--sizes", args.sizes]
-        cmd += ["--ticks", str(args.ticks), "--seed", str(args.seed)]
-        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
-        docs.append(json.loads(out))
+    builds = _builds()
+    runs: dict[str, list[dict[str, Any]]] = {b: [] for b in builds}
+    for _ in range(args.runs):
+        for build in builds:
+            env = dict(os.environ)
+            env.pop("PATROL_PURE", None)
+            if build == "pure":
+                env["PATROL_PURE"] = "1"
+            cmd = [sys.executable, __file__, "--child", "--sizes", args.sizes]
+            cmd += ["--ticks", str(args.ticks), "--seed", str(args.seed)]
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
+            runs[build].append(json.loads(out))
+    docs = [combine(runs[b]) for b in builds]
     if args.json:
         print(json.dumps({"builds": docs}, indent=1))
         return
-    print("antipodal swap, per-tick medians [us] of thread CPU time, every agent of the team")
+    print(
+        "antipodal swap, per-tick medians [us] of thread CPU time, every agent of the team"
+        f" (the median of {args.runs} run(s); the step ratio's range over them)"
+    )
     for d in docs:
         for r in d["rows"]:
-            us = r["us"]
+            us, (lo, hi) = r["us"], r["step_ratio_range"]
             print(
                 f"{d['build']:<9} N={r['n']:3d} ({r['ticks']:4d} ticks): RVO2 {us['rvo2']:8.1f}"
                 f"  filter {us['filter']:8.1f} ({r['filter_ratio']:4.1f}x)"
-                f"  step {us['step']:8.1f} ({r['step_ratio']:4.1f}x)"
+                f"  step {us['step']:8.1f} ({r['step_ratio']:4.1f}x, {lo:.1f}-{hi:.1f})"
             )
 
 

@@ -170,6 +170,9 @@ def read_rvo2(out: str) -> Figures:
             figs[f"{key}.step"] = f"{r['us']['step']:.0f} us"
             figs[f"{key}.filter_ratio"] = f"{r['filter_ratio']:.1f}x"
             figs[f"{key}.step_ratio"] = f"{r['step_ratio']:.1f}x"
+            lo, hi = r.get("step_ratio_range", (r["step_ratio"], r["step_ratio"]))
+            figs[f"{key}.step_range"] = f"{lo:.1f}-{hi:.1f}x"
+            figs[f"{key}.runs"] = str(r.get("runs", 1))
     return figs
 
 
@@ -380,11 +383,13 @@ ENTRIES: tuple[Entry, ...] = (
         "Speed",
         "the onboard step and the ORCA filter against RVO2's step (pyrvo) on the same "
         "antipodal-swap inputs, every agent, per-tick medians of thread CPU time",
-        "python benchmarks/bench_rvo2.py --json",
+        "python benchmarks/bench_rvo2.py --runs 5 --json",
         read_rvo2,
-        "pure: full step {pure.n16.step_ratio} RVO2 at N = 16, {pure.n100.step_ratio} at 100 "
-        "(filter {pure.n16.filter_ratio}, {pure.n100.filter_ratio}); compiled: "
-        "{compiled.n16.step_ratio}, {compiled.n100.step_ratio} (filter "
+        "medians of {pure.n16.runs} runs; pure: full step {pure.n16.step_ratio} RVO2 at "
+        "N = 16, {pure.n100.step_ratio} at 100 (filter {pure.n16.filter_ratio}, "
+        "{pure.n100.filter_ratio}); "
+        "compiled: {compiled.n16.step_ratio} ({compiled.n16.step_range} over the runs), "
+        "{compiled.n100.step_ratio} ({compiled.n100.step_range}) (filter "
         "{compiled.n16.filter_ratio}, {compiled.n100.filter_ratio}); RVO2 {pure.n16.rvo2} at 16, "
         "{pure.n100.rvo2} at 100",
         needs=("pyrvo",),
