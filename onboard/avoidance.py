@@ -24,6 +24,11 @@ import math
 from collections.abc import Iterable
 from typing import Final
 
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
+
 _EPS: Final = 1e-9  # [m] positions closer than this are treated as coincident
 
 
@@ -34,16 +39,16 @@ def escape_heading(
     ax = ay = 0.0
     for pid, px, py in peers:
         dx, dy = own_xy[0] - px, own_xy[1] - py  # away from this peer
-        d = math.hypot(dx, dy)
+        d = _hypot(dx, dy)
         if d < _EPS:
             # coincident: deterministic tie-break by id (module docstring)
             dx, dy, d = (0.0, 1.0, 1.0) if own_id < pid else (0.0, -1.0, 1.0)
         ax += dx / d
         ay += dy / d
-    if math.hypot(ax, ay) < _EPS:
+    if _hypot(ax, ay) < _EPS:
         # Symmetric surround (peers cancel out): escape east; rare and deterministic.
         return math.pi / 2.0
-    return math.atan2(ay, ax)
+    return _atan2(ay, ax)
 
 
 def escape_target(own_xy: tuple[float, float], heading: float, r_a: float) -> tuple[float, float]:
@@ -64,7 +69,7 @@ def trigger_separation(
     """
     dx, dy = peer[0] - own[0], peer[1] - own[1]
     if horizon <= 0.0:
-        return math.hypot(dx, dy)
+        return _hypot(dx, dy)
     wx = peer[3] * math.cos(peer[2]) - own[3] * math.cos(own[2])
     wy = peer[3] * math.sin(peer[2]) - own[3] * math.sin(own[2])
     return closest_separation(dx, dy, wx, wy, horizon)
@@ -80,4 +85,4 @@ def closest_separation(dx: float, dy: float, wx: float, wy: float, horizon: floa
         t = -(dx * wx + dy * wy) / ww
         t = t if t < horizon else horizon  # min(horizon, t)
         t = t if t > 0.0 else 0.0  # max(0.0, t)
-    return math.hypot(dx + wx * t, dy + wy * t)
+    return _hypot(dx + wx * t, dy + wy * t)

@@ -141,6 +141,11 @@ from patrol.geometry import (
 from patrol.wire import Command, Mode, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
+
 STATUS_PERIOD: Final = 1.0  # [s] a status is re-sent at least this often
 # [rad] default escape bias (module docstring): 20 deg to the right of straight away
 ESCAPE_BIAS = math.radians(20.0)
@@ -575,12 +580,12 @@ class OnboardCore:
             d2 = dx * dx + dy * dy
             age = now - stamps[j]
             if age > silent_after:
-                sep = math.hypot(dx, dy)
+                sep = _hypot(dx, dy)
                 low, soon_j = self._silent(tab, j, sep, age, own_motion, radii, silent_near)
                 min_sep, soon = min(min_sep, low), min(soon, soon_j)
                 continue
             if d2 <= closest_near:
-                sep = math.hypot(dx, dy)
+                sep = _hypot(dx, dy)
                 if sep < min_sep:
                     min_sep = sep
                 if d2 < closest:
@@ -593,7 +598,7 @@ class OnboardCore:
             else:
                 inside = d2 < reach_in
                 if not inside and not d2 > reach_out:  # at the bound: as hypot has it
-                    sep = math.hypot(dx, dy)
+                    sep = _hypot(dx, dy)
                     inside = sep * sep < reach_sq
                 if inside:
                     a = 0.0 if age < 0.0 else age  # max(age, 0.0)
@@ -610,7 +615,7 @@ class OnboardCore:
             bound = r_s_eps + (own_speed + speeds[j]) * horizon
             if bound >= 0.0 and d2 > bound * bound * near_up:
                 continue  # cannot come within r_s in the horizon: same decision, cheaper
-            if math.hypot(dx, dy) - (own_speed + speeds[j]) * horizon > r_s_eps:
+            if _hypot(dx, dy) - (own_speed + speeds[j]) * horizon > r_s_eps:
                 continue
             # trigger_separation(own_motion, peer's, horizon), its velocities made once
             d = closest_separation(dx, dy, vx - own_vx, vy - own_vy, horizon)
@@ -700,7 +705,7 @@ class OnboardCore:
         nearest = math.inf
         for pid in scan.order:
             q = peers[pid]
-            sep = math.hypot(q.x - own_x, q.y - own_y) - (radii.get(pid, 0.0) if radii else 0.0)
+            sep = _hypot(q.x - own_x, q.y - own_y) - (radii.get(pid, 0.0) if radii else 0.0)
             if not known or sep < nearest:  # as min() takes it: the first, then each smaller
                 nearest = sep
             known.append((pid, q.x, q.y, sep))
@@ -801,11 +806,11 @@ class OnboardCore:
         faster of it and the same turn to the left."""
         p = self.p
         v = orca.solve(lines, p.speed, orca.rotate(pref, p.held_bias))
-        speed = math.hypot(v[0], v[1])
+        speed = _hypot(v[0], v[1])
         if speed >= HELD_STALL * p.speed:
             return v
         left = orca.solve(lines, p.speed, orca.rotate(pref, -p.held_bias))
-        return left if math.hypot(left[0], left[1]) > speed else v
+        return left if _hypot(left[0], left[1]) > speed else v
 
     def _held_rule(self, now: float, own: Own, target_xy: Vec | None, filtered: bool) -> None:
         """The deadlock rule's test (module docstring, Held): held once the filter has changed
@@ -815,7 +820,7 @@ class OnboardCore:
         if not filtered or target_xy is None or p.held_after == math.inf:
             self._held_from, self.held = None, False
             return
-        dist = math.hypot(target_xy[0] - own.x, target_xy[1] - own.y)
+        dist = _hypot(target_xy[0] - own.x, target_xy[1] - own.y)
         if self._held_from is None or dist < self._held_dist - HELD_PROGRESS:
             self._held_from, self._held_dist = now, dist  # a stretch starts, or progress
         held_for = now - self._held_from
@@ -907,10 +912,10 @@ class OnboardCore:
             until = math.inf
         elif self.mode == "transit" and own.speed == p.speed:
             tx, ty = float(t.target[0]), float(t.target[1])
-            dist = math.hypot(tx - own.x, ty - own.y)
+            dist = _hypot(tx - own.x, ty - own.y)
             if dist <= p.arrive_tolerance:
                 return now
-            heading = math.atan2(ty - own.y, tx - own.x)
+            heading = _atan2(ty - own.y, tx - own.x)
             if abs(wrap(heading - own.heading)) > 1e-9:
                 return now  # still turning (turn-rate limit)
             until = now + (dist - p.arrive_tolerance - QUIET_MARGIN) / own.speed
@@ -941,7 +946,7 @@ def track_heading(x: float, y: float, heading: float, target: Vec, tolerance: fl
     keep the heading (the planner reassigns at its waypoint tolerance, which is larger)."""
     dx, dy = target[0] - x, target[1] - y
     if beyond(dx, dy, tolerance):
-        return math.atan2(dy, dx)
+        return _atan2(dy, dx)
     return heading
 
 

@@ -53,6 +53,11 @@ from typing import Final
 
 from patrol.geometry import Vec, beyond, next_heading
 
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
+
 EPS: Final = 1e-5  # RVO2's RVO_EPSILON
 
 
@@ -147,7 +152,7 @@ def linear_program2(
     if direction_opt:
         rx, ry = opt[0] * radius, opt[1] * radius
     else:
-        n = math.hypot(opt[0], opt[1])
+        n = _hypot(opt[0], opt[1])
         rx, ry = (opt[0] / n * radius, opt[1] / n * radius) if n > radius else opt
     for i in range(len(lines)):
         ln = lines[i]
@@ -196,7 +201,7 @@ def _projected(lines: list[Line], i: int) -> list[Line]:
             k = (ex * (py - qy) - ey * (px - qx)) / determinant  # det(e, p - q) / det(d, e)
             lx, ly = px + k * dx, py + k * dy
         ux, uy = ex - dx, ey - dy
-        n = math.hypot(ux, uy)
+        n = _hypot(ux, uy)
         proj.append(Line(lx, ly, ux / n, uy / n))
     return proj
 
@@ -272,7 +277,7 @@ def _inside_line(
     dt [s]."""
     inv_dt = 1.0 / dt
     wx, wy = rvx - inv_dt * rpx, rvy - inv_dt * rpy
-    w_len = math.hypot(wx, wy)
+    w_len = _hypot(wx, wy)
     if w_len < 1e-12:  # coincident and at rest relative to each other: any way out
         wx, wy, w_len = -1.0, 0.0, 1.0
     ux_, uy_ = wx / w_len, wy / w_len
@@ -429,7 +434,7 @@ def track(
 
     ``psi`` is the present heading [rad]; ``next_heading`` the one after a period.
     """
-    heading = math.atan2(v[1], v[0]) if beyond(v[0], v[1], 1e-9) else fallback_heading
+    heading = _atan2(v[1], v[0]) if beyond(v[0], v[1], 1e-9) else fallback_heading
     psi_next = next_heading(psi, heading, turn_rate, dt)
     s_pref = v[0] * math.cos(psi_next) + v[1] * math.sin(psi_next)
     s = ray_speed(lines, psi_next, s_pref if s_pref > 0.0 else 0.0, v_max)

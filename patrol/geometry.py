@@ -10,6 +10,10 @@ from __future__ import annotations
 import math
 from typing import Final
 
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+
 Vec = tuple[float, float]
 # [m] the margin of every distance a core's quiet_until tests: a pass that grazes a
 # threshold must not be called quiet by a rounding error
@@ -62,7 +66,7 @@ def beyond(dx: float, dy: float, bound: float) -> bool:
             return True
         if d2 < b2 * (1.0 - NEAR):
             return False
-    return math.hypot(dx, dy) > bound
+    return _hypot(dx, dy) > bound
 
 
 def wrap(angle: float) -> float:
