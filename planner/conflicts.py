@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Final
 
 import msgspec
 
@@ -54,6 +55,11 @@ from patrol.wire import Conflict, Pose
 from planner import deconfliction as dc
 from planner.params import Deconfliction, PlannerParams
 from planner.state import Plan, SavedConflict
+
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
 
 # a mover (id, position, waypoint, velocity [m/s], V [m/s]) and a hovering UAV (id,
 # position), as PlannerCore.quiet_until sees them
@@ -315,7 +321,7 @@ class Conflicts:
         s_f = self.speeds.get(c.follower, 0.0)
         if s_f <= 0.0:
             return tp
-        desired = math.atan2(tp[1] - r_f[1], tp[0] - r_f[0])
+        desired = _atan2(tp[1] - r_f[1], tp[0] - r_f[0])
         horizon = 3.0 * r_a / s_f  # [s] three r_a of the follower's flight
         psi = dc.safe_heading(r_f, s_f, desired, r_l, v_l, r_a, horizon)
         if psi == desired:
@@ -346,7 +352,7 @@ class Conflicts:
                 until = min(until, now + t - r_a / sa)
         for i, (_a, ra) in enumerate(hovering):
             for _b, rb in hovering[i + 1 :]:
-                if math.hypot(rb[0] - ra[0], rb[1] - ra[1]) < r_a + QUIET_MARGIN:
+                if _hypot(rb[0] - ra[0], rb[1] - ra[1]) < r_a + QUIET_MARGIN:
                     return now
         for t_release in self.released_at.values():
             if now - t_release < self.release_cooldown:

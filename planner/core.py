@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
+from typing import Final
 
 import msgspec
 from numpy.random import PCG64, Generator  # at import: numpy loads numpy.random lazily
@@ -60,6 +61,10 @@ from planner.conflicts import Conflicts, Hover, Mover
 from planner.params import Deconfliction, PlannerParams, params_from
 from planner.silence import Silences
 from planner.state import Plan, PlanView, SavedPlan, Snapshot
+
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
 
 __all__ = ["Deconfliction", "PlannerCore", "PlannerParams", "params_from"]
 
@@ -292,7 +297,7 @@ class PlannerCore:
         assert wp is not None
         r = pos[u]
         p = self.p
-        if math.hypot(r[0] - wp[0], r[1] - wp[1]) <= p.waypoint_tolerance:
+        if _hypot(r[0] - wp[0], r[1] - wp[1]) <= p.waypoint_tolerance:
             return True
         # A silent peer (planner.silence) may cover the waypoint anywhere within r_a plus
         # its uncertainty radius: reached once this UAV is within that + tolerance of it
@@ -305,8 +310,8 @@ class PlannerCore:
                 continue
             reach = p.r_a + silences.radius(v, now, poses[v])
             if (
-                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < reach
-                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + tol
+                _hypot(rv[0] - wp[0], rv[1] - wp[1]) < reach
+                and _hypot(rv[0] - r[0], rv[1] - r[1]) <= reach + tol
             ):
                 return True
         if not self.hardened:
@@ -321,8 +326,8 @@ class PlannerCore:
             # items() loop unpacks every peer's (x, y) into C doubles first
             rv = pos[v]
             if (
-                math.hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
-                and math.hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
+                _hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
+                and _hypot(rv[0] - r[0], rv[1] - r[1]) <= self.p.r_a + self.p.waypoint_tolerance
             ):
                 return True
         return False
@@ -409,7 +414,7 @@ class PlannerCore:
             if plan.holding:
                 hovering.append((u, r))
                 continue
-            dist = math.hypot(plan.waypoint[0] - r[0], plan.waypoint[1] - r[1])
+            dist = _hypot(plan.waypoint[0] - r[0], plan.waypoint[1] - r[1])
             if speed <= 0.0 or dist <= p.waypoint_tolerance:
                 return now
             v = dc.velocity_to(r, plan.waypoint, speed)
@@ -430,7 +435,7 @@ class PlannerCore:
         p = self.p
         for _, r, wp, v, _ in movers:
             for _h, rv in hovering:
-                if math.hypot(rv[0] - wp[0], rv[1] - wp[1]) >= p.r_a:
+                if _hypot(rv[0] - wp[0], rv[1] - wp[1]) >= p.r_a:
                     continue
                 d = (rv[0] - r[0], rv[1] - r[1])
                 t = first_within(d, (-v[0], -v[1]), p.r_a + p.waypoint_tolerance + QUIET_MARGIN)

@@ -55,9 +55,14 @@ Typos corrected in both rule sets (the code says so where it happens):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from patrol.geometry import Vec
+
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
+_atan2: Final = math.atan2
 
 _EPS = 1e-9
 
@@ -67,7 +72,7 @@ def _sub(a: Vec, b: Vec) -> Vec:
 
 
 def _norm(a: Vec) -> float:
-    return math.hypot(a[0], a[1])
+    return _hypot(a[0], a[1])
 
 
 def _dot(a: Vec, b: Vec) -> float:
@@ -164,7 +169,7 @@ def straight_cpa(
     """
     d1x, d1y = wp1[0] - r1[0], wp1[1] - r1[1]
     d2x, d2y = wp2[0] - r2[0], wp2[1] - r2[1]
-    n1, n2 = math.hypot(d1x, d1y), math.hypot(d2x, d2y)
+    n1, n2 = _hypot(d1x, d1y), _hypot(d2x, d2y)
     t1 = n1 / s1 if s1 > 0 else 0.0
     t2 = n2 / s2 if s2 > 0 else 0.0
     # max(s1, s2, _EPS), min(t1, t2) and the clamp of t below as conditionals (the builtins
@@ -189,7 +194,7 @@ def straight_cpa(
             t = 0.0
     p1 = (r1[0] + v1x * t, r1[1] + v1y * t)
     p2 = (r2[0] + v2x * t, r2[1] + v2y * t)
-    return Approach(t, math.hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2)
+    return Approach(t, _hypot(p2[0] - p1[0], p2[1] - p1[1]), p1, p2)
 
 
 def choose_leader(
@@ -230,7 +235,7 @@ def tangent_point(
     phi_t = tangent_phi_t(sep, r_a, clamp)
     if phi_t is None:
         return None
-    phi_fl = math.atan2(rel[1], rel[0]) if sep > _EPS else 0.0
+    phi_fl = _atan2(rel[1], rel[0]) if sep > _EPS else 0.0
     fwd = _sub(wp_l, r_l)
     cands = []
     for sign in (1.0, -1.0):
@@ -262,7 +267,7 @@ def detour_point(r_l: Vec, r_f: Vec, goal_f: Vec, r_a: float) -> Vec:
     sep = _norm(rel)
     phi_t = tangent_phi_t(sep, r_a, clamp=True)
     assert phi_t is not None
-    phi_fl = math.atan2(rel[1], rel[0]) if sep > _EPS else 0.0
+    phi_fl = _atan2(rel[1], rel[0]) if sep > _EPS else 0.0
     los = (-rel[0], -rel[1])  # follower -> leader
     side = _cross(los, _sub(goal_f, r_f))
     best: Vec | None = None
@@ -302,7 +307,7 @@ def safe_heading(
     rel = _sub(r_l, r_f)  # follower -> leader
     d = _norm(rel)
     if d <= radius:
-        return math.atan2(-rel[1], -rel[0])
+        return _atan2(-rel[1], -rel[0])
 
     def unsafe(psi: float) -> bool:
         vr = (speed_f * math.cos(psi) - v_l[0], speed_f * math.sin(psi) - v_l[1])
@@ -313,7 +318,7 @@ def safe_heading(
         return desired
     # Cone edges: directions e from the follower tangent to the circle.
     half = math.asin(min(1.0, radius / d))
-    bearing = math.atan2(rel[1], rel[0])
+    bearing = _atan2(rel[1], rel[0])
     cands: list[float] = []
     for edge in (bearing + half, bearing - half):
         e = (math.cos(edge), math.sin(edge))
@@ -326,12 +331,12 @@ def safe_heading(
             if s >= 0.0:
                 u = (s * e[0] + v_l[0], s * e[1] + v_l[1])
                 if _norm(u) > _EPS:
-                    cands.append(math.atan2(u[1], u[0]))
+                    cands.append(_atan2(u[1], u[0]))
     if not cands:
-        return math.atan2(v_l[1], v_l[0]) if _norm(v_l) > _EPS else math.atan2(-rel[1], -rel[0])
+        return _atan2(v_l[1], v_l[0]) if _norm(v_l) > _EPS else _atan2(-rel[1], -rel[0])
 
     def cost(psi: float) -> tuple[float, int]:
-        diff = abs(math.atan2(math.sin(psi - desired), math.cos(psi - desired)))
+        diff = abs(_atan2(math.sin(psi - desired), math.cos(psi - desired)))
         # right of the line of sight: cross(los, u) > 0 in NED (x north, y east)
         right = _cross(rel, (math.cos(psi), math.sin(psi))) > 0.0
         return (round(diff, 9), 0 if right else 1)

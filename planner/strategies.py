@@ -61,13 +61,17 @@ import itertools
 import math
 from collections.abc import Callable, Collection, Sequence, Set
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from patrol.geometry import Vec
 from planner import roulette
+
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -183,7 +187,7 @@ def reactive(d: Draw, geo: Geometry) -> tuple[int, list[float]]:
     def travel(k: int) -> float:
         if d.position is None:
             return 0.0
-        return math.hypot(geo.sectors[k][0] - d.position[0], geo.sectors[k][1] - d.position[1])
+        return _hypot(geo.sectors[k][0] - d.position[0], geo.sectors[k][1] - d.position[1])
 
     best = min((k for k in range(n) if d.eligible[k]), key=lambda k: (d.last_visit[k], travel(k)))
     return best, _one_hot(n, best)
@@ -246,7 +250,7 @@ def share_keeper(
 def _travel(geo: Geometry, position: Vec | None, k: int) -> float:
     if position is None:
         return 0.0
-    return math.hypot(geo.sectors[k][0] - position[0], geo.sectors[k][1] - position[1])
+    return _hypot(geo.sectors[k][0] - position[0], geo.sectors[k][1] - position[1])
 
 
 def revisit_periods(geo: Geometry, share: Sequence[float], speed: float, team: int) -> list[float]:
@@ -558,7 +562,7 @@ class Strategy(SectorStrategy):
         """Sectors within rho of the straight path start -> target, at the predicted times."""
         ex, ey = self.geo.sectors[target]
         dx, dy = ex - start[0], ey - start[1]
-        length = math.hypot(dx, dy)
+        length = _hypot(dx, dy)
         v = speed if speed > 0.0 else math.inf
         for k, (x, y) in enumerate(self.geo.sectors):
             if length > 0.0:
@@ -566,7 +570,7 @@ class Strategy(SectorStrategy):
             else:
                 s = 0.0
             px, py = start[0] + dx * s / max(length, 1e-12), start[1] + dy * s / max(length, 1e-12)
-            if math.hypot(x - px, y - py) <= self.rho:
+            if _hypot(x - px, y - py) <= self.rho:
                 self.last_seen[k] = max(self.last_seen[k], now + s / v)
 
 

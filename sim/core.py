@@ -13,11 +13,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Final
 
 from patrol.geometry import wrap
 from patrol.wire import Command, Pose
 from patrol.wire.scenario import Scenario
 from sim.unicycle import State, step
+
+# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
+# native hypot): bound once, a Final is a C static; the same function, the same floats
+_hypot: Final = math.hypot
 
 
 class SimCore:
@@ -52,4 +57,4 @@ class SimCore:
             speed = self.max_speed[u]
             self.clamps[u] += 1
         ns = self.states[u] = step(s, heading, speed, dt, self.turn_rate[u])
-        self.odometer[u] += math.hypot(ns.x - s.x, ns.y - s.y)
+        self.odometer[u] += _hypot(ns.x - s.x, ns.y - s.y)
