@@ -6,6 +6,7 @@ recorder is stopped is recorded."""
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -332,3 +333,58 @@ def test_a_ratchet_of_forged_clock_ticks_cannot_drag_a_recorder_s_time(tmp_path:
         states = {round(r.log_time, 1) for r in got if r.topic == wire.state_key(u)}
         expected = {round(0.1 * k, 1) for k in range(150, round(t_end * 10))}
         assert expected <= states, sorted(expected - states)[:10]
+
+
+_FILLED = """
+import json, resource, signal, sys
+from patrol import wire
+from patrol.log.writer import LogWriter
+from patrol.wire import scenario
+path, limit = sys.argv[1], int(sys.argv[2])
+if limit:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit: EFBIG, not death
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+log = LogWriter(path, scenario.to_json(scenario.load("paper")), chunk_size=1500, scene=False)
+try:
+    for k in range(400):
+        log.write(wire.pose_key("uav1"), wire.Pose(stamp=k * 0.1, uav="uav1", x=k * 0.01, y=0.0,
+                                                    heading=0.0, speed=0.5))
+    wholes = [at for at, _, _ in log._mcap.ends()]
+    log.close()
+    print(json.dumps({"wholes": wholes}))
+except OSError:
+    print(json.dumps({"ended": log.abandon(), "count": log.count}))
+"""
+
+
+@pytest.mark.parametrize("spare", [0, 10, 49])
+def test_a_disk_full_to_a_few_bytes_past_a_whole_chunk_still_ends_the_log(
+    tmp_path: Path, spare: int
+) -> None:
+    """The file may grow only ``spare`` bytes past a whole chunk (a file system full to
+    within a page; here a file size limit, a real write that stops short): the short end
+    (some 50 bytes) does not fit there, so the log ends at the whole point before it, a
+    valid log of the messages it says it kept."""
+    free = subprocess.run(
+        [sys.executable, "-c", _FILLED, str(tmp_path / "free.mcap"), "0"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=DEADLINE,
+    )
+    wholes = sorted(json.loads(free.stdout)["wholes"])
+    assert len(wholes) >= 3
+    limit = wholes[len(wholes) // 2] + spare
+    log = tmp_path / "full.mcap"
+    run = subprocess.run(
+        [sys.executable, "-c", _FILLED, str(log), str(limit)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=DEADLINE,
+    )
+    got = json.loads(run.stdout)
+    assert got["ended"] is True, run.stderr
+    kept = reader.read(log)  # a valid log, not a cut footer
+    assert log.stat().st_size <= limit
+    assert 0 < len([r for r in kept.records if r.topic == wire.pose_key("uav1")]) == got["count"]

@@ -19,15 +19,17 @@ group), the Footer and the magic again.
 
 A write that fails (a full disk) leaves the file as it was at the last whole record group
 (``safe``: after the header and metadata, after each chunk with its message indexes);
-``end_at_safe`` is the short end a file truncated there gets (a DataEnd with the CRC of
-what precedes it, a footer without summary, the magic): a valid MCAP file that any reader
-reads linearly.
+``ends`` are the short ends a file truncated at one of the last few such points gets (a
+DataEnd with the CRC of what precedes it, a footer without summary, the magic): a valid
+MCAP file that any reader reads linearly. The newest first: a file system full to within
+a few bytes of the last point takes the short end only at an earlier one.
 """
 
 from __future__ import annotations
 
 import struct
 import zlib
+from collections import deque
 from typing import IO
 
 import zstandard
@@ -59,6 +61,20 @@ _OP_MESSAGE = int(Opcode.MESSAGE)  # an int: packing an enum member is slower
 # A MessageIndex record up to its entries: opcode, record length, channel id, entries'
 # length; each entry is (log time, offset of the message in the chunk), two u64.
 _INDEX_HEAD = struct.Struct("<BQHI")
+
+
+WHOLES_KEPT = 8  # whole points kept for a short end (McapFile.ends)
+
+
+def write_all(stream: IO[bytes], data: bytes) -> None:
+    """Every byte of `data` to `stream`: a raw file may take fewer than it is given (a full
+    disk takes what fits, then refuses the rest with OSError)."""
+    view = memoryview(data)
+    while view:
+        n = stream.write(view)
+        if n == 0:
+            raise OSError(28, "No space left on device")  # ENOSPC: nothing more fits
+        view = view[len(view) if n is None else n :]
 
 
 def record_bytes(record: McapRecord) -> bytes:
@@ -103,7 +119,8 @@ class McapFile:
         # the data section's CRC so far, and where the file was last whole (module docstring)
         self._crc = 0
         self.safe = 0  # [bytes]
-        self._safe_crc = 0
+        # the last few whole points: (offset [bytes], data CRC, messages before it)
+        self._wholes: deque[tuple[int, int, int]] = deque(maxlen=WHOLES_KEPT)
 
     def _out(self, data: bytes) -> None:
         """Bytes of the data section: into its CRC, then to the stream."""
@@ -111,22 +128,22 @@ class McapFile:
         self._put(data)
 
     def _put(self, data: bytes) -> None:
-        """Every byte of `data` to the stream (a raw file may take fewer than it is given)."""
-        view = memoryview(data)
-        while view:
-            n = self._stream.write(view)
-            view = view[len(view) if n is None else n :]
+        write_all(self._stream, data)
 
     def _whole(self) -> None:
         """The file is whole up to here (a reader can stop here and lose nothing written)."""
         self.safe = self._stream.tell()
-        self._safe_crc = self._crc
+        self._wholes.append((self.safe, self._crc, self._message_count))
 
-    def end_at_safe(self) -> bytes:
-        """The end of a file cut back to ``safe``: DataEnd with the CRC of what precedes it,
-        a footer that points to no summary, the magic."""
-        footer = Footer(summary_start=0, summary_offset_start=0, summary_crc=0)
-        return record_bytes(DataEnd(data_section_crc=self._safe_crc)) + record_bytes(footer) + MAGIC
+    def ends(self) -> list[tuple[int, int, bytes]]:
+        """The last few whole points, newest first: (offset [bytes], messages before it,
+        the end of a file cut back there: DataEnd with the CRC of what precedes it, a
+        footer that points to no summary, the magic)."""
+        footer = record_bytes(Footer(summary_start=0, summary_offset_start=0, summary_crc=0))
+        return [
+            (at, count, record_bytes(DataEnd(data_section_crc=crc)) + footer + MAGIC)
+            for at, crc, count in reversed(self._wholes)
+        ]
 
     @property
     def pending(self) -> int:

@@ -25,7 +25,7 @@ from typing import IO, Any
 import msgspec
 
 from patrol import wire
-from patrol.log.mcapfile import McapFile
+from patrol.log.mcapfile import McapFile, write_all
 from patrol.log.scene import REGION_TOPIC, SCENE_SCHEMA, SCENE_TOPIC, SceneBuilder
 from patrol.log.scene import schema_bytes as scene_schema_bytes
 
@@ -193,23 +193,26 @@ class LogWriter:
 
     def abandon(self) -> bool:
         """After a write failed: cut the file back to where it was whole, end it there (a
-        valid log of what was written before) and close it; False if even that short end
-        could not be written (the file then ends at a whole record: patrol log recover
-        reads it)."""
+        valid log of what was written before; at an earlier whole point where the short end
+        does not fit at the last) and close it; False if no short end could be written (the
+        file then ends at a whole record: patrol log recover reads it)."""
         if self._closed:
             return True
         self._closed = True
         self.count = self._mcap.written  # those of the open chunk are lost
-        safe = self._mcap.safe
-        ended = True
-        try:
-            self._file.truncate(safe)
-            self._file.seek(safe)
-            self._file.write(self._mcap.end_at_safe())
-        except OSError:
-            ended = False
-            with contextlib.suppress(OSError):
-                self._file.truncate(safe)
+        ended = False
+        for at, count, end in self._mcap.ends():
+            self.count = count
+            try:
+                self._file.truncate(at)
+                self._file.seek(at)
+                write_all(self._file, end)
+            except OSError:
+                with contextlib.suppress(OSError):
+                    self._file.truncate(at)  # whole again: the next try cuts further back
+                continue
+            ended = True
+            break
         with contextlib.suppress(OSError):
             self._file.close()
         return ended
