@@ -552,20 +552,17 @@ class OnboardCore:
         near: list[orca.Line] = []
         silent_near: list[orca.Line] = []  # filled by _silent
         radii: dict[str, float] = {}
-        soon = math.inf  # [m] smallest separation expected within the reaction time
-        min_sep = math.inf  # [m] smallest present separation
+        # [m] smallest separation expected within the reaction time, smallest present one
+        soon = min_sep = math.inf
         # the loop's constants in locals (it runs for every peer of every step)
-        pool = self._pool
-        k, npool = 0, len(pool)  # the next record of the pool, its size
+        pool, k, npool = self._pool, 0, len(self._pool)  # the records, the next to fill, count
         xs, ys, vxs, vys, stamps, speeds = tab.x, tab.y, tab.vx, tab.vy, tab.stamp, tab.speed
-        own_x, own_y, own_speed = own.x, own.y, own.speed
+        own_x, own_y, own_speed, own_vx, own_vy = own.x, own.y, own.speed, own.vx, own.vy
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
-        own_vx, own_vy = own.vx, own.vy  # [m/s] as trigger_separation computes it
-        reaction_time, timeout = p.reaction_time, p.peer_timeout
+        reaction_time, timeout, r_s_eps = p.reaction_time, p.peer_timeout, p.r_s + 1e-9
         # [s] the age beyond which a peer is silent (inf: never, the paper's rule)
         silent_after = timeout if p.silent_cap > 0.0 else math.inf
         reach_sq = self._reach_sq  # [m^2] the filter's reach squared, or -1 with it off
-        r_s_eps = p.r_s + 1e-9
         # math.hypot only where its value decides (mypyc has no native hypot: a call costs
         # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
         # NEAR of a bound is on the same side of it as the hypot, so it decides alone
