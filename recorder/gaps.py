@@ -3,7 +3,9 @@
 The sim publishes one tick every control period, reliably; a recorder that accepts a
 tick more than ``SLACK`` periods after the previous one did not hear the run in between
 (it was frozen or starved, or its link was lost and came back). ``on_tick`` returns that
-span, from the last stamp heard before it to the first after it; ``Gaps`` keeps them, with
+span, from the last stamp heard before it to the first after it (the other messages of
+those two edge ticks may be missing in part: a tick's clock and the rest of it arrive
+apart, and the stall can fall between them); ``Gaps`` keeps them, with
 the spans the log could not be written (``unwritten``: a full disk), for the recorder to
 say and to write into the log (``patrol.missing``). A clock that goes back (a restarted
 sim) starts afresh. Pure: stamps in, spans out.

@@ -76,9 +76,12 @@ def test_a_recorder_frozen_past_the_lease_hears_the_run_again_and_says_what_it_m
     expected = [round(0.1 * k, 1) for k in range(round(last * 10) + 1)]
     outside = [t for t in expected if t <= round(gap.start, 1) or t >= round(gap.end, 1)]
     assert clocks == outside, err
+    # the states of the two edge ticks may be in part: a tick's clock and its states
+    # arrive apart, and the stop (or the return) can fall between them (recorder.gaps)
+    edges = {round(gap.start, 1), round(gap.end, 1)}
     for u in ("uav1", "uav2"):
         states = {round(r.log_time, 1) for r in got.records if r.topic == wire.state_key(u)}
-        assert states == set(outside)
+        assert set(outside) - edges <= states <= set(outside), sorted(set(outside) ^ states)
     proc = subprocess.run(
         [sys.executable, "-m", "patrol.cli", "report", str(log)],
         capture_output=True,
