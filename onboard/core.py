@@ -555,7 +555,7 @@ class OnboardCore:
         # [m] smallest separation expected within the reaction time, smallest present one
         soon = min_sep = math.inf
         # the loop's constants in locals (it runs for every peer of every step)
-        pool, k, npool = self._pool, 0, len(self._pool)  # the records, the next to fill, count
+        pool, k = self._pool, 0  # the filter's records (_record), the next to fill
         xs, ys, vxs, vys, stamps, speeds = tab.x, tab.y, tab.vx, tab.vy, tab.stamp, tab.speed
         own_x, own_y, own_speed, own_vx, own_vy = own.x, own.y, own.speed, own.vx, own.vy
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
@@ -578,7 +578,7 @@ class OnboardCore:
             age = now - stamps[j]
             if age > silent_after:
                 sep = _hypot(dx, dy)
-                low, soon_j = self._silent(tab, j, sep, age, own_motion, radii, silent_near)
+                low, soon_j, k = self._silent(tab, j, sep, age, own_motion, radii, silent_near, k)
                 min_sep, soon = min(min_sep, low), min(soon, soon_j)
                 continue
             if d2 <= closest_near:
@@ -599,9 +599,8 @@ class OnboardCore:
                     inside = sep * sep < reach_sq
                 if inside:
                     a = 0.0 if age < 0.0 else age  # max(age, 0.0)
-                    if k == npool:
+                    if k == len(pool):  # _record, inline: a call per peer costs in pure Python
                         pool.append(orca.Line())
-                        npool += 1
                     q = pool[k]
                     k += 1
                     q.x, q.y, q.vx, q.vy, q.r = px + vx * a, py + vy * a, vx, vy, 0.0
@@ -629,21 +628,31 @@ class OnboardCore:
         own_motion: tuple[float, float, float, float],
         radii: dict[str, float],
         silent_near: list[orca.Line],
-    ) -> tuple[float, float]:
+        k: int,
+    ) -> tuple[float, float, int]:
         """A silent peer of the scan, row j of ``tab``, ``sep`` [m] away, its pose ``age``
         [s] old: hovering at its last position, somewhere within r of it. Its radius goes
-        into ``radii`` and, within the filter's reach, its record to ``silent_near``; returns
-        eq 18's separation from the nearest point it may be at, and the reaction time's
-        (inf without one) [m]."""
+        into ``radii`` and, within the filter's reach, the pool's k-th record (_record) to
+        ``silent_near``; returns eq 18's separation from the nearest point it may be at,
+        the reaction time's (inf without one) [m], and the pool's next record."""
         p = self.p
         px, py = tab.x[j], tab.y[j]
         r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, p.silent_cap)
         if p.orca_radius > 0.0 and sep < self._reach + r:
-            silent_near.append(orca.Line().peer(px, py, 0.0, 0.0, r))
+            silent_near.append(self._record(k).peer(px, py, 0.0, 0.0, r))
+            k += 1
         if p.reaction_time <= 0.0:
-            return sep - r, math.inf
+            return sep - r, math.inf, k
         them = (px, py, tab.heading[j], 0.0)
-        return sep - r, trigger_separation(own_motion, them, p.reaction_time) - r
+        return sep - r, trigger_separation(own_motion, them, p.reaction_time) - r, k
+
+    def _record(self, k: int) -> orca.Line:
+        """The k-th record of the filter's pool (k at most its size: a new one at its end).
+        The scan fills them in order, so a step builds no record once the pool is grown."""
+        pool = self._pool
+        if k == len(pool):
+            pool.append(orca.Line())
+        return pool[k]
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:
