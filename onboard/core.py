@@ -141,8 +141,7 @@ from patrol.geometry import (
 from patrol.wire import Command, Mode, Pose, Status, Target
 from patrol.wire.scenario import Scenario
 
-# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
-# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+# math's functions bound once, as patrol.geometry binds hypot (why: there)
 _hypot: Final = math.hypot
 _atan2: Final = math.atan2
 

@@ -62,8 +62,7 @@ from planner.params import Deconfliction, PlannerParams, params_from
 from planner.silence import Silences
 from planner.state import Plan, PlanView, SavedPlan, Snapshot
 
-# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
-# native hypot): bound once, a Final is a C static; the same function, the same floats
+# math's functions bound once, as patrol.geometry binds hypot (why: there)
 _hypot: Final = math.hypot
 
 __all__ = ["Deconfliction", "PlannerCore", "PlannerParams", "params_from"]

@@ -59,8 +59,7 @@ from typing import Final, NamedTuple
 
 from patrol.geometry import Vec
 
-# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
-# native hypot or atan2): bound once, a Final is a C static; the same function, the same floats
+# math's functions bound once, as patrol.geometry binds hypot (why: there)
 _hypot: Final = math.hypot
 _atan2: Final = math.atan2
 

@@ -69,8 +69,7 @@ import numpy.typing as npt
 from patrol.geometry import Vec
 from planner import roulette
 
-# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
-# native hypot): bound once, a Final is a C static; the same function, the same floats
+# math's functions bound once, as patrol.geometry binds hypot (why: there)
 _hypot: Final = math.hypot
 
 FloatArray = npt.NDArray[np.float64]

@@ -20,8 +20,7 @@ from patrol.wire import Command, Pose
 from patrol.wire.scenario import Scenario
 from sim.unicycle import State, step
 
-# compiled by mypyc, ``math.hypot(...)`` looks the name up on the module at every call (no
-# native hypot): bound once, a Final is a C static; the same function, the same floats
+# math's functions bound once, as patrol.geometry binds hypot (why: there)
 _hypot: Final = math.hypot
 
 
