@@ -18,7 +18,7 @@ Channels repeated, Statistics, ChunkIndexes, MetadataIndexes, one SummaryOffset 
 group), the Footer and the magic again.
 
 A write that fails (a full disk) leaves the file as it was at the last whole record group
-(``safe``: after the header and metadata, after each chunk with its message indexes);
+(a whole point: after the header and metadata, after each chunk with its message indexes);
 ``ends`` are the short ends a file truncated at one of the last few such points gets (a
 DataEnd with the CRC of what precedes it, a footer without summary, the magic): a valid
 MCAP file that any reader reads linearly. The newest first: a file system full to within
@@ -116,10 +116,9 @@ class McapFile:
         self._records: list[bytes] = []
         self._size = 0
         self._index: dict[int, list[int]] = {}
-        # the data section's CRC so far, and where the file was last whole (module docstring)
-        self._crc = 0
-        self.safe = 0  # [bytes]
-        # the last few whole points: (offset [bytes], data CRC, messages before it)
+        self._crc = 0  # the data section's CRC so far
+        # the last few whole points (module docstring): (offset [bytes], data CRC, messages
+        # before it)
         self._wholes: deque[tuple[int, int, int]] = deque(maxlen=WHOLES_KEPT)
 
     def _out(self, data: bytes) -> None:
@@ -132,8 +131,7 @@ class McapFile:
 
     def _whole(self) -> None:
         """The file is whole up to here (a reader can stop here and lose nothing written)."""
-        self.safe = self._stream.tell()
-        self._wholes.append((self.safe, self._crc, self._message_count))
+        self._wholes.append((self._stream.tell(), self._crc, self._message_count))
 
     def ends(self) -> list[tuple[int, int, bytes]]:
         """The last few whole points, newest first: (offset [bytes], messages before it,
