@@ -306,6 +306,7 @@ class OnboardCore:
         self.held = False  # held by its peers (the status reason says so)
         self._held_k = -1  # the whole seconds [s] of the held reason's text _held_text
         self._held_text = ""
+        self._held_side = "right"  # the side of the held UAV's latest detour (_detour)
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
         # the scan fills the k-th with the k-th peer it finds within reach
         self._pool: list[orca.Line] = []
@@ -812,10 +813,14 @@ class OnboardCore:
         p = self.p
         v = orca.solve(lines, p.speed, orca.rotate(pref, p.held_bias))
         speed = _hypot(v[0], v[1])
+        self._held_side = "right"
         if speed >= HELD_STALL * p.speed:
             return v
         left = orca.solve(lines, p.speed, orca.rotate(pref, -p.held_bias))
-        return left if _hypot(left[0], left[1]) > speed else v
+        if _hypot(left[0], left[1]) > speed:
+            self._held_side = "left"
+            return left
+        return v
 
     def _held_rule(self, now: float, own: Own, target_xy: Vec | None, filtered: bool) -> None:
         """The deadlock rule's test (module docstring, Held): held once the filter has changed
@@ -831,11 +836,11 @@ class OnboardCore:
         held_for = now - self._held_from
         self.held = held_for >= p.held_after
         if self.held:
-            # the reason's text changes once a second: formatted then, not every step
-            k = round(held_for)
-            if k != self._held_k:
+            # the reason's text changes once a second or with the side: formatted then only
+            k, side = round(held_for), self._held_side
+            if k != self._held_k or not self._held_text.endswith(side):
                 self._held_k = k
-                self._held_text = f"held by peers {held_for:.0f} s: detour right"
+                self._held_text = f"held by peers {held_for:.0f} s: detour {side}"
             self.reason = self._held_text
 
     # phase 5: the status

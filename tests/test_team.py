@@ -168,14 +168,18 @@ def test_a_held_uav_squeezed_on_its_right_detours_left() -> None:
         Pose(stamp=0.0, uav="uav2", x=0.55, y=0.58, heading=0.0, speed=0.0),
         Pose(stamp=0.0, uav="uav3", x=-0.55, y=0.58, heading=0.0, speed=0.0),
     ]
-    cmds = []
-    for k in range(round((HELD_AFTER + 1.0) / sc.dt)):
+    cmds, reasons = [], []
+    for k in range(round((HELD_AFTER + 3.0) / sc.dt)):
         now = k * sc.dt
         _hear(core, now, (5.0, 0.0), pins)
         own = Pose(stamp=now, uav="uav1", x=0.0, y=0.0, heading=-math.pi / 2, speed=0.0)
-        cmds.append((core.step(now, own)[0], core.held))
+        cmd, status = core.step(now, own)
+        cmds.append((cmd, core.held))
+        if status is not None and core.held:
+            reasons.append(status.reason)
     before = [c for c, held in cmds if not held]
     after = [c for c, held in cmds if held]
     assert before and after, "held within the run"
     assert before[-1].speed < 0.3  # slowed by the pins before (its right detour: a crawl)
     assert after[-1].speed > 0.25 and abs(after[-1].heading + math.pi / 2) < 0.3  # west
+    assert reasons and reasons[-1].endswith("detour left"), reasons  # the status says so
