@@ -83,6 +83,7 @@ class PlannerCore:
         # operator in the loop (planner.operator): sectors never drawn, last known positions [m]
         self.excluded: set[int] = set()
         self.positions: dict[str, Vec] = {}
+        self._hovering: list[str] = []  # the UAVs of positions at speed 0 (_positions)
         # any strategy but the paper's (planner.strategies): the operator's long-run shares
         self.share: list[float] = list(params.weights)
         self.strategy = strategies.make(params.strategy, params.sectors, params.detection_radius)
@@ -210,12 +211,15 @@ class PlannerCore:
         live.sort()
         pos: dict[str, Vec] = {}
         speeds = self.speeds
+        hovering: list[str] = []
         for u in live:
             pose = poses[u]
             pos[u] = (pose.x, pose.y)
             if pose.speed > 0.0:
                 speeds[u] = pose.speed
-        self.positions = pos
+            else:
+                hovering.append(u)
+        self.positions, self._hovering = pos, hovering
         return live, pos
 
     def _arrivals(
@@ -318,11 +322,9 @@ class PlannerCore:
         # HARDENED: a waypoint occupied by a hovering peer (within r_a of it) counts as
         # reached once this UAV is within r_a + tolerance of that peer; it cannot get
         # closer safely.
-        for v in pos:
-            if v == u or poses[v].speed > 0.0:
+        for v in self._hovering:  # _positions: those of ``pos`` at speed 0, in its order
+            if v == u:
                 continue
-            # the position only past the filter: compiled (patrol.runtime.native), an
-            # items() loop unpacks every peer's (x, y) into C doubles first
             rv = pos[v]
             if (
                 _hypot(rv[0] - wp[0], rv[1] - wp[1]) < self.p.r_a
