@@ -287,7 +287,11 @@ def _inside_line(
 def in_obstacle(v: Vec, near: list[Line], own_xy: Vec, radius: float, horizon: float) -> bool:
     """True if flying ``v`` brings this UAV (at ``own_xy``) within ``radius`` [m] of a peer
     of ``near`` (its x, y, vx, vy) within ``horizon`` [s], every peer at constant velocity:
-    ``v`` is inside some peer's velocity obstacle."""
+    ``v`` is inside some peer's velocity obstacle.
+
+    The closest approach at t = p.w / |w|^2 clamped to [0, horizon], a branch for each
+    end: the same floats as the clamp for any relative velocity w whose squares do not
+    overflow (|w| < 1e150 m/s; the wire bounds speeds at 100), NaN and inf too."""
     r_sq = radius * radius
     own_x, own_y = own_xy
     vx, vy = v
@@ -295,11 +299,19 @@ def in_obstacle(v: Vec, near: list[Line], own_xy: Vec, radius: float, horizon: f
         px, py = q.x - own_x, q.y - own_y
         wx, wy = vx - q.vx, vy - q.vy
         ww = wx * wx + wy * wy
-        t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
-        t = horizon if t > horizon else 0.0 if t < 0.0 else t
-        dx, dy = px - wx * t, py - wy * t
-        if dx * dx + dy * dy < r_sq:
-            return True
+        dot = px * wx + py * wy
+        if dot > 0.0 and ww > 1e-12:  # closing: nearest at t = dot / ww, within the horizon
+            t = dot / ww
+            if t > horizon:
+                t = horizon
+            dx, dy = px - wx * t, py - wy * t
+            if dx * dx + dy * dy < r_sq:
+                return True
+        elif dot <= 0.0 or ww <= 1e-12:  # receding or at rest relative: nearest now, t = 0
+            # w * 0.0 as the clamped form had it: a w that is not finite gives NaN, no hit
+            dx, dy = px - wx * 0.0, py - wy * 0.0
+            if dx * dx + dy * dy < r_sq:
+                return True
     return False
 
 

@@ -69,24 +69,32 @@ def beyond(dx: float, dy: float, bound: float) -> bool:
     return _hypot(dx, dy) > bound
 
 
+_PI: Final = math.pi  # a Final: a constant in both builds, no module attribute read
+_TWO_PI: Final = 2.0 * math.pi
+_FOUR_PI: Final = 2.0 * _TWO_PI
+
+
 def wrap(angle: float) -> float:
     """Angle [rad] wrapped to (-pi, pi]."""
-    x = angle + math.pi
-    two_pi = 2.0 * math.pi
+    x = angle + _PI
+    # the usual case first, in two tests (cheaper than the chained form in pure Python)
+    if x > 0.0 and x < _TWO_PI:
+        return x - _PI  # what the rest makes of it: a = x > 0
+    two_pi = _TWO_PI
     # fmod(x, 2 pi), which is exact: for |x| < 4 pi it is x or x -+ 2 pi, and those
     # differences are exact too (Sterbenz), so the same float without the call (mypyc
     # has no native fmod; this runs several times a step)
     if 0.0 <= x < two_pi or -two_pi < x < 0.0:
         a = x
-    elif two_pi <= x < 2.0 * two_pi:
+    elif two_pi <= x < _FOUR_PI:
         a = x - two_pi
-    elif -2.0 * two_pi < x <= -two_pi:
+    elif -_FOUR_PI < x <= -two_pi:
         a = x + two_pi
     else:
         a = math.fmod(x, two_pi)
     if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
+        a += two_pi
+    return a - _PI
 
 
 def next_heading(psi: float, command: float, turn_rate: float | None, dt: float) -> float:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -217,3 +218,35 @@ def test_linear_program3_minimises_the_largest_violation(
         for j in range(4 * n):
             s, a = v_max * i / n, 2.0 * math.pi * j / (4 * n)
             assert worst <= largest_violation(lines, (s * math.cos(a), s * math.sin(a))) + 1e-9
+
+
+def _in_obstacle_clamped(
+    v: tuple[float, float], near: list[orca.Line], own: tuple[float, float], r: float, tau: float
+) -> bool:
+    """in_obstacle as it was written, with t clamped to [0, tau] (the oracle of its
+    branch on closing and receding peers)."""
+    for q in near:
+        px, py = q.x - own[0], q.y - own[1]
+        wx, wy = v[0] - q.vx, v[1] - q.vy
+        ww = wx * wx + wy * wy
+        t = (px * wx + py * wy) / ww if ww > 1e-12 else 0.0
+        t = tau if t > tau else 0.0 if t < 0.0 else t
+        dx, dy = px - wx * t, py - wy * t
+        if dx * dx + dy * dy < r * r:
+            return True
+    return False
+
+
+def test_in_obstacle_is_the_clamped_closest_approach() -> None:
+    """Closing, receding, at rest relative to each other, inside the radius already, at
+    the horizon, and NaN or infinite velocities: the same answer as the clamped form."""
+    rng = np.random.default_rng(11)
+    special = [0.0, -0.0, 1e-7, 0.8, math.nan, math.inf, -math.inf]
+    for k in range(20000):
+        x, y, vx, vy, qvx, qvy = rng.uniform(-3.0, 3.0, 6)
+        if k % 5 == 0:  # relative velocities at rest, tiny or not numbers
+            qvx, qvy = vx + rng.choice(special), vy + rng.choice(special)
+        peer = orca.Line(x=float(x), y=float(y), vx=float(qvx), vy=float(qvy))
+        v = (float(vx), float(vy))
+        args = ([peer], (0.0, 0.0), 0.8, 2.0)
+        assert orca.in_obstacle(v, *args) == _in_obstacle_clamped(v, *args), (v, x, y, qvx, qvy)
