@@ -252,6 +252,27 @@ class Own:
         self.vy = self.speed * math.sin(self.heading)
 
 
+def _visit_consts(
+    p: OnboardParams, reach_sq: float
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """The scan's constants (OnboardCore._visit), made once per core: the reaction time
+    [s], the peer timeout [s], r_s and a rounding margin [m], the age [s] beyond which a
+    peer is silent (inf: never, the paper's rule), the filter's reach squared [m^2] (-1:
+    off) and its bounds NEAR inside and outside, and the factor 1 + NEAR."""
+    near_up = 1.0 + NEAR
+    silent_after = p.peer_timeout if p.silent_cap > 0.0 else math.inf
+    return (
+        p.reaction_time,
+        p.peer_timeout,
+        p.r_s + 1e-9,
+        silent_after,
+        reach_sq,
+        reach_sq * (1.0 - NEAR),
+        reach_sq * near_up,
+        near_up,
+    )
+
+
 class OnboardCore:
     """State of one UAV's onboard logic; ``step`` is a deterministic function of the inputs."""
 
@@ -280,11 +301,21 @@ class OnboardCore:
         self.removed: dict[str, float] = {}
         self.target: Target | None = None
         self.target_received = -math.inf  # [s] sim time the target arrived
+        # the target's fields, read once when it arrives (compiled, a Struct's field read
+        # is a generic lookup): its mode, point [m] as floats, sector and leader
+        self._t_mode: Mode = "hold"
+        self._t_xy: Vec = (0.0, 0.0)
+        self._t_sector: int | None = None
+        self._t_leader: str | None = None
         self.mode: Mode = "hold"
         self.reason = "no target yet"
         self.emergency_since = -math.inf
         self.last_status: Status | None = None
         self.last_status_time = -math.inf
+        # the last status's mode, sector and target, kept as the target's fields are
+        self._s_mode: Mode = "hold"
+        self._s_sector: int | None = None
+        self._s_target: Vec | None = None
         self.emergencies = 0  # number of emergency activations
         self.filtered = 0  # steps at which the velocity filter changed the command
         self.emergency_steps = 0  # steps flown in emergency
@@ -314,6 +345,7 @@ class OnboardCore:
         r = params.orca_radius
         self._reach = r + params.orca_horizon * 2.0 * params.speed
         self._reach_sq = self._reach**2 if r > 0.0 else -1.0
+        self._visit_consts = _visit_consts(params, self._reach_sq)
 
     # --- inputs -------------------------------------------------------------
     def on_peer(self, pose: Pose, now: float | None = None) -> str | None:
@@ -441,6 +473,9 @@ class OnboardCore:
                 return why
             self.target = target
             self.target_received = now
+            self._t_mode, self._t_sector, self._t_leader = target.mode, target.sector, target.leader
+            point = target.target
+            self._t_xy = (float(point[0]), float(point[1]))
         return None
 
     def silent(self, now: float) -> dict[str, float]:
@@ -547,27 +582,25 @@ class OnboardCore:
         to now from their stamps (latency compensation), and the silent ones within it go to
         the filter; eq 18 is tested on the smallest present separation or, with a reaction
         time, on the smallest predicted within it (trigger_separation)."""
-        p = self.p
         stale: list[str] = []
         near: list[orca.Line] = []
         silent_near: list[orca.Line] = []  # filled by _silent
         radii: dict[str, float] = {}
         # [m] smallest separation expected within the reaction time, smallest present one
         soon = min_sep = math.inf
-        # the loop's constants in locals (it runs for every peer of every step)
-        pool, k = self._pool, 0  # the filter's records (_record), the next to fill
+        pool, k = self._pool, 0  # the filter's records, the next to fill
+        if len(pool) < len(rows):  # a record per peer at most: grown once, then reused
+            pool.extend(orca.Line() for _ in range(len(rows) - len(pool)))
         xs, ys, vxs, vys, stamps, speeds = tab.x, tab.y, tab.vx, tab.vy, tab.stamp, tab.speed
         own_x, own_y, own_speed, own_vx, own_vy = own.x, own.y, own.speed, own.vx, own.vy
         own_motion = (own_x, own_y, own.heading, own_speed)  # as trigger_separation takes it
-        reaction_time, timeout, r_s_eps = p.reaction_time, p.peer_timeout, p.r_s + 1e-9
-        # [s] the age beyond which a peer is silent (inf: never, the paper's rule)
-        silent_after = timeout if p.silent_cap > 0.0 else math.inf
-        reach_sq = self._reach_sq  # [m^2] the filter's reach squared, or -1 with it off
-        # math.hypot only where its value decides (mypyc has no native hypot: a call costs
-        # as much as the rest of a peer's visit): a squared distance d2 beyond the margin
-        # NEAR of a bound is on the same side of it as the hypot, so it decides alone
-        near_up = 1.0 + NEAR
-        reach_in, reach_out = reach_sq * (1.0 - NEAR), reach_sq * near_up
+        # the loop's constants (_visit_consts): math.hypot only where its value decides
+        # (mypyc has no native hypot: a call costs as much as the rest of a peer's visit),
+        # as a squared distance d2 beyond the margin NEAR of a bound is on the same side
+        # of it as the hypot, so it decides alone
+        reaction_time, timeout, r_s_eps, silent_after, reach_sq, reach_in, reach_out, near_up = (
+            self._visit_consts
+        )
         # [m^2] the smallest d2 of a peer not silent so far, and the margin above it: a peer
         # beyond that cannot have the smallest hypot (min_sep), so its hypot is not asked
         closest = closest_near = math.inf
@@ -576,6 +609,7 @@ class OnboardCore:
             dx, dy = px - own_x, py - own_y
             d2 = dx * dx + dy * dy
             age = now - stamps[j]
+            a = 0.0 if age < 0.0 else age  # max(age, 0.0): extrapolated by this [s]
             if age > silent_after:
                 sep = _hypot(dx, dy)
                 low, soon_j, k = self._silent(tab, j, sep, age, own_motion, radii, silent_near, k)
@@ -598,16 +632,13 @@ class OnboardCore:
                     sep = _hypot(dx, dy)
                     inside = sep * sep < reach_sq
                 if inside:
-                    a = 0.0 if age < 0.0 else age  # max(age, 0.0)
-                    if k == len(pool):  # _record, inline: a call per peer costs in pure Python
-                        pool.append(orca.Line())
                     q = pool[k]
                     k += 1
                     q.x, q.y, q.vx, q.vy, q.r = px + vx * a, py + vy * a, vx, vy, 0.0
                     near.append(q)
                 if reaction_time <= 0.0:
                     continue
-            horizon = reaction_time + (0.0 if age < 0.0 else age)
+            horizon = reaction_time + a
             bound = r_s_eps + (own_speed + speeds[j]) * horizon
             if bound >= 0.0 and d2 > bound * bound * near_up:
                 continue  # cannot come within r_s in the horizon: same decision, cheaper
@@ -632,27 +663,20 @@ class OnboardCore:
     ) -> tuple[float, float, int]:
         """A silent peer of the scan, row j of ``tab``, ``sep`` [m] away, its pose ``age``
         [s] old: hovering at its last position, somewhere within r of it. Its radius goes
-        into ``radii`` and, within the filter's reach, the pool's k-th record (_record) to
-        ``silent_near``; returns eq 18's separation from the nearest point it may be at,
-        the reaction time's (inf without one) [m], and the pool's next record."""
+        into ``radii`` and, within the filter's reach, the pool's k-th record (_visit grows
+        the pool to a record per peer) to ``silent_near``; returns eq 18's separation from
+        the nearest point it may be at, the reaction time's (inf without one) [m], and the
+        pool's next record."""
         p = self.p
         px, py = tab.x[j], tab.y[j]
         r = radii[tab.ids[j]] = silent_radius(age, p.peer_speed, p.silent_cap)
         if p.orca_radius > 0.0 and sep < self._reach + r:
-            silent_near.append(self._record(k).peer(px, py, 0.0, 0.0, r))
+            silent_near.append(self._pool[k].peer(px, py, 0.0, 0.0, r))
             k += 1
         if p.reaction_time <= 0.0:
             return sep - r, math.inf, k
         them = (px, py, tab.heading[j], 0.0)
         return sep - r, trigger_separation(own_motion, them, p.reaction_time) - r, k
-
-    def _record(self, k: int) -> orca.Line:
-        """The k-th record of the filter's pool (k at most its size: a new one at its end).
-        The scan fills them in order, so a step builds no record once the pool is grown."""
-        pool = self._pool
-        if k == len(pool):
-            pool.append(orca.Line())
-        return pool[k]
 
     # phase 2: the mode (the module docstring's table, top to bottom)
     def _emergency_rule(self, now: float, scan: Scan) -> bool:
@@ -673,17 +697,17 @@ class OnboardCore:
 
     def _nominal_mode(self, now: float, stale: list[str]) -> tuple[Mode, str]:
         """The rest of the table, out of emergency: (mode, the reason a status gives)."""
-        t = self.target
-        if t is None:
+        if self.target is None:
             return "hold", "no target yet"
         if now - self.target_received > self.p.target_timeout:
             return "hold", "planner silent"
         if stale:
             return "hold", f"peer pose stale: {','.join(stale)}"
-        if t.mode == "hold":
+        mode = self._t_mode
+        if mode == "hold":
             return "hold", "planner hold"
-        if t.mode == "yield":
-            return "yield", f"yielding to {t.leader}"
+        if mode == "yield":
+            return "yield", f"yielding to {self._t_leader}"
         return "transit", ""
 
     # phase 3: the command of the mode
@@ -760,8 +784,7 @@ class OnboardCore:
         self.mode, self.reason = self._nominal_mode(now, stale)
         if self.mode == "hold":
             return own.heading, 0.0, None
-        assert self.target is not None
-        target_xy = (float(self.target.target[0]), float(self.target.target[1]))
+        target_xy = self._t_xy  # a mode but hold has a target (_nominal_mode)
         heading = track_heading(own.x, own.y, own.heading, target_xy, self.p.arrive_tolerance)
         return heading, self.p.speed, target_xy
 
@@ -847,13 +870,12 @@ class OnboardCore:
     def _status(self, now: float, target_xy: Vec | None) -> Status | None:
         """The status, when due: the mode, sector or transit target changed, or
         STATUS_PERIOD passed since the last one."""
-        sector = self.target.sector if self.target is not None else None
-        last = self.last_status
+        sector = self._t_sector if self.target is not None else None
         if not (
-            last is None
-            or last.mode != self.mode
-            or last.sector != sector
-            or (self.mode == "transit" and last.target != target_xy)
+            self.last_status is None
+            or self._s_mode != self.mode
+            or self._s_sector != sector
+            or (self.mode == "transit" and self._s_target != target_xy)
             or now - self.last_status_time >= STATUS_PERIOD
         ):
             return None
@@ -866,6 +888,7 @@ class OnboardCore:
             reason=self.reason,
         )
         self.last_status, self.last_status_time = status, now
+        self._s_mode, self._s_sector, self._s_target = self.mode, sector, target_xy
         return status
 
     # --- time ---------------------------------------------------------------
