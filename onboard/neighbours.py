@@ -39,10 +39,12 @@ from patrol.wire import Pose
 # relative margin on a squared radius: numpy's x*x + y*y and hypot(x, y)**2 differ by a
 # few ulps (~1e-16 relative); a peer this close to the edge is simply visited
 MARGIN: Final = 1e-9
-# From this many UAVs the view's distances are one numpy pass; below it a plain loop over
-# the pairs. Compiled (patrol.runtime.native), the loop costs less than numpy's calls up to
-# about 32 UAVs; in pure Python numpy costs less from the smallest team that has a view
-NUMPY_FROM: Final = 32 if not __file__.endswith(".py") else 2
+# From this many UAVs the view's distances are one numpy pass (pure Python: numpy costs
+# less from the smallest team that has a view); compiled (patrol.runtime.native) never, as
+# its loops cost less than numpy's calls: the pairs one by one below SWEEP_FROM UAVs, and
+# from there a sweep along x (_swept_rows), which skips the pairs far apart in x
+NUMPY_FROM: Final = 2 if __file__.endswith(".py") else 1 << 30
+SWEEP_FROM: Final = 32
 
 
 class PeerTable:
@@ -85,18 +87,22 @@ class PeerTable:
 
 
 def table_of(poses: Sequence[Pose]) -> PeerTable:
-    """The table of ``poses`` (one per UAV), row i the i-th: as ``put`` writes them, but a
-    column at a time (the simulator builds one for the team every tick)."""
+    """The table of ``poses`` (one per UAV), row i the i-th: as ``put`` writes them, but in
+    one loop (the simulator builds one for the team every tick)."""
     table = PeerTable()
-    table.ids = [q.uav for q in poses]
-    table.rows = {u: i for i, u in enumerate(table.ids)}
-    table.x = [q.x for q in poses]
-    table.y = [q.y for q in poses]
-    table.heading = [q.heading for q in poses]
-    table.speed = [q.speed for q in poses]
-    table.vx = [q.speed * math.cos(q.heading) for q in poses]
-    table.vy = [q.speed * math.sin(q.heading) for q in poses]
-    table.stamp = [q.stamp for q in poses]
+    ids, x, y, heading, speed = table.ids, table.x, table.y, table.heading, table.speed
+    vx, vy, stamp = table.vx, table.vy, table.stamp
+    for q in poses:
+        h, s = q.heading, q.speed
+        ids.append(q.uav)
+        x.append(q.x)
+        y.append(q.y)
+        heading.append(h)
+        speed.append(s)
+        vx.append(s * math.cos(h))
+        vy.append(s * math.sin(h))
+        stamp.append(q.stamp)
+    table.rows = {u: i for i, u in enumerate(ids)}
     return table
 
 
@@ -112,7 +118,7 @@ class TeamView:
     stamp: float  # [s]
     speed_max: float  # [m/s] the fastest pose's speed
     # (N, N): squared distance [m^2] between ids[i] and ids[j], +inf on the diagonal; None
-    # below NUMPY_FROM UAVs, where the pairs are visited in a plain loop instead
+    # below NUMPY_FROM UAVs, where the pairs are visited in a loop instead (_rows)
     d2: npt.NDArray[np.float64] | None
     _within: dict[float, list[list[int]]] = field(default_factory=dict)  # radius -> rows
 
@@ -148,22 +154,58 @@ class TeamView:
         """Each UAV's row of ``within``: the others whose squared distance, as numpy's d2
         has it (the same float operations), is below ``bound`` [m^2], in id order."""
         xs, ys = self.table.x, self.table.y
-        n = len(xs)
-        rows: list[list[int]] = [[] for _ in range(n)]
-        for a in range(n):
-            xa, ya = xs[a], ys[a]
-            row = rows[a]
-            for b in range(a + 1, n):  # pair (a, b) goes to row a now, to row b before b's own
-                dx, dy = xa - xs[b], ya - ys[b]
-                if dx * dx + dy * dy < bound:
-                    row.append(b)
-                    rows[b].append(a)
-        return rows
+        if len(xs) >= SWEEP_FROM and not any(x != x for x in xs):  # a NaN has no x order
+            return swept_rows(xs, ys, bound)
+        return paired_rows(xs, ys, bound)
 
     def _pairs(self, bound: float) -> list[tuple[int, int]]:
         """The pairs (i < j) whose squared distance, as numpy's d2 has it (the same float
         operations), is below ``bound`` [m^2], in row-major order."""
         return [(a, b) for a, row in enumerate(self._rows(bound)) for b in row if b > a]
+
+
+def paired_rows(xs: list[float], ys: list[float], bound: float) -> list[list[int]]:
+    """TeamView._rows pair by pair: row a holds each b whose squared distance from a, (xs[a]
+    - xs[b])^2 + (ys[a] - ys[b])^2 as numpy's d2 has it, is below ``bound`` [m^2], in id
+    order."""
+    n = len(xs)
+    rows: list[list[int]] = [[] for _ in range(n)]
+    for a in range(n):
+        xa, ya = xs[a], ys[a]
+        row = rows[a]
+        for b in range(a + 1, n):  # pair (a, b) goes to row a now, to row b before b's own
+            dx, dy = xa - xs[b], ya - ys[b]
+            if dx * dx + dy * dy < bound:
+                row.append(b)
+                rows[b].append(a)
+    return rows
+
+
+def swept_rows(xs: list[float], ys: list[float], bound: float) -> list[list[int]]:
+    """paired_rows by a sweep: the UAVs in x order, each paired with those after it
+    until one is further than the bound's root in x (then every later one is too), so
+    the pairs far apart in x are never looked at; each row then sorted into id order.
+    The same pairs: a pair below ``bound`` [m^2] is closer than its root in x, and the
+    root is taken a margin larger than its rounding; the same floats for each pair."""
+    n = len(xs)
+    rows: list[list[int]] = [[] for _ in range(n)]
+    order = sorted(range(n), key=xs.__getitem__)
+    reach = math.sqrt(bound) * (1.0 + 1e-6)  # [m]
+    for k in range(n):
+        a = order[k]
+        xa, ya = xs[a], ys[a]
+        for m in range(k + 1, n):
+            b = order[m]
+            xb = xs[b]
+            if xb - xa > reach:
+                break
+            dx, dy = xa - xb, ya - ys[b]  # its square as numpy's (the sign of dx is exact)
+            if dx * dx + dy * dy < bound:
+                rows[a].append(b)
+                rows[b].append(a)
+    for row in rows:
+        row.sort()
+    return rows
 
 
 def team_view(
@@ -173,14 +215,6 @@ def team_view(
     ``index`` maps each id to its position in ``ids``."""
     ps = [poses[u] for u in ids]
     table = table_of(ps)
-    d2 = None
-    if len(ps) >= NUMPY_FROM:
-        x = np.array(table.x)
-        y = np.array(table.y)
-        dx = x[:, None] - x[None, :]
-        dy = y[:, None] - y[None, :]
-        d2 = dx * dx + dy * dy
-        np.fill_diagonal(d2, np.inf)
     return TeamView(
         ids=tuple(ids),
         index=index,
@@ -189,5 +223,17 @@ def team_view(
         by_row=ps,
         stamp=stamp,
         speed_max=max(table.speed),
-        d2=d2,
+        d2=squared_distances(table) if len(ps) >= NUMPY_FROM else None,
     )
+
+
+def squared_distances(table: PeerTable) -> npt.NDArray[np.float64]:
+    """(N, N): the squared distance [m^2] between rows i and j of ``table``, +inf on the
+    diagonal (one numpy pass)."""
+    x = np.array(table.x)
+    y = np.array(table.y)
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    d2 = dx * dx + dy * dy
+    np.fill_diagonal(d2, np.inf)
+    return d2

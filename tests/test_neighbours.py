@@ -8,6 +8,7 @@ in dense teams (velocity filter acting, emergencies, staleness) and compared.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgspec
@@ -142,36 +143,39 @@ def test_within_is_every_peer_inside_the_radius_in_id_order() -> None:
                     assert v not in got
 
 
-def test_the_loop_over_pairs_selects_as_numpy_does() -> None:
-    """Below NUMPY_FROM UAVs the view visits the pairs in a loop: the same rows and pairs as
-    numpy's matrix, peers exactly on a radius included (a grid of 0.5 m)."""
-    n = 40  # at least NUMPY_FROM in either build: the view has its numpy matrix
+def test_the_loops_select_as_numpy_does() -> None:
+    """Pure Python takes the view's rows from numpy's matrix, compiled from a loop over the
+    pairs or, from SWEEP_FROM UAVs, a sweep along x: the same rows and pairs, peers
+    exactly on a radius included (a grid of 0.5 m), in a spread team and a dense one."""
+    n = 40  # at least SWEEP_FROM: the view's own loop is the sweep
+    assert n >= neighbours.SWEEP_FROM
     ids = sorted(f"uav{i:02d}" for i in range(n))
     rng = np.random.default_rng(3)
-    xy = np.concatenate(
-        [rng.uniform(-4, 4, (n // 2, 2)), 0.5 * rng.integers(-6, 6, (n - n // 2, 2))]
-    )
-    poses = {
-        u: Pose(stamp=0.0, uav=u, x=float(x), y=float(y), heading=0.0, speed=0.0)
-        for u, (x, y) in zip(ids, xy, strict=True)
-    }
-    fast = team_view(ids, {u: i for i, u in enumerate(ids)}, poses, 0.0)
-    assert fast.d2 is not None
-    loop = neighbours.TeamView(
-        ids=fast.ids,
-        index=fast.index,
-        poses=fast.poses,
-        table=fast.table,
-        by_row=fast.by_row,
-        stamp=0.0,
-        speed_max=0.0,
-        d2=None,
-    )
-    for radius in (0.5, 1.0, 1.5, 2.8, 20.0):
-        for i in range(n):
-            assert loop.within(i, radius) == fast.within(i, radius)
-        assert loop.pairs_below(radius * radius) == fast.pairs_below(radius * radius)
-    assert fast.within(0, 20.0)  # the radii selected something
+    for scale in (4.0, 1.0):
+        xy = np.concatenate(
+            [
+                rng.uniform(-scale, scale, (n // 2, 2)),
+                0.5 * rng.integers(-6, 6, (n - n // 2, 2)),
+            ]
+        )
+        poses = {
+            u: Pose(stamp=0.0, uav=u, x=float(x), y=float(y), heading=0.0, speed=0.0)
+            for u, (x, y) in zip(ids, xy, strict=True)
+        }
+        view = team_view(ids, {u: i for i, u in enumerate(ids)}, poses, 0.0)
+        views = [
+            dataclasses.replace(view, d2=d2, _within={})
+            for d2 in (neighbours.squared_distances(view.table), None)
+        ]
+        xs, ys = view.table.x, view.table.y
+        for radius in (0.5, 1.0, 1.5, 2.8, 20.0):
+            bound = radius * radius * (1.0 + neighbours.MARGIN)
+            by_numpy = [views[0].within(i, radius) for i in range(n)]
+            assert [views[1].within(i, radius) for i in range(n)] == by_numpy
+            assert neighbours.paired_rows(xs, ys, bound) == by_numpy
+            assert neighbours.swept_rows(xs, ys, bound) == by_numpy
+            assert views[1].pairs_below(radius * radius) == views[0].pairs_below(radius * radius)
+        assert views[0].within(0, 20.0)  # the radii selected something
 
 
 def test_a_table_of_poses_is_the_table_their_puts_write() -> None:
