@@ -109,6 +109,8 @@ BATCH = {
         *("--pose-noise", "0.02", "--latency", "0.2", "--drop", "0.3"),
     ],
     "team6": ["--team", "6", "--encounters", "4", "--seed", "2"],
+    # from SWEEP_FROM UAVs the compiled team view sweeps (onboard.neighbours), pure is numpy
+    "team32": ["--team", "32", "--encounters", "2", "--seed", "2"],
 }
 
 
