@@ -207,9 +207,8 @@ class OnboardParams:
 class Scan:
     """What the peer scan (step's first phase) found; the later phases read it.
 
-    A plain class, not a dataclass: compiled by mypyc (patrol.runtime.native) its
-    ``__init__`` is native code, a dataclass's is made in Python at import, and the scan
-    makes one every step.
+    A plain class, not a dataclass: compiled by mypyc (patrol.runtime.native) its fields
+    are native; the core keeps one, which each step's scan refills (_visit).
     """
 
     __slots__ = ("min_sep", "near", "order", "radii", "silent_near", "stale", "trigger")
@@ -239,17 +238,26 @@ class Own:
     """The UAV's own pose for one step, each field read once, with its velocity.
 
     A plain class: compiled by mypyc its fields are C doubles, while a Pose's (a msgspec
-    Struct) are Python attribute lookups, and the phases of a step read them often.
+    Struct) are Python attribute lookups, and the phases of a step read them often. The
+    core keeps one and refills it each step (``read``).
     """
 
     __slots__ = ("heading", "pose", "speed", "vx", "vy", "x", "y")
 
-    def __init__(self, pose: Pose) -> None:
+    def __init__(self) -> None:
+        self.pose: Pose | None = None
+        self.x = self.y = 0.0  # [m]
+        self.heading = self.speed = 0.0  # [rad], [m/s]
+        self.vx = self.vy = 0.0  # [m/s]
+
+    def read(self, pose: Pose) -> Own:
+        """This record, set to ``pose``."""
         self.pose = pose
-        self.x, self.y = pose.x, pose.y  # [m]
-        self.heading, self.speed = pose.heading, pose.speed  # [rad], [m/s]
-        self.vx = self.speed * math.cos(self.heading)  # [m/s]
+        self.x, self.y = pose.x, pose.y
+        self.heading, self.speed = pose.heading, pose.speed
+        self.vx = self.speed * math.cos(self.heading)
         self.vy = self.speed * math.sin(self.heading)
+        return self
 
 
 def _visit_consts(
@@ -341,6 +349,10 @@ class OnboardCore:
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
         # the scan fills the k-th with the k-th peer it finds within reach
         self._pool: list[orca.Line] = []
+        # the step's own pose and scan, refilled each step (Own.read, _visit): no record
+        # is made per step
+        self._own = Own()
+        self._scanned = Scan([], [], [], [], {}, math.inf, math.inf)
         # [m] the velocity filter's reach (the scan), and squared [m^2]; -1 = off
         r = params.orca_radius
         self._reach = r + params.orca_horizon * 2.0 * params.speed
@@ -497,7 +509,7 @@ class OnboardCore:
         self._see(now)
         if self.departed:
             self._forget_departed(now)
-        me = Own(own)
+        me = self._own.read(own)
         scan = self._scan(now, me)
         target_xy: Vec | None  # the point the status reports
         if self._emergency_rule(now, scan):
@@ -648,7 +660,10 @@ class OnboardCore:
             d = closest_separation(dx, dy, vx - own_vx, vy - own_vy, horizon)
             if d < soon:
                 soon = d
-        return Scan(order, stale, near, silent_near, radii, min_sep, min(soon, min_sep))
+        scan = self._scanned
+        scan.order, scan.stale, scan.near, scan.silent_near = order, stale, near, silent_near
+        scan.radii, scan.min_sep, scan.trigger = radii, min_sep, min(soon, min_sep)
+        return scan
 
     def _silent(
         self,

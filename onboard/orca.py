@@ -58,6 +58,7 @@ _hypot: Final = math.hypot
 _atan2: Final = math.atan2
 
 EPS: Final = 1e-5  # RVO2's RVO_EPSILON
+_INF: Final = math.inf  # a Final: a constant in both builds
 
 
 class Line:
@@ -307,11 +308,10 @@ def in_obstacle(v: Vec, near: list[Line], own_xy: Vec, radius: float, horizon: f
             dx, dy = px - wx * t, py - wy * t
             if dx * dx + dy * dy < r_sq:
                 return True
-        elif dot <= 0.0 or ww <= 1e-12:  # receding or at rest relative: nearest now, t = 0
-            # w * 0.0 as the clamped form had it: a w that is not finite gives NaN, no hit
-            dx, dy = px - wx * 0.0, py - wy * 0.0
-            if dx * dx + dy * dy < r_sq:
-                return True
+        elif (dot <= 0.0 or ww <= 1e-12) and ww < _INF and px * px + py * py < r_sq:
+            # receding or at rest relative: nearest now (t = 0); a w not finite gave the
+            # clamped form NaN there (w * 0), so no hit
+            return True
     return False
 
 
