@@ -316,3 +316,14 @@ def test_contract_check_of_a_log_with_a_schema_that_is_not_json_is_a_problem(
         w.finish()
     problems = contract.check(path)
     assert any("schema 'Pose' is not JSON" in p for p in problems), problems
+
+
+def test_a_status_vouches_for_its_mode_for_a_few_seconds_only() -> None:
+    """A stalled link (the secure radio set-up's TLS at heavy loss) leaves a gap in a UAV's
+    statuses: the last mode heard counts for STATUS_VOUCHES at most, not the whole gap (a
+    UAV that held 0.2 s read as 8 s in hold), and the rest of the gap in no mode."""
+    seq = [_status(0.0, "uav1", "transit"), _status(1.0, "uav1", "hold")]
+    seq += [_status(9.0, "uav1", "transit"), _status(10.0, "uav1", "transit")]
+    modes, _ = report._modes("uav1", seq, 11.0)
+    assert modes["hold"] == report.STATUS_VOUCHES
+    assert modes["transit"] == pytest.approx(3.0)  # 0-1, 9-10, 10-11

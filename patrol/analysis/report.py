@@ -217,16 +217,25 @@ def _statuses(log: Log, uavs: list[str]) -> dict[str, list[wire.Status]]:
     return statuses
 
 
+# [s] how long a status vouches for its mode: an onboard re-sends its status at least
+# once a second (onboard.core.STATUS_PERIOD), so past this the log does not know the mode
+# (the statuses were lost or came too late to be recorded: a stalled link), and the time
+# counts in no mode rather than in the last one heard
+STATUS_VOUCHES = 3.0
+
+
 def _modes(
     u: str, seq: list[wire.Status], t_end: float
 ) -> tuple[dict[str, float], list[EmergencyEpisode]]:
-    """One UAV's time in each mode [s] and its emergency episodes, from its statuses."""
+    """One UAV's time in each mode [s] and its emergency episodes, from its statuses: each
+    status's mode until the next status, for at most STATUS_VOUCHES."""
     modes = dict.fromkeys(wire.MODES, 0.0)
     episodes: list[EmergencyEpisode] = []
     open_ep: EmergencyEpisode | None = None
     for i, st in enumerate(seq):
         t_next = float(seq[i + 1].stamp) if i + 1 < len(seq) else t_end
-        modes[st.mode] = modes.get(st.mode, 0.0) + max(0.0, t_next - float(st.stamp))
+        span = min(t_next - float(st.stamp), STATUS_VOUCHES)
+        modes[st.mode] = modes.get(st.mode, 0.0) + max(0.0, span)
         if st.mode == "emergency" and open_ep is None:
             open_ep = EmergencyEpisode(uav=u, start=float(st.stamp), end=None, reason=st.reason)
             episodes.append(open_ep)
