@@ -343,7 +343,9 @@ class OnboardCore:
         self._held_from: float | None = None
         self._held_dist = math.inf
         self.held = False  # held by its peers (the status reason says so)
-        self._held_k = -1  # the whole seconds [s] of the held reason's text _held_text
+        # the held reason's text _held_text, and what it was formatted from: the whole
+        # seconds [s] held and the side of the detour
+        self._held_key: tuple[int, str] = (-1, "")
         self._held_text = ""
         self._held_side = "right"  # the side of the held UAV's latest detour (_detour)
         # the velocity filter's records (orca.Line: a peer, then its half-plane), reused:
@@ -875,10 +877,10 @@ class OnboardCore:
         self.held = held_for >= p.held_after
         if self.held:
             # the reason's text changes once a second or with the side: formatted then only
-            k, side = round(held_for), self._held_side
-            if k != self._held_k or not self._held_text.endswith(side):
-                self._held_k = k
-                self._held_text = f"held by peers {held_for:.0f} s: detour {side}"
+            key = (round(held_for), self._held_side)
+            if key != self._held_key:
+                self._held_key = key
+                self._held_text = f"held by peers {held_for:.0f} s: detour {key[1]}"
             self.reason = self._held_text
 
     # phase 5: the status

@@ -42,7 +42,7 @@ MARGIN: Final = 1e-9
 # From this many UAVs the view's distances are one numpy pass (pure Python: numpy costs
 # less from the smallest team that has a view); compiled (patrol.runtime.native) never, as
 # its loops cost less than numpy's calls: the pairs one by one below SWEEP_FROM UAVs, and
-# from there a sweep along x (_swept_rows), which skips the pairs far apart in x
+# from there a sweep along x (swept_rows), which skips the pairs far apart in x
 NUMPY_FROM: Final = 2 if __file__.endswith(".py") else 1 << 30
 SWEEP_FROM: Final = 32
 

@@ -38,6 +38,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Final
 
 import msgspec
 
@@ -221,7 +222,7 @@ def _statuses(log: Log, uavs: list[str]) -> dict[str, list[wire.Status]]:
 # once a second (onboard.core.STATUS_PERIOD), so past this the log does not know the mode
 # (the statuses were lost or came too late to be recorded: a stalled link), and the time
 # counts in no mode rather than in the last one heard
-STATUS_VOUCHES = 3.0
+STATUS_VOUCHES: Final = 3.0
 
 
 def _modes(
